@@ -1,0 +1,379 @@
+"""One configuration object for everything: robot, controllers, environment, disturbances, DDPG, training.
+
+Every field is a frozen dataclass field with a docstring; `train.py` turns them into `--help` text.
+Values marked "ruling" are this project's choices where the paper's appendices are missing
+(see shared/design/robot.md); the paper's value, where it gave one, is named beside them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+MODEL_PATH = Path(__file__).resolve().parent.parent / "models" / "hopper.xml"
+
+
+class ConfigError(ValueError):
+    """A configuration value is out of range; the message names the field and the value."""
+
+
+def _check(condition: bool, message: str) -> None:
+    if not condition:
+        raise ConfigError(message)
+
+
+def _check_range(name: str, lo: float, hi: float) -> None:
+    _check(lo <= hi, f"{name}: min {lo} > max {hi}")
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """Mechanical parameters applied to models/hopper.xml when it is loaded (robot.md rulings)."""
+
+    xml_path: str = str(MODEL_PATH)
+    """MJCF file of the robot."""
+    torso_mass: float = 1.0
+    """Upper body mass, kg (ruling: mass concentrated in the upper body)."""
+    arm_mass: float = 0.2
+    """Mass of each arm, rod plus both counterweights, kg (paper: ~20x the toe)."""
+    link_mass: float = 0.05
+    """Mass of each of the four rhombus links, kg (ruling)."""
+    toe_mass: float = 0.01
+    """Toe sphere mass, kg (ruling)."""
+    spring_stiffness: float = 700.0
+    """Leg spring stiffness, N/m (ruling: ~700 gives a 0.18 s stance)."""
+    spring_damping: float = 3.0
+    """Leg spring damping, N*s/m (ruling: zeta ~0.05)."""
+    fourlink_stiffness: float = 60.0
+    """Passive stiffness of the actuated rhombus hinge about alpha0, N*m/rad (paper: stiffness in every joint)."""
+    arm_damping: float = 0.01
+    """Arm joint damping, N*m*s/rad (ruling)."""
+    friction: float = 0.8
+    """Toe-ground sliding friction coefficient (ruling)."""
+    timestep: float = 0.002
+    """Physics timestep, s."""
+    solver_iterations: int = 8
+    """CG solver iterations (MuJoCo default 100; see README 'physics options')."""
+    ls_iterations: int = 6
+    """CG line-search iterations (MuJoCo default 50)."""
+    impl: str = "jax"
+    """MJX implementation: 'jax' (default) or 'warp' (needs the `warp` extra)."""
+
+    def __post_init__(self) -> None:
+        for name in ("torso_mass", "arm_mass", "link_mass", "toe_mass", "timestep"):
+            _check(getattr(self, name) > 0, f"robot.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("spring_stiffness", "spring_damping", "fourlink_stiffness", "arm_damping", "friction"):
+            _check(getattr(self, name) >= 0, f"robot.{name} must be >= 0, got {getattr(self, name)}")
+        _check(self.solver_iterations >= 1, f"robot.solver_iterations must be >= 1, got {self.solver_iterations}")
+        _check(self.ls_iterations >= 1, f"robot.ls_iterations must be >= 1, got {self.ls_iterations}")
+        _check(self.impl in ("jax", "warp"), f"robot.impl must be 'jax' or 'warp', got {self.impl!r}")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Gains of the paper's hybrid controllers (Eq. 1-5); the paper's Appendix C values are not public."""
+
+    leg_free_length: float = 0.30
+    """L0 of Eq. 1-2, m: the leg's free length (ruling, robot.md)."""
+    k2: float = 1.0 / 0.30
+    """k2 of Eq. 1, 1/m; k1 = 4 k2 L0 / pi follows from Eq. 2."""
+    landing_kp: float = 20.0
+    """Jump PD proportional gain while landing (spring compressing), N*m per unit e1."""
+    landing_kd: float = 0.5
+    """Jump PD derivative gain while landing, N*m*s per unit e1."""
+    takeoff_kp: float = 20.0
+    """Jump PD proportional gain after maximum compression (spring extending), N*m per unit e1."""
+    takeoff_kd: float = 0.5
+    """Jump PD derivative gain after maximum compression, N*m*s per unit e1."""
+    takeoff_alpha_offset: float = 0.0
+    """Ruling: shift of the take-off target angle, rad (0 = Eq. 1 as printed)."""
+    flight_return_kp: float = 0.0
+    """Ruling: optional weak PD returning alpha to pi/4 in flight, N*m/rad (0 = off, as in the paper)."""
+    flight_return_kd: float = 0.0
+    """Derivative gain of that flight return PD, N*m*s/rad."""
+    arm_safe_kp: float = 2.0
+    """Stance arm PD, safe gain set (Eq. 4-5), N*m/rad."""
+    arm_safe_kd: float = 0.1
+    """Stance arm PD, safe gain set, N*m*s/rad."""
+    arm_risky_kp: float = 0.5
+    """Stance arm PD, risky (reduced) gain set, N*m/rad."""
+    arm_risky_kd: float = 0.05
+    """Stance arm PD, risky gain set, N*m*s/rad."""
+    risky_leg_angle: float = math.radians(1.0)
+    """Leg tilt beyond which a landing counts as risky when the arm correction would tilt it further, rad."""
+    contact_on_force: float = 1.0
+    """Phase detector: toe force that starts contact, N (hysteresis: above the off threshold)."""
+    contact_off_force: float = 0.2
+    """Phase detector: toe force below which contact ends, N."""
+    extending_rate: float = 0.01
+    """Phase detector: spring rate above which the stance switches to take-off, m/s."""
+    fourlink_torque_limit: float = 5.0
+    """Saturation of actuator 1 (four-link), N*m (ruling)."""
+    arm_torque_limit: float = 1.0
+    """Saturation of actuators 2 and 3 (arms), N*m (paper: the actor outputs [-1, 1] N*m)."""
+    baseline_kp: float = 3.0
+    """Classical flight baseline: arm torque per rad of leg-angle error, N*m/rad."""
+    baseline_kd: float = 0.3
+    """Classical flight baseline: arm torque per rad/s of leg rate, N*m*s/rad."""
+    baseline_kv: float = 0.05
+    """Classical flight baseline (Raibert): leg angle per m/s of horizontal speed, rad*s/m."""
+
+    def __post_init__(self) -> None:
+        _check(self.leg_free_length > 0, f"controller.leg_free_length must be > 0, got {self.leg_free_length}")
+        _check(
+            self.contact_on_force >= self.contact_off_force,
+            f"controller.contact_on_force {self.contact_on_force} < contact_off_force {self.contact_off_force}",
+        )
+        for name in ("fourlink_torque_limit", "arm_torque_limit"):
+            _check(getattr(self, name) > 0, f"controller.{name} must be > 0, got {getattr(self, name)}")
+
+    @property
+    def k1(self) -> float:
+        """k1 of Eq. 2, 1/rad: makes e1 = 0 at alpha = pi/4 and d = 0."""
+        return 4.0 * self.k2 * self.leg_free_length / math.pi
+
+
+@dataclass(frozen=True)
+class DisturbanceConfig:
+    """Per-lane, per-episode disturbance ranges; each is drawn uniformly in [min, max] at reset."""
+
+    push_prob: float = 0.0
+    """Probability that an episode has a push on the upper body."""
+    push_force_min: float = 0.0
+    """Push magnitude, N (paper: 25 N survives, 32 N falls)."""
+    push_force_max: float = 0.0
+    """Push magnitude upper bound, N."""
+    push_duration: float = 0.1
+    """Push duration, s (paper: 0.1 s)."""
+    push_time_min: float = 0.5
+    """Earliest push start, s into the episode."""
+    push_time_max: float = 3.0
+    """Latest push start, s."""
+    push_direction_min_deg: float = 0.0
+    """Push direction in the horizontal plane, deg from +x."""
+    push_direction_max_deg: float = 360.0
+    """Push direction upper bound, deg."""
+    drop_prob: float = 0.0
+    """Probability of a ground height change."""
+    drop_min: float = 0.0
+    """Ground lowered by this much at the chosen hop, m (negative raises it; paper: 3 cm ok, 4 cm falls)."""
+    drop_max: float = 0.0
+    """Ground drop upper bound, m."""
+    drop_hop_min: int = 3
+    """Hop (touchdown number, from 1) whose ground is changed (paper: 3 and 13)."""
+    drop_hop_max: int = 3
+    """Hop upper bound."""
+    tilt_prob: float = 0.0
+    """Probability of a ground tilt."""
+    tilt_min_deg: float = 0.0
+    """Ground tilt angle, deg (paper: 3 deg ok, 4 deg falls after ~7 s)."""
+    tilt_max_deg: float = 0.0
+    """Ground tilt upper bound, deg."""
+    tilt_axis_min_deg: float = 0.0
+    """Horizontal tilt axis, deg from +x."""
+    tilt_axis_max_deg: float = 360.0
+    """Tilt axis upper bound, deg."""
+    tilt_hop_min: int = 3
+    """Hop whose ground is tilted."""
+    tilt_hop_max: int = 3
+    """Hop upper bound."""
+
+    def __post_init__(self) -> None:
+        for name in ("push_prob", "drop_prob", "tilt_prob"):
+            value = getattr(self, name)
+            _check(0.0 <= value <= 1.0, f"disturbances.{name} must be in [0, 1], got {value}")
+        _check(self.push_duration >= 0, f"disturbances.push_duration must be >= 0, got {self.push_duration}")
+        _check(self.push_time_min >= 0, f"disturbances.push_time_min must be >= 0, got {self.push_time_min}")
+        _check(self.push_force_min >= 0, f"disturbances.push_force_min must be >= 0, got {self.push_force_min}")
+        for prefix in ("push_force", "push_time", "push_direction", "drop", "drop_hop", "tilt", "tilt_axis", "tilt_hop"):
+            suffix = "_deg" if prefix in ("push_direction", "tilt", "tilt_axis") else ""
+            _check_range(
+                f"disturbances.{prefix}_min/max",
+                getattr(self, f"{prefix}_min{suffix}"),
+                getattr(self, f"{prefix}_max{suffix}"),
+            )
+        for name in ("drop_hop_min", "tilt_hop_min"):
+            _check(getattr(self, name) >= 1, f"disturbances.{name} must be >= 1 (hops count from 1), got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The batched environment: control rate, episode, reward, termination, initial states."""
+
+    control_dt: float = 0.01
+    """Control period of the learned flight torques, s (paper: 100 Hz)."""
+    episode_s: float = 10.0
+    """Episode length before truncation, s (paper's tests: 40 s)."""
+    reward: str = "paper_fixed"
+    """'paper' (Eq. 6 as printed) or 'paper_fixed' (-8|arm world angles|, Fn in body weights)."""
+    policy_in_all_phases: bool = False
+    """Let the policy drive the arms in stance too (default: the stance arm PD does, as in the paper)."""
+    flight_controller: str = "policy"
+    """Who sets T2, T3 in flight: 'policy' (the action), 'baseline' (classical PD), or 'none' (zero torque)."""
+    max_leg_tilt: float = 0.6
+    """Terminate when the leg tilts more than this from vertical about x or y, rad (Eq. 6's 0.6)."""
+    min_torso_height: float = 0.12
+    """Terminate when the torso is this close to the ground, m (anything but the toe touching it)."""
+    drop_height_min: float = 0.18
+    """Initial drop height of the toe above the ground, m (paper's drop test: 0.22)."""
+    drop_height_max: float = 0.24
+    """Initial drop height upper bound, m."""
+    init_tilt_deg: float = 1.0
+    """Initial body tilt drawn uniformly up to this, deg, about a random horizontal axis."""
+    init_speed: float = 0.1
+    """Initial horizontal speed drawn uniformly up to this, m/s, in a random direction."""
+
+    def __post_init__(self) -> None:
+        _check(self.control_dt > 0, f"env.control_dt must be > 0, got {self.control_dt}")
+        _check(self.episode_s > 0, f"env.episode_s must be > 0, got {self.episode_s}")
+        _check(self.reward in ("paper", "paper_fixed"), f"env.reward must be 'paper' or 'paper_fixed', got {self.reward!r}")
+        _check(
+            self.flight_controller in ("policy", "baseline", "none"),
+            f"env.flight_controller must be 'policy', 'baseline' or 'none', got {self.flight_controller!r}",
+        )
+        _check_range("env.drop_height_min/max", self.drop_height_min, self.drop_height_max)
+        _check(self.drop_height_min >= 0, f"env.drop_height_min must be >= 0, got {self.drop_height_min}")
+
+
+@dataclass(frozen=True)
+class DDPGConfig:
+    """DDPG hyper-parameters (the paper used MATLAB's DDPG: sample time 0.01 s, discount 0.99, tau 1e-3)."""
+
+    actor_hidden: tuple[int, ...] = (64, 64)
+    """Actor MLP hidden sizes (paper: not given)."""
+    critic_hidden: tuple[int, ...] = (128, 128)
+    """Critic MLP hidden sizes (paper: not given)."""
+    actor_lr: float = 3e-4
+    """Actor Adam learning rate."""
+    critic_lr: float = 1e-3
+    """Critic Adam learning rate."""
+    gamma: float = 0.99
+    """Discount per control step (paper: 0.99)."""
+    tau: float = 5e-3
+    """Soft target update rate (paper: 1e-3; 5e-3 learns faster here)."""
+    batch_size: int = 256
+    """Minibatch size per gradient step."""
+    buffer_size: int = 200_000
+    """Replay ring-buffer capacity, transitions."""
+    grad_clip: float = 1.0
+    """Global gradient-norm clip for both networks."""
+    noise: str = "ou"
+    """Exploration noise: 'ou' (Ornstein-Uhlenbeck per lane) or 'gaussian'."""
+    noise_sigma: float = 0.3
+    """Noise scale, in units of the action range."""
+    noise_theta: float = 0.15
+    """OU mean-reversion rate per control step."""
+    noise_decay: float = 0.999
+    """Noise scale multiplier per iteration (floored at noise_sigma_min)."""
+    noise_sigma_min: float = 0.05
+    """Smallest noise scale after decay."""
+    reward_scale: float = 1.0
+    """Rewards are multiplied by this before learning (the env logs the unscaled ones)."""
+
+    def __post_init__(self) -> None:
+        _check(0.0 <= self.gamma < 1.0, f"ddpg.gamma must be in [0, 1), got {self.gamma}")
+        _check(0.0 < self.tau <= 1.0, f"ddpg.tau must be in (0, 1], got {self.tau}")
+        _check(self.batch_size >= 1, f"ddpg.batch_size must be >= 1, got {self.batch_size}")
+        _check(self.buffer_size >= self.batch_size, f"ddpg.buffer_size {self.buffer_size} < batch_size {self.batch_size}")
+        _check(self.noise in ("ou", "gaussian"), f"ddpg.noise must be 'ou' or 'gaussian', got {self.noise!r}")
+        _check(all(h >= 1 for h in self.actor_hidden + self.critic_hidden), "ddpg hidden sizes must be >= 1")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The training loop: lanes, iteration shape, length, logging and checkpoints."""
+
+    lanes: int = 256
+    """Parallel environment lanes."""
+    env_steps_per_iter: int = 20
+    """Control steps per lane collected in one jitted iteration (K)."""
+    updates_per_iter: int = 20
+    """Gradient steps per iteration (U)."""
+    iterations: int = 300
+    """Training iterations."""
+    warmup_iters: int = 5
+    """Iterations of pure exploration before the first gradient step."""
+    seed: int = 0
+    """Training seed (evaluation seeds start at 1,000,000 and never overlap)."""
+    checkpoint_every: int = 50
+    """Save a checkpoint every this many iterations (and at the end)."""
+    keep_checkpoints: int = 3
+    """Keep the last this many checkpoints."""
+    log_every: int = 5
+    """Log metrics every this many iterations."""
+
+    def __post_init__(self) -> None:
+        for name in ("lanes", "env_steps_per_iter", "iterations", "checkpoint_every", "keep_checkpoints", "log_every"):
+            _check(getattr(self, name) >= 1, f"train.{name} must be >= 1, got {getattr(self, name)}")
+        _check(self.updates_per_iter >= 0, f"train.updates_per_iter must be >= 0, got {self.updates_per_iter}")
+        _check(self.warmup_iters >= 0, f"train.warmup_iters must be >= 0, got {self.warmup_iters}")
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything a run needs; presets below, overrides from the command line."""
+
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    disturbances: DisturbanceConfig = field(default_factory=DisturbanceConfig)
+    ddpg: DDPGConfig = field(default_factory=DDPGConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    @property
+    def n_substeps(self) -> int:
+        """Physics steps per control step."""
+        n = round(self.env.control_dt / self.robot.timestep)
+        _check(
+            n >= 1 and abs(n * self.robot.timestep - self.env.control_dt) < 1e-9,
+            f"env.control_dt {self.env.control_dt} must be a positive multiple of robot.timestep {self.robot.timestep}",
+        )
+        return n
+
+    @property
+    def episode_steps(self) -> int:
+        """Control steps per episode."""
+        return max(1, round(self.env.episode_s / self.env.control_dt))
+
+
+def replace(cfg: Config, **sections: dict) -> Config:
+    """Return a copy of `cfg` with fields of its sections replaced, e.g. replace(cfg, env={"episode_s": 5})."""
+    updates = {name: dataclasses.replace(getattr(cfg, name), **values) for name, values in sections.items()}
+    return dataclasses.replace(cfg, **updates)
+
+
+ROBUST_DISTURBANCES = DisturbanceConfig(
+    push_prob=0.5,
+    push_force_min=10.0,
+    push_force_max=36.0,
+    push_time_min=0.5,
+    push_time_max=6.0,
+    drop_prob=0.3,
+    drop_min=-0.02,
+    drop_max=0.045,
+    drop_hop_min=2,
+    drop_hop_max=12,
+    tilt_prob=0.3,
+    tilt_min_deg=0.0,
+    tilt_max_deg=4.5,
+    tilt_hop_min=2,
+    tilt_hop_max=12,
+)
+
+PRESETS: dict[str, Config] = {
+    # Proves learning on a 2-core CPU within minutes; leaves a checkpoint and an exported policy.
+    "quick": Config(train=TrainConfig(lanes=128, iterations=60, checkpoint_every=20, log_every=5)),
+    # The paper's setting: no disturbances while training, long episodes.
+    "paper": Config(
+        env=EnvConfig(episode_s=20.0),
+        train=TrainConfig(lanes=512, iterations=3000, checkpoint_every=200, log_every=20),
+    ),
+    # Beyond the paper: pushes, ground drops and tilts randomized per lane.
+    "robust": Config(
+        env=EnvConfig(episode_s=20.0, init_tilt_deg=2.0, init_speed=0.3),
+        disturbances=ROBUST_DISTURBANCES,
+        train=TrainConfig(lanes=512, iterations=4000, checkpoint_every=200, log_every=20),
+    ),
+}

@@ -44,8 +44,8 @@ class RobotConfig:
     """Toe sphere mass, kg (ruling)."""
     spring_stiffness: float = 700.0
     """Leg spring stiffness, N/m (ruling: ~700 gives a 0.18 s stance)."""
-    spring_damping: float = 3.0
-    """Leg spring damping, N*s/m (ruling: zeta ~0.05)."""
+    spring_damping: float = 0.8
+    """Leg spring damping, N*s/m (robot.md started at 3, zeta ~0.05; 0.8, zeta ~0.012, lets the four-link sustain the hop)."""
     fourlink_stiffness: float = 60.0
     """Passive stiffness of the actuated rhombus hinge about alpha0, N*m/rad (paper: stiffness in every joint)."""
     arm_damping: float = 0.01
@@ -79,11 +79,11 @@ class ControllerConfig:
     """L0 of Eq. 1-2, m: the leg's free length (ruling, robot.md)."""
     k2: float = 1.0 / 0.30
     """k2 of Eq. 1, 1/m; k1 = 4 k2 L0 / pi follows from Eq. 2."""
-    landing_kp: float = 20.0
+    landing_kp: float = 5.0
     """Jump PD proportional gain while landing (spring compressing), N*m per unit e1."""
     landing_kd: float = 0.5
     """Jump PD derivative gain while landing, N*m*s per unit e1."""
-    takeoff_kp: float = 20.0
+    takeoff_kp: float = 80.0
     """Jump PD proportional gain after maximum compression (spring extending), N*m per unit e1."""
     takeoff_kd: float = 0.5
     """Jump PD derivative gain after maximum compression, N*m*s per unit e1."""
@@ -93,11 +93,11 @@ class ControllerConfig:
     """Ruling: optional weak PD returning alpha to pi/4 in flight, N*m/rad (0 = off, as in the paper)."""
     flight_return_kd: float = 0.0
     """Derivative gain of that flight return PD, N*m*s/rad."""
-    arm_safe_kp: float = 2.0
+    arm_safe_kp: float = 0.5
     """Stance arm PD, safe gain set (Eq. 4-5), N*m/rad."""
     arm_safe_kd: float = 0.1
     """Stance arm PD, safe gain set, N*m*s/rad."""
-    arm_risky_kp: float = 0.5
+    arm_risky_kp: float = 0.125
     """Stance arm PD, risky (reduced) gain set, N*m/rad."""
     arm_risky_kd: float = 0.05
     """Stance arm PD, risky gain set, N*m*s/rad."""
@@ -109,15 +109,15 @@ class ControllerConfig:
     """Phase detector: toe force below which contact ends, N."""
     extending_rate: float = 0.01
     """Phase detector: spring rate above which the stance switches to take-off, m/s."""
-    fourlink_torque_limit: float = 5.0
-    """Saturation of actuator 1 (four-link), N*m (ruling)."""
+    fourlink_torque_limit: float = 6.0
+    """Saturation of actuator 1 (four-link), N*m (ruling: sets the sustained apex, ~0.40 m)."""
     arm_torque_limit: float = 1.0
     """Saturation of actuators 2 and 3 (arms), N*m (paper: the actor outputs [-1, 1] N*m)."""
-    baseline_kp: float = 3.0
+    baseline_kp: float = 2.0
     """Classical flight baseline: arm torque per rad of leg-angle error, N*m/rad."""
-    baseline_kd: float = 0.3
+    baseline_kd: float = 0.1
     """Classical flight baseline: arm torque per rad/s of leg rate, N*m*s/rad."""
-    baseline_kv: float = 0.05
+    baseline_kv: float = 0.25
     """Classical flight baseline (Raibert): leg angle per m/s of horizontal speed, rad*s/m."""
 
     def __post_init__(self) -> None:
@@ -165,6 +165,8 @@ class DisturbanceConfig:
     """Hop (touchdown number, from 1) whose ground is changed (paper: 3 and 13)."""
     drop_hop_max: int = 3
     """Hop upper bound."""
+    drop_second_hop: int = 0
+    """Touchdown where the same drop repeats (paper: 13), 0 = none."""
     tilt_prob: float = 0.0
     """Probability of a ground tilt."""
     tilt_min_deg: float = 0.0
@@ -187,15 +189,28 @@ class DisturbanceConfig:
         _check(self.push_duration >= 0, f"disturbances.push_duration must be >= 0, got {self.push_duration}")
         _check(self.push_time_min >= 0, f"disturbances.push_time_min must be >= 0, got {self.push_time_min}")
         _check(self.push_force_min >= 0, f"disturbances.push_force_min must be >= 0, got {self.push_force_min}")
-        for prefix in ("push_force", "push_time", "push_direction", "drop", "drop_hop", "tilt", "tilt_axis", "tilt_hop"):
+        for prefix in (
+            "push_force",
+            "push_time",
+            "push_direction",
+            "drop",
+            "drop_hop",
+            "tilt",
+            "tilt_axis",
+            "tilt_hop",
+        ):
             suffix = "_deg" if prefix in ("push_direction", "tilt", "tilt_axis") else ""
             _check_range(
                 f"disturbances.{prefix}_min/max",
                 getattr(self, f"{prefix}_min{suffix}"),
                 getattr(self, f"{prefix}_max{suffix}"),
             )
+        _check(self.drop_second_hop >= 0, f"disturbances.drop_second_hop must be >= 0, got {self.drop_second_hop}")
         for name in ("drop_hop_min", "tilt_hop_min"):
-            _check(getattr(self, name) >= 1, f"disturbances.{name} must be >= 1 (hops count from 1), got {getattr(self, name)}")
+            _check(
+                getattr(self, name) >= 1,
+                f"disturbances.{name} must be >= 1 (hops count from 1), got {getattr(self, name)}",
+            )
 
 
 @dataclass(frozen=True)
@@ -228,7 +243,9 @@ class EnvConfig:
     def __post_init__(self) -> None:
         _check(self.control_dt > 0, f"env.control_dt must be > 0, got {self.control_dt}")
         _check(self.episode_s > 0, f"env.episode_s must be > 0, got {self.episode_s}")
-        _check(self.reward in ("paper", "paper_fixed"), f"env.reward must be 'paper' or 'paper_fixed', got {self.reward!r}")
+        _check(
+            self.reward in ("paper", "paper_fixed"), f"env.reward must be 'paper' or 'paper_fixed', got {self.reward!r}"
+        )
         _check(
             self.flight_controller in ("policy", "baseline", "none"),
             f"env.flight_controller must be 'policy', 'baseline' or 'none', got {self.flight_controller!r}",
@@ -276,7 +293,9 @@ class DDPGConfig:
         _check(0.0 <= self.gamma < 1.0, f"ddpg.gamma must be in [0, 1), got {self.gamma}")
         _check(0.0 < self.tau <= 1.0, f"ddpg.tau must be in (0, 1], got {self.tau}")
         _check(self.batch_size >= 1, f"ddpg.batch_size must be >= 1, got {self.batch_size}")
-        _check(self.buffer_size >= self.batch_size, f"ddpg.buffer_size {self.buffer_size} < batch_size {self.batch_size}")
+        _check(
+            self.buffer_size >= self.batch_size, f"ddpg.buffer_size {self.buffer_size} < batch_size {self.batch_size}"
+        )
         _check(self.noise in ("ou", "gaussian"), f"ddpg.noise must be 'ou' or 'gaussian', got {self.noise!r}")
         _check(all(h >= 1 for h in self.actor_hidden + self.critic_hidden), "ddpg hidden sizes must be >= 1")
 

@@ -41,7 +41,7 @@
     <joint damping="0.01" armature="0.0002" solreflimit="0.004 1"/>
     <equality solref="0.004 1"/>
     <default class="rhombus">
-      <joint type="hinge" axis="0 -1 0" damping="0.01"/>
+      <joint type="hinge" axis="0 -1 0" damping="0.01" armature="0.002"/>
       <geom type="capsule" size="0.006" mass="0.05" rgba="0.85 0.55 0.2 1"/>
     </default>
     <default class="arm">
@@ -97,7 +97,7 @@
             <site name="leg" pos="0 0 0" size="0.005"/>
             <body name="foot" pos="0 0 -0.04">
               <joint name="spring" type="slide" axis="0 0 -1" range="-0.13 0.005" stiffness="700"
-                     springref="0" damping="3" armature="0"/>
+                     springref="0" damping="0.8" armature="0"/>
               <geom name="foot_rod" type="capsule" fromto="0 0 0.03 0 0 -0.075" size="0.005" mass="0.0"/>
               <geom name="toe" type="sphere" pos="0 0 -0.09" size="0.015" mass="0.01"
                     contype="1" conaffinity="1" friction="0.8 0.005 0.0001" rgba="0.1 0.1 0.1 1"/>
@@ -127,28 +127,18 @@
   </equality>
 
   <actuator>
-    <motor name="fourlink" joint="fourlink" ctrlrange="-5 5" ctrllimited="true"/>
+    <motor name="fourlink" joint="fourlink" ctrlrange="-6 6" ctrllimited="true"/>
     <motor name="arm1" joint="arm1" class="arm"/>
     <motor name="arm2" joint="arm2" class="arm"/>
   </actuator>
 
   <sensor>
+    <!-- Table 1 signals that are not joint qpos/qvel; orientations come from the named sites' frames. -->
     <touch name="toe_touch" site="toe"/>
-    <velocimeter name="torso_vel" site="torso"/>
-    <gyro name="torso_gyro" site="torso"/>
-    <framequat name="torso_quat" objtype="site" objname="torso"/>
-    <framequat name="leg_quat" objtype="site" objname="leg"/>
     <framelinvel name="torso_linvel" objtype="site" objname="torso"/>
+    <frameangvel name="torso_angvel" objtype="site" objname="torso"/>
     <framelinvel name="toe_linvel" objtype="site" objname="toe"/>
-    <frameangvel name="leg_angvel" objtype="site" objname="leg"/>
     <framepos name="toe_pos" objtype="site" objname="toe"/>
-    <jointpos name="fourlink_pos" joint="fourlink"/>
-    <jointvel name="fourlink_vel" joint="fourlink"/>
-    <jointpos name="spring_pos" joint="spring"/>
-    <jointvel name="spring_vel" joint="spring"/>
-    <jointpos name="arm1_pos" joint="arm1"/>
-    <jointpos name="arm2_pos" joint="arm2"/>
-    <jointvel name="arm1_vel" joint="arm1"/>
-    <jointvel name="arm2_vel" joint="arm2"/>
+    <frameangvel name="leg_angvel" objtype="site" objname="leg"/>
   </sensor>
 </mujoco>

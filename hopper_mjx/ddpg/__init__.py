@@ -1,0 +1,40 @@
+"""DDPG for the hopper: networks, observation normalizer, device replay buffer, exploration noise, learner."""
+
+from hopper_mjx.ddpg.learner import (
+    DDPG,
+    DDPGState,
+    Transition,
+    critic_target,
+    ddpg_init,
+    make_ddpg,
+    soft_update,
+)
+from hopper_mjx.ddpg.networks import Actor, Critic
+from hopper_mjx.ddpg.noise import NoiseState, noise_decay, noise_init, noise_reset, noise_sample
+from hopper_mjx.ddpg.normalizer import NormalizerState, normalize, normalizer_init, normalizer_update
+from hopper_mjx.ddpg.replay import ReplayBuffer, replay_init, replay_insert, replay_sample
+
+__all__ = [
+    "DDPG",
+    "Actor",
+    "Critic",
+    "DDPGState",
+    "NoiseState",
+    "NormalizerState",
+    "ReplayBuffer",
+    "Transition",
+    "critic_target",
+    "ddpg_init",
+    "make_ddpg",
+    "noise_decay",
+    "noise_init",
+    "noise_reset",
+    "noise_sample",
+    "normalize",
+    "normalizer_init",
+    "normalizer_update",
+    "replay_init",
+    "replay_insert",
+    "replay_sample",
+    "soft_update",
+]

@@ -1,0 +1,170 @@
+"""DDPG learner: state, initialization and one pure, jit-able gradient step.
+
+Conventions:
+- Actions are in [-1, 1]^action_dim (the actor's tanh range); the environment scales them.
+- `terminated` is 1.0 only for a true terminal state (a fall). A truncated episode (time limit) is not
+  terminal: the caller stores the real last observation as next_obs with terminated = 0, so the critic
+  bootstraps through the time limit.
+- The observation normalizer is owned by the caller, who merges new observations into it with
+  `normalizer_update`; `update` only reads it, for both obs and next_obs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from hopper_mjx.config import DDPGConfig
+from hopper_mjx.ddpg.networks import Actor, Critic
+from hopper_mjx.ddpg.normalizer import NormalizerState, normalize, normalizer_init
+
+Params = Any  # a flax parameter pytree
+
+
+@struct.dataclass
+class Transition:
+    """One environment step, or a batch of them (leading dims [...])."""
+
+    obs: jax.Array  # [..., obs_dim] raw (unnormalized) observation
+    action: jax.Array  # [..., action_dim] action actually applied, in [-1, 1] (policy + noise, clipped)
+    reward: jax.Array  # [...] unscaled reward; reward_scale is applied inside update
+    next_obs: jax.Array  # [..., obs_dim] raw observation after the step (the real one, also on truncation)
+    terminated: jax.Array  # [...] float 0/1: 1 only for a true terminal state, 0 on truncation
+
+
+@struct.dataclass
+class DDPGState:
+    """Everything the learner carries between updates."""
+
+    actor_params: Params
+    critic_params: Params
+    target_actor_params: Params
+    target_critic_params: Params
+    actor_opt_state: optax.OptState
+    critic_opt_state: optax.OptState
+    normalizer: NormalizerState
+    update_count: jax.Array  # [] int32, gradient steps taken
+
+
+class DDPG(NamedTuple):
+    """The learner's pure functions for one (obs_dim, action_dim, cfg); jit them (or the loop around them)."""
+
+    init: Callable[[jax.Array], DDPGState]
+    act: Callable[[DDPGState, jax.Array], jax.Array]
+    update: Callable[[DDPGState, Transition], tuple[DDPGState, dict[str, jax.Array]]]
+    actor: Actor
+    critic: Critic
+
+
+def _optimizers(cfg: DDPGConfig) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
+    """(actor, critic) optimizers: global-norm clip, then Adam. One place so init and update agree."""
+    actor_opt = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.actor_lr))
+    critic_opt = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.critic_lr))
+    return actor_opt, critic_opt
+
+
+def critic_target(
+    reward: jax.Array, terminated: jax.Array, next_q: jax.Array, gamma: float, reward_scale: float
+) -> jax.Array:
+    """Bellman target y = reward_scale * r + gamma * (1 - terminated) * Q_targ(s', mu_targ(s')); shapes [...].
+
+    Only true terminals cut the bootstrap; truncated steps arrive with terminated = 0.
+    """
+    return reward_scale * reward + gamma * (1.0 - terminated) * next_q
+
+
+def soft_update(target: Params, online: Params, tau: float) -> Params:
+    """Polyak averaging: move every target parameter a fraction tau toward the online one."""
+    return jax.tree.map(lambda t, o: t + tau * (o - t), target, online)
+
+
+def _copy(tree: Params) -> Params:
+    """Fresh buffers, not aliases, so a state can be donated to a jitted function without sharing arrays."""
+    return jax.tree.map(jnp.array, tree)
+
+
+def ddpg_init(key: jax.Array, obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPGState:
+    """Fresh networks, targets equal to (copies of) them, zeroed optimizer state, empty normalizer."""
+    actor = Actor(hidden=tuple(cfg.actor_hidden), action_dim=action_dim)
+    critic = Critic(hidden=tuple(cfg.critic_hidden))
+    actor_key, critic_key = jax.random.split(key)
+    dummy_obs = jnp.zeros((1, obs_dim), jnp.float32)
+    dummy_action = jnp.zeros((1, action_dim), jnp.float32)
+    actor_params = actor.init(actor_key, dummy_obs)
+    critic_params = critic.init(critic_key, dummy_obs, dummy_action)
+    actor_opt, critic_opt = _optimizers(cfg)
+    return DDPGState(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        target_actor_params=_copy(actor_params),
+        target_critic_params=_copy(critic_params),
+        actor_opt_state=actor_opt.init(actor_params),
+        critic_opt_state=critic_opt.init(critic_params),
+        normalizer=normalizer_init(obs_dim),
+        update_count=jnp.zeros((), jnp.int32),
+    )
+
+
+def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
+    """Build init / act / update for these dimensions and hyper-parameters (all pure and jit-able)."""
+    actor = Actor(hidden=tuple(cfg.actor_hidden), action_dim=action_dim)
+    critic = Critic(hidden=tuple(cfg.critic_hidden))
+    actor_opt, critic_opt = _optimizers(cfg)
+
+    def init(key: jax.Array) -> DDPGState:
+        return ddpg_init(key, obs_dim, action_dim, cfg)
+
+    def act(state: DDPGState, obs: jax.Array) -> jax.Array:
+        """Deterministic action mu(normalize(obs)); obs [obs_dim] or [B, obs_dim] -> [action_dim] or [B, action_dim]."""
+        return actor.apply(state.actor_params, normalize(state.normalizer, obs))
+
+    def update(state: DDPGState, batch: Transition) -> tuple[DDPGState, dict[str, jax.Array]]:
+        """One critic step, then one actor step against the updated critic, then soft target updates."""
+        obs = normalize(state.normalizer, batch.obs)  # [B, obs_dim]
+        next_obs = normalize(state.normalizer, batch.next_obs)  # [B, obs_dim]
+
+        next_action = actor.apply(state.target_actor_params, next_obs)  # [B, action_dim]
+        next_q = critic.apply(state.target_critic_params, next_obs, next_action)  # [B]
+        y = critic_target(batch.reward, batch.terminated, next_q, cfg.gamma, cfg.reward_scale)
+        y = jax.lax.stop_gradient(y)  # [B]
+
+        def critic_loss_fn(params: Params) -> tuple[jax.Array, jax.Array]:
+            q = critic.apply(params, obs, batch.action)  # [B]
+            return jnp.mean(jnp.square(q - y)), q
+
+        (critic_loss, q), critic_grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(state.critic_params)
+        critic_updates, critic_opt_state = critic_opt.update(critic_grads, state.critic_opt_state, state.critic_params)
+        critic_params = optax.apply_updates(state.critic_params, critic_updates)
+
+        def actor_loss_fn(params: Params) -> jax.Array:
+            return -jnp.mean(critic.apply(critic_params, obs, actor.apply(params, obs)))
+
+        actor_loss, actor_grads = jax.value_and_grad(actor_loss_fn)(state.actor_params)
+        actor_updates, actor_opt_state = actor_opt.update(actor_grads, state.actor_opt_state, state.actor_params)
+        actor_params = optax.apply_updates(state.actor_params, actor_updates)
+
+        new_state = state.replace(
+            actor_params=actor_params,
+            critic_params=critic_params,
+            target_actor_params=soft_update(state.target_actor_params, actor_params, cfg.tau),
+            target_critic_params=soft_update(state.target_critic_params, critic_params, cfg.tau),
+            actor_opt_state=actor_opt_state,
+            critic_opt_state=critic_opt_state,
+            update_count=state.update_count + 1,
+        )
+        metrics = {
+            "critic_loss": critic_loss,
+            "actor_loss": actor_loss,
+            "q_mean": jnp.mean(q),
+            "target_q_mean": jnp.mean(y),
+            "critic_grad_norm": optax.tree.norm(critic_grads),  # before clipping
+            "actor_grad_norm": optax.tree.norm(actor_grads),  # before clipping
+        }
+        return new_state, metrics
+
+    return DDPG(init=init, act=act, update=update, actor=actor, critic=critic)

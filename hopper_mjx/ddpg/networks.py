@@ -1,0 +1,58 @@
+"""Actor and critic MLPs for DDPG (Flax linen).
+
+The actor maps a normalized observation to an action in [-1, 1]^action_dim (tanh); the environment
+scales that to torques. The critic maps (normalized observation, action) to a scalar Q value.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+from flax import linen as nn
+
+FINAL_INIT_SCALE = 3e-3
+"""Final-layer weights and biases are drawn from U(-3e-3, 3e-3) so the first actions and Q values are near 0."""
+
+
+def symmetric_uniform(scale: float) -> Callable[..., jax.Array]:
+    """Initializer drawing from U(-scale, scale); flax's `uniform` only covers [0, scale)."""
+
+    def init(key: jax.Array, shape: tuple[int, ...], dtype: jnp.dtype = jnp.float32) -> jax.Array:
+        return jax.random.uniform(key, shape, dtype, -scale, scale)
+
+    return init
+
+
+class Actor(nn.Module):
+    """Deterministic policy mu(s): ReLU MLP with a tanh output, so actions start small and stay in [-1, 1]."""
+
+    hidden: tuple[int, ...]
+    action_dim: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        """obs [..., obs_dim] (normalized) -> action [..., action_dim] in [-1, 1]."""
+        x = obs
+        for width in self.hidden:
+            x = nn.relu(nn.Dense(width)(x))
+        init = symmetric_uniform(FINAL_INIT_SCALE)
+        x = nn.Dense(self.action_dim, kernel_init=init, bias_init=init)(x)
+        return jnp.tanh(x)
+
+
+class Critic(nn.Module):
+    """Action value Q(s, a): ReLU MLP on the concatenated observation and action."""
+
+    hidden: tuple[int, ...]
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """obs [..., obs_dim] (normalized), action [..., action_dim] -> Q [...]."""
+        x = jnp.concatenate([obs, action], axis=-1)
+        for width in self.hidden:
+            x = nn.relu(nn.Dense(width)(x))
+        init = symmetric_uniform(FINAL_INIT_SCALE)
+        q = nn.Dense(1, kernel_init=init, bias_init=init)(x)
+        return q[..., 0]

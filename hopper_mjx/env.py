@@ -1,0 +1,363 @@
+"""The batched hopper environment: `reset(key, lanes) -> EnvState`, `step(state, action) -> EnvState`.
+
+One control step (100 Hz) runs `n_substeps` physics steps in a lax.scan; in every substep the phase
+detector, the jump PD and the stance arm PD run at the physics rate, the disturbances are applied, and
+the learned (or baseline) arm torques act in flight. Lanes that end (fallen, timed out, or non-finite)
+are reset for real from their own keys; the observation that ended them is kept in `final_obs`.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+from mujoco import mjx
+
+from hopper_mjx import controllers as ctl
+from hopper_mjx import disturbances as dist
+from hopper_mjx.config import Config
+from hopper_mjx.physics import apply_inputs, check_lanes, lane_is_finite
+from hopper_mjx.robot import Robot, load_robot
+from hopper_mjx.signals import OBS_DIM, Signals, observation, read_signals
+
+ACTION_DIM = 2  # (T2, T3), each in [-1, 1], scaled by the arm torque limit
+REWARD_TERMS = (
+    "leg_x",
+    "leg_y",
+    "arm1_joint",
+    "arm2_joint",
+    "toe_force",
+    "torque2",
+    "torque3",
+    "arm1_level",
+    "arm2_level",
+)
+IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
+
+
+@struct.dataclass
+class LaneState:
+    """Everything one lane carries from step to step."""
+
+    data: mjx.Data
+    obs: jax.Array  # (24,) Table 1 observation after this step (of the new episode if the lane was reset)
+    final_obs: jax.Array  # (24,) observation that ended this step, before any reset: bootstrap from it
+    reward: jax.Array  # reward of this step, Eq. 6
+    terminated: jax.Array  # bool: fell (or went non-finite) during this step
+    truncated: jax.Array  # bool: reached the time limit during this step
+    phase: jax.Array  # int32: controllers.FLIGHT / LANDING / TAKEOFF
+    hops: jax.Array  # int32: touchdowns this episode
+    steps: jax.Array  # int32: control steps this episode
+    torques: jax.Array  # (3,) N*m applied in the last substep (T1, T2, T3)
+    ground_pos: jax.Array  # (3,) m, pose of this lane's ground
+    ground_quat: jax.Array  # (4,)
+    schedule: dist.Schedule
+    episode_return: jax.Array  # running sum of rewards this episode
+    key: jax.Array  # this lane's PRNG key, advanced at every reset
+
+
+@struct.dataclass
+class EnvState:
+    """All lanes, the disturbance ranges (data, so changing them does not retrace), and this step's metrics."""
+
+    lanes: LaneState
+    ranges: dist.DisturbanceRanges
+    metrics: dict
+
+    @property
+    def obs(self) -> jax.Array:
+        return self.lanes.obs
+
+    @property
+    def reward(self) -> jax.Array:
+        return self.lanes.reward
+
+    @property
+    def terminated(self) -> jax.Array:
+        return self.lanes.terminated
+
+    @property
+    def truncated(self) -> jax.Array:
+        return self.lanes.truncated
+
+    @property
+    def done(self) -> jax.Array:
+        return self.lanes.terminated | self.lanes.truncated
+
+
+def reward_terms(s: Signals, torques: jax.Array, mean_toe_force: jax.Array, body_weight: float, variant: str) -> dict:
+    """The bracketed terms of Eq. 6, each on its own so they can be logged ('paper' or 'paper_fixed')."""
+    level_sign = 8.0 if variant == "paper" else -8.0  # printed +8|.| contradicts "keep the hands horizontal"
+    force = mean_toe_force if variant == "paper" else mean_toe_force / body_weight
+    return {
+        "leg_x": 0.6 - jnp.abs(s.leg_angles[0]),
+        "leg_y": 0.6 - jnp.abs(s.leg_angles[1]),
+        "arm1_joint": -jnp.abs(s.arm_joint_angles[0]),
+        "arm2_joint": -jnp.abs(s.arm_joint_angles[1]),
+        "toe_force": 0.3 * force,
+        "torque2": 0.35 - 5.0 * jnp.abs(torques[1]),
+        "torque3": 0.35 - 5.0 * jnp.abs(torques[2]),
+        "arm1_level": level_sign * jnp.abs(s.arm_world_angles[0]),
+        "arm2_level": level_sign * jnp.abs(s.arm_world_angles[1]),
+    }
+
+
+class HopperEnv:
+    """Pure functions over `EnvState`; jit them (or the loop that calls them) once."""
+
+    def __init__(self, cfg: Config | None = None, robot: Robot | None = None) -> None:
+        self.cfg = cfg or Config()
+        self.robot = robot or load_robot(self.cfg.robot)
+        self.n_substeps = self.cfg.n_substeps
+        self.episode_steps = self.cfg.episode_steps
+        self.obs_dim = OBS_DIM
+        self.action_dim = ACTION_DIM
+        model = self.robot.mj_model
+        self.body_weight = self.robot.total_mass * 9.81  # N
+        self._template = mjx.make_data(self.robot.mjx_model)
+        # Toe centre in the torso frame at the rest pose, to place the toe at the drop height.
+        import mujoco
+
+        data = mujoco.MjData(model)
+        data.qpos[:3] = 0.0
+        mujoco.mj_kinematics(model, data)
+        self._toe_offset = jnp.asarray(data.site_xpos[self.robot.ids.toe_site], jnp.float32)
+        self._toe_radius = float(model.geom_size[self.robot.ids.toe_geom][0])
+
+    # ----- reset -----
+
+    def initial_state(self, key: jax.Array, schedule: dist.Schedule) -> LaneState:
+        """A fresh lane: dropped from a random height with a random small tilt and horizontal speed."""
+        cfg, ids = self.cfg.env, self.robot.ids
+        k_height, k_axis, k_tilt, k_dir, k_speed = jax.random.split(key, 5)
+        height = jax.random.uniform(k_height, (), minval=cfg.drop_height_min, maxval=cfg.drop_height_max)
+        axis = dist.horizontal(jax.random.uniform(k_axis, (), maxval=2 * math.pi))
+        tilt = jnp.deg2rad(jax.random.uniform(k_tilt, (), maxval=cfg.init_tilt_deg))
+        quat = dist.axis_angle_quat(axis, tilt)
+        toe_world = _rotate(quat, self._toe_offset)
+        position = jnp.array([0.0, 0.0, 0.0]).at[2].set(height + self._toe_radius - toe_world[2])
+        velocity = jax.random.uniform(k_speed, (), maxval=cfg.init_speed) * dist.horizontal(
+            jax.random.uniform(k_dir, (), maxval=2 * math.pi)
+        )
+        qpos = self._template.qpos.at[0:3].set(position).at[3:7].set(quat)
+        qvel = self._template.qvel.at[0:3].set(velocity)
+        ground_pos = jnp.zeros(3)
+        ground_quat = jnp.asarray(IDENTITY_QUAT)
+        ground_pos, ground_quat = dist.ground_after_liftoff(
+            schedule, jnp.int32(1), position + toe_world, ground_pos, ground_quat
+        )
+        data = self._fresh_data(qpos, qvel, ground_pos, ground_quat)
+        torques = jnp.zeros(3)
+        obs = observation(read_signals(ids, data), torques)
+        return LaneState(
+            data=data,
+            obs=obs,
+            final_obs=obs,
+            reward=jnp.float32(0.0),
+            terminated=jnp.bool_(False),
+            truncated=jnp.bool_(False),
+            phase=jnp.int32(ctl.FLIGHT),
+            hops=jnp.int32(0),
+            steps=jnp.int32(0),
+            torques=torques,
+            ground_pos=ground_pos,
+            ground_quat=ground_quat,
+            schedule=schedule,
+            episode_return=jnp.float32(0.0),
+            key=key,
+        )
+
+    def _fresh_data(self, qpos: jax.Array, qvel: jax.Array, ground_pos: jax.Array, ground_quat: jax.Array) -> mjx.Data:
+        """mjx.Data at (qpos, qvel) with positions, velocities and sensors computed; no forces (the robot starts in the air)."""
+        model, ids = self.robot.mjx_model, self.robot.ids
+        data = self._template.replace(
+            qpos=qpos,
+            qvel=qvel,
+            mocap_pos=self._template.mocap_pos.at[ids.ground_mocap].set(ground_pos),
+            mocap_quat=self._template.mocap_quat.at[ids.ground_mocap].set(ground_quat),
+        )
+        if self.robot.cfg.impl != "jax":
+            return mjx.forward(model, data)
+        data = mjx.kinematics(model, data)
+        data = mjx.com_pos(model, data)
+        data = mjx.sensor_pos(model, data)
+        data = mjx.com_vel(model, data)
+        return mjx.sensor_vel(model, data)
+
+    def _reset_lane(self, lane_key: jax.Array, ranges: dist.DisturbanceRanges) -> LaneState:
+        next_key, sample_key, schedule_key = jax.random.split(lane_key, 3)
+        schedule = dist.sample_schedule(schedule_key, ranges, self.robot.cfg.timestep)
+        return self.initial_state(sample_key, schedule).replace(key=next_key)
+
+    def reset(self, key: jax.Array, lanes: int, schedule: dist.Schedule | None = None) -> EnvState:
+        """`lanes` fresh lanes. A fixed `schedule` (batched, e.g. from disturbances.fixed_schedule) replaces the
+        random draw for this first episode; auto-resets draw from the ranges again."""
+        check_lanes(lanes)
+        ranges = dist.ranges_from_config(self.cfg.disturbances)
+        keys = jax.random.split(key, lanes)
+        lane_states = jax.vmap(self._reset_lane, in_axes=(0, None))(keys, ranges)
+        if schedule is not None:
+            lane_states = jax.vmap(lambda k, s: self.initial_state(k, s))(keys, schedule)
+            lane_states = lane_states.replace(key=jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys))
+        return EnvState(lanes=lane_states, ranges=ranges, metrics=self._empty_metrics(lanes))
+
+    def _empty_metrics(self, lanes: int) -> dict:
+        z = jnp.float32(0.0)
+        metrics = {f"reward/{name}": z for name in REWARD_TERMS}
+        metrics.update(
+            {
+                k: z
+                for k in (
+                    "reward",
+                    "episodes",
+                    "falls",
+                    "nonfinite",
+                    "episode_return",
+                    "episode_length",
+                    "episode_hops",
+                    "touchdowns",
+                )
+            }
+        )
+        return metrics
+
+    # ----- step -----
+
+    def _arm_torques(self, s: Signals, action: jax.Array, phase: jax.Array) -> jax.Array:
+        """(T2, T3): the flight controller's in flight, the stance PD's in contact (N*m)."""
+        ccfg, ecfg = self.cfg.controller, self.cfg.env
+        if ecfg.flight_controller == "policy":
+            flight = action
+        elif ecfg.flight_controller == "baseline":
+            flight = ctl.baseline_flight_torques(s.leg_angles, s.leg_rates, s.body_velocity, ccfg)
+        else:
+            flight = jnp.zeros(2)
+        if ecfg.policy_in_all_phases and ecfg.flight_controller == "policy":
+            return flight
+        # arm 1 turns about y (pairs with the leg angle about y), arm 2 about x.
+        stance = ctl.arm_torque(s.arm_world_angles, s.arm_world_rates, s.leg_angles[::-1], ccfg)
+        return jnp.where(phase == ctl.FLIGHT, flight, stance)
+
+    def _lane_step(self, lane: LaneState, action: jax.Array) -> tuple[LaneState, dict]:
+        cfg, ids, model = self.cfg, self.robot.ids, self.robot.mjx_model
+        ccfg = cfg.controller
+        dt = self.robot.cfg.timestep
+        action = jnp.clip(action, -1.0, 1.0) * ccfg.arm_torque_limit
+        start_time = lane.steps * cfg.env.control_dt
+
+        def substep(carry: tuple, i: jax.Array) -> tuple:
+            data, phase, hops, ground_pos, ground_quat, torques, toe_force_sum = carry
+            s = read_signals(ids, data)
+            new_phase = ctl.detect_phase(phase, s.toe_force, s.spring_rate, ccfg)
+            touchdown = (phase == ctl.FLIGHT) & (new_phase != ctl.FLIGHT)
+            liftoff = (phase != ctl.FLIGHT) & (new_phase == ctl.FLIGHT)
+            hops = hops + touchdown.astype(jnp.int32)
+            next_pos, next_quat = dist.ground_after_liftoff(
+                lane.schedule, hops + 1, s.toe_position, ground_pos, ground_quat
+            )
+            ground_pos = jnp.where(liftoff, next_pos, ground_pos)
+            ground_quat = jnp.where(liftoff, next_quat, ground_quat)
+            t1 = ctl.jump_torque(new_phase, s.alpha, s.alpha_rate, s.spring_d, s.spring_rate, ccfg)
+            arms = self._arm_torques(s, action, new_phase)
+            torques = jnp.concatenate([t1[None], arms])
+            ctrl = (
+                jnp.zeros(model.nu)
+                .at[ids.fourlink_act]
+                .set(t1)
+                .at[ids.arm1_act]
+                .set(arms[0])
+                .at[ids.arm2_act]
+                .set(arms[1])
+            )
+            push = dist.push_at(lane.schedule, start_time + i * dt)
+            data = apply_inputs(self.robot, data, ctrl, push, ground_pos, ground_quat)
+            data = mjx.step(model, data)
+            return (data, new_phase, hops, ground_pos, ground_quat, torques, toe_force_sum + s.toe_force), None
+
+        carry = (lane.data, lane.phase, lane.hops, lane.ground_pos, lane.ground_quat, lane.torques, jnp.float32(0.0))
+        carry, _ = jax.lax.scan(substep, carry, jnp.arange(self.n_substeps))
+        data, phase, hops, ground_pos, ground_quat, torques, toe_force_sum = carry
+
+        s = read_signals(ids, data)
+        finite = lane_is_finite(data)
+        obs = observation(s, torques)
+        terms = reward_terms(s, torques, toe_force_sum / self.n_substeps, self.body_weight, cfg.env.reward)
+        steps = lane.steps + 1
+        episode_time = steps * cfg.env.control_dt  # s, the t of Eq. 6
+        reward = 60.0 * episode_time * sum(terms.values()) * cfg.env.control_dt
+        torso_height = dist.height_above_ground(s.body_position, ground_pos, ground_quat)
+        fell = (jnp.max(jnp.abs(s.leg_angles)) > cfg.env.max_leg_tilt) | (torso_height < cfg.env.min_torso_height)
+        # A non-finite lane ends as terminated with a zeroed observation and reward: never learned from.
+        obs = jnp.where(finite & jnp.all(jnp.isfinite(obs)), obs, 0.0)
+        reward = jnp.where(finite & jnp.isfinite(reward), reward, 0.0)
+        terminated = fell | ~finite
+        truncated = ~terminated & (steps >= self.episode_steps)
+        stepped = lane.replace(
+            data=data,
+            obs=obs,
+            final_obs=obs,
+            reward=reward,
+            terminated=terminated,
+            truncated=truncated,
+            phase=phase,
+            hops=hops,
+            steps=steps,
+            torques=torques,
+            ground_pos=ground_pos,
+            ground_quat=ground_quat,
+            episode_return=lane.episode_return + reward,
+        )
+        info = {f"reward/{k}": v for k, v in terms.items()}
+        info.update(nonfinite=~finite, fell=fell & finite)
+        return stepped, info
+
+    def step(self, state: EnvState, action: jax.Array) -> EnvState:
+        """Advance every lane one control step with `action` (lanes, 2) in [-1, 1]; reset the lanes that end."""
+        lanes = state.lanes.obs.shape[0]
+        if action.shape != (lanes, ACTION_DIM):
+            raise ValueError(
+                f"action must have shape ({lanes}, {ACTION_DIM}) = (lanes, [T2, T3]), got {tuple(action.shape)}"
+            )
+        stepped, info = jax.vmap(self._lane_step)(state.lanes, action)
+        done = stepped.terminated | stepped.truncated
+        lanes_after = jax.lax.cond(
+            jnp.any(done),
+            lambda: self._reset_done(stepped, done, state.ranges),
+            lambda: stepped,
+        )
+        donef = done.astype(jnp.float32)
+        metrics = {k: jnp.mean(v) for k, v in info.items() if k.startswith("reward/")}
+        metrics.update(
+            reward=jnp.mean(stepped.reward),
+            episodes=jnp.sum(donef),
+            falls=jnp.sum(info["fell"].astype(jnp.float32)),
+            nonfinite=jnp.sum(info["nonfinite"].astype(jnp.float32)),
+            episode_return=jnp.sum(stepped.episode_return * donef),
+            episode_length=jnp.sum(stepped.steps * donef),
+            episode_hops=jnp.sum(stepped.hops * donef),
+            touchdowns=jnp.sum((stepped.hops - state.lanes.hops).clip(0).astype(jnp.float32)),
+        )
+        return state.replace(lanes=lanes_after, metrics=metrics)
+
+    def _reset_done(self, stepped: LaneState, done: jax.Array, ranges: dist.DisturbanceRanges) -> LaneState:
+        fresh = jax.vmap(self._reset_lane, in_axes=(0, None))(stepped.key, ranges)
+        fresh = fresh.replace(
+            final_obs=stepped.final_obs,
+            reward=stepped.reward,
+            terminated=stepped.terminated,
+            truncated=stepped.truncated,
+        )
+        return jax.tree.map(partial(_select, done), fresh, stepped)
+
+
+def _select(mask: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
+    return jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b)
+
+
+def _rotate(quat: jax.Array, v: jax.Array) -> jax.Array:
+    """Rotate vector `v` by unit quaternion `quat` (w, x, y, z)."""
+    w, u = quat[0], quat[1:]
+    return v + 2.0 * jnp.cross(u, jnp.cross(u, v) + w * v)

@@ -1,0 +1,61 @@
+"""The batched physics step: `n_substeps` of mjx.step in a lax.scan, vmapped over lanes, under one jit."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+from mujoco import mjx
+
+from hopper_mjx.config import ConfigError
+from hopper_mjx.robot import Robot
+
+PhysicsStep = Callable[[mjx.Data, jax.Array, jax.Array, jax.Array, jax.Array], mjx.Data]
+
+
+def apply_inputs(
+    robot: Robot, data: mjx.Data, ctrl: jax.Array, push: jax.Array, ground_pos: jax.Array, ground_quat: jax.Array
+) -> mjx.Data:
+    """Write one lane's controls (nu,), torso force (3,) N, and ground pose (3,), (4,) into its mjx.Data."""
+    ids = robot.ids
+    xfrc = data.xfrc_applied.at[ids.torso_body, :3].set(push)
+    return data.replace(
+        ctrl=ctrl,
+        xfrc_applied=xfrc,
+        mocap_pos=data.mocap_pos.at[ids.ground_mocap].set(ground_pos),
+        mocap_quat=data.mocap_quat.at[ids.ground_mocap].set(ground_quat),
+    )
+
+
+def make_physics_step(robot: Robot, n_substeps: int) -> PhysicsStep:
+    """A jitted step(data[N], ctrl[N, nu], push[N, 3], ground_pos[N, 3], ground_quat[N, 4]) -> data[N].
+
+    Inputs are held for all `n_substeps` physics steps (one control period). This is the bare physics
+    that the environment's step is measured against.
+    """
+    if not isinstance(n_substeps, int) or n_substeps < 1:
+        raise ConfigError(f"n_substeps must be a positive integer, got {n_substeps!r}")
+    model = robot.mjx_model
+
+    def lane(
+        data: mjx.Data, ctrl: jax.Array, push: jax.Array, ground_pos: jax.Array, ground_quat: jax.Array
+    ) -> mjx.Data:
+        data = apply_inputs(robot, data, ctrl, push, ground_pos, ground_quat)
+        data, _ = jax.lax.scan(lambda d, _: (mjx.step(model, d), None), data, None, length=n_substeps)
+        return data
+
+    return jax.jit(jax.vmap(lane))
+
+
+def check_lanes(lanes: int) -> int:
+    """Validate a lane count."""
+    if not isinstance(lanes, int) or lanes < 1:
+        raise ConfigError(f"lanes must be a positive integer, got {lanes!r}")
+    return lanes
+
+
+def lane_is_finite(data: mjx.Data) -> jax.Array:
+    """True for each lane whose state has no NaN or inf (batched data -> bool[N])."""
+    finite = jnp.all(jnp.isfinite(data.qpos), axis=-1) & jnp.all(jnp.isfinite(data.qvel), axis=-1)
+    return finite & jnp.all(jnp.abs(data.qvel) < 1e4, axis=-1)

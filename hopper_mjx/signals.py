@@ -1,0 +1,114 @@
+"""The robot's measured signals, read from one lane's mjx.Data, and the paper's 24 observations (Table 1)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+from mujoco import mjx
+
+from hopper_mjx.robot import RobotIds
+
+# Table 1 of the paper, in its order: (name, unit, meaning).
+OBSERVATIONS: tuple[tuple[str, str, str], ...] = (
+    ("V_b_x", "m/s", "body velocity, world x"),
+    ("V_b_y", "m/s", "body velocity, world y"),
+    ("V_b_z", "m/s", "body velocity, world z"),
+    ("V_t_x", "m/s", "toe velocity, world x"),
+    ("V_t_y", "m/s", "toe velocity, world y"),
+    ("V_t_z", "m/s", "toe velocity, world z"),
+    ("P_t_z", "m", "toe centre height, world z"),
+    ("W_b_z", "rad/s", "body yaw rate, world z"),
+    ("A_l_x", "rad", "leg angle about world x"),
+    ("A_l_y", "rad", "leg angle about world y"),
+    ("W_l_x", "rad/s", "leg angular rate about world x"),
+    ("W_l_y", "rad/s", "leg angular rate about world y"),
+    ("A_4l", "rad", "four-link half-angle alpha"),
+    ("W_4l", "rad/s", "four-link folding rate"),
+    ("A_a1_y", "rad", "arm 1 angle about world y (0 = horizontal)"),
+    ("A_a2_x", "rad", "arm 2 angle about world x (0 = horizontal)"),
+    ("F_n", "N", "toe normal force"),
+    ("P_s", "m", "spring deformation d (< 0 compressed)"),
+    ("V_s", "m/s", "spring deformation rate"),
+    ("T_1", "N*m", "torque of actuator 1 (four-link)"),
+    ("T_2", "N*m", "torque of actuator 2 (arm 1)"),
+    ("T_3", "N*m", "torque of actuator 3 (arm 2)"),
+    ("A_a1", "rad", "arm 1 joint position"),
+    ("A_a2", "rad", "arm 2 joint position"),
+)
+OBS_NAMES: tuple[str, ...] = tuple(name for name, _, _ in OBSERVATIONS)
+OBS_UNITS: tuple[str, ...] = tuple(unit for _, unit, _ in OBSERVATIONS)
+OBS_DIM = len(OBSERVATIONS)
+
+
+@struct.dataclass
+class Signals:
+    """What the controllers and the observation need, for one lane (world frame, SI units)."""
+
+    body_velocity: jax.Array  # (3,) m/s
+    toe_velocity: jax.Array  # (3,) m/s
+    toe_position: jax.Array  # (3,) m
+    body_position: jax.Array  # (3,) m
+    yaw_rate: jax.Array  # rad/s
+    leg_angles: jax.Array  # (2,) rad, (about x, about y)
+    leg_rates: jax.Array  # (2,) rad/s
+    alpha: jax.Array  # rad
+    alpha_rate: jax.Array  # rad/s
+    arm_world_angles: jax.Array  # (2,) rad: arm 1 about y, arm 2 about x
+    arm_world_rates: jax.Array  # (2,) rad/s
+    arm_joint_angles: jax.Array  # (2,) rad
+    toe_force: jax.Array  # N
+    spring_d: jax.Array  # m
+    spring_rate: jax.Array  # m/s
+
+
+def read_signals(ids: RobotIds, data: mjx.Data) -> Signals:
+    """Signals of one lane. Joint values are the current qpos/qvel; frame values come from the last step's kinematics."""
+    sensordata = data.sensordata
+    leg_up = data.site_xmat[ids.leg_site][:, 2]  # shank z axis: from the toe toward the hip
+    arm1_rod = data.site_xmat[ids.arm1_site][:, 0]  # arm 1 rod lies along its local x
+    arm2_rod = data.site_xmat[ids.arm2_site][:, 1]  # arm 2 rod lies along its local y
+    torso_angvel = ids.sensor(sensordata, "torso_angvel", 3)
+    leg_angvel = ids.sensor(sensordata, "leg_angvel", 3)
+    arm_joint_rates = jnp.stack([data.qvel[ids.arm1_dof], data.qvel[ids.arm2_dof]])
+    return Signals(
+        body_velocity=ids.sensor(sensordata, "torso_linvel", 3),
+        toe_velocity=ids.sensor(sensordata, "toe_linvel", 3),
+        toe_position=ids.sensor(sensordata, "toe_pos", 3),
+        body_position=data.xpos[ids.torso_body],
+        yaw_rate=torso_angvel[2],
+        # A rotation by a about +x takes z to (0, -sin a, cos a); by b about +y takes z to (sin b, 0, cos b).
+        leg_angles=jnp.stack([jnp.arctan2(-leg_up[1], leg_up[2]), jnp.arctan2(leg_up[0], leg_up[2])]),
+        leg_rates=leg_angvel[:2],
+        alpha=data.qpos[ids.fourlink_qpos],
+        alpha_rate=data.qvel[ids.fourlink_dof],
+        # About +y, x goes to (cos, 0, -sin); about +x, y goes to (0, cos, sin).
+        arm_world_angles=jnp.stack([jnp.arctan2(-arm1_rod[2], arm1_rod[0]), jnp.arctan2(arm2_rod[2], arm2_rod[1])]),
+        arm_world_rates=jnp.stack([torso_angvel[1], torso_angvel[0]]) + arm_joint_rates,
+        arm_joint_angles=jnp.stack([data.qpos[ids.arm1_qpos], data.qpos[ids.arm2_qpos]]),
+        toe_force=ids.sensor(sensordata, "toe_touch", 1)[0],
+        spring_d=data.qpos[ids.spring_qpos],
+        spring_rate=data.qvel[ids.spring_dof],
+    )
+
+
+def observation(s: Signals, torques: jax.Array) -> jax.Array:
+    """The 24 observations of Table 1, in its order, from the signals and the applied torques (T1, T2, T3)."""
+    return jnp.concatenate(
+        [
+            s.body_velocity,
+            s.toe_velocity,
+            s.toe_position[2:3],
+            s.yaw_rate[None],
+            s.leg_angles,
+            s.leg_rates,
+            s.alpha[None],
+            s.alpha_rate[None],
+            s.arm_world_angles,
+            s.toe_force[None],
+            s.spring_d[None],
+            s.spring_rate[None],
+            torques,
+            s.arm_joint_angles,
+        ]
+    )

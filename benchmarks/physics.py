@@ -1,0 +1,463 @@
+"""Physics throughput of the hopper: MJX (jax, warp) against MuJoCo's own C stepping on the same MjModel.
+
+Every backend steps the same lanes (the robot's rest pose lifted 0.2 m, small random tilt, speed and arm
+angles) under the same bounded random torques (|T1| <= 3 N*m, |T2|, |T3| <= 1 N*m, new each call), one
+call = one control period of `n_substeps` physics steps. Reported: physics steps per second over all
+lanes, simulated lane-seconds per wall second, compile time, peak RSS, and lanes that went non-finite
+(for MuJoCo C also the lanes its instability check silently reset).
+
+    python benchmarks/physics.py --quick --json /tmp/p.json      # smoke run, ~2 minutes on 2 cores
+    python benchmarks/physics.py                                 # N = 256, 1024, 4096
+    python benchmarks/physics.py --options                       # solver settings at N = 1024, 10 s simulated
+
+Each case runs in a child process; one that stops making progress (the batched-Cholesky deadlock of
+shared/design/platform.md) is killed and recorded as "hang": true.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]  # keep this file from shadowing modules
+sys.path.insert(0, str(_HERE.parent))
+
+import numpy as np  # noqa: E402
+
+from benchmarks.common import (  # noqa: E402
+    enable_compilation_cache,
+    make_parser,
+    markdown_table,
+    progress,
+    report_child_result,
+    run_isolated,
+    time_calls,
+    write_results,
+)
+
+N_SUBSTEPS = 5
+LIFT = 0.2  # m above the rest pose
+T1_MAX, ARM_MAX = 3.0, 1.0  # N*m, random torque bounds
+FULL_LANES = (256, 1024, 4096)
+QUICK_LANES = (256, 1024)
+FULL_CALLS, QUICK_CALLS = 20, 5
+SINGLE_CALLS_FULL, SINGLE_CALLS_QUICK = 10000, 2000  # the loop is fast: run it long enough to time
+OPTION_SETTINGS = ((4, 4), (8, 6), (15, 10), (100, 50))  # (solver iterations, line-search iterations)
+OPTION_LANES = 1024
+OPTION_SIM_S_FULL, OPTION_SIM_S_QUICK = 10.0, 2.0
+OPTION_BUDGET_FULL, OPTION_BUDGET_QUICK = 900.0, 20.0  # wall s of timed calls per setting before giving up
+
+
+# ----- inputs shared by every backend -----
+
+
+def initial_states(model: Any, lanes: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(qpos, qvel), float64 (lanes, nq) / (lanes, nv): rest pose lifted LIFT m, small random perturbations.
+
+    Only the free joint and the arms are perturbed: moving a rhombus hinge alone would open the loop that
+    the joint equalities close, and the solver's first steps would be measuring that instead.
+    """
+    import mujoco
+
+    rng = np.random.default_rng(seed)
+    qpos = np.tile(np.asarray(model.qpos0, np.float64), (lanes, 1))
+    qvel = np.zeros((lanes, model.nv))
+    qpos[:, 0:2] += rng.uniform(-0.01, 0.01, (lanes, 2))
+    qpos[:, 2] += LIFT + rng.uniform(-0.01, 0.01, lanes)
+    heading = rng.uniform(0.0, 2.0 * math.pi, lanes)
+    tilt = np.deg2rad(rng.uniform(0.0, 2.0, lanes))
+    qpos[:, 3] = np.cos(tilt / 2)
+    qpos[:, 4] = np.sin(tilt / 2) * np.cos(heading)
+    qpos[:, 5] = np.sin(tilt / 2) * np.sin(heading)
+    qpos[:, 6] = 0.0
+    qvel[:, 0:3] = rng.normal(0.0, 0.05, (lanes, 3))
+    qvel[:, 3:6] = rng.normal(0.0, 0.1, (lanes, 3))
+    for name in ("arm1", "arm2"):
+        joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        qpos[:, model.jnt_qposadr[joint]] += rng.uniform(-0.1, 0.1, lanes)
+    return qpos, qvel
+
+
+def random_torques(robot: Any, calls: int, lanes: int, seed: int) -> np.ndarray:
+    """(calls, lanes, nu) controls: T1 on the four-link within +-T1_MAX, arm torques within +-ARM_MAX."""
+    rng = np.random.default_rng(seed + 1)
+    ids = robot.ids
+    ctrl = np.zeros((calls, lanes, robot.mj_model.nu))
+    ctrl[..., ids.fourlink_act] = rng.uniform(-T1_MAX, T1_MAX, (calls, lanes))
+    ctrl[..., ids.arm1_act] = rng.uniform(-ARM_MAX, ARM_MAX, (calls, lanes))
+    ctrl[..., ids.arm2_act] = rng.uniform(-ARM_MAX, ARM_MAX, (calls, lanes))
+    return ctrl
+
+
+def _finite_lanes(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+    """The criterion of hopper_mjx.physics.lane_is_finite, on NumPy arrays."""
+    finite = np.all(np.isfinite(qpos), axis=-1) & np.all(np.isfinite(qvel), axis=-1)
+    with np.errstate(invalid="ignore"):
+        return finite & np.all(np.abs(qvel) < 1e4, axis=-1)
+
+
+def contact_lanes(robot: Any, sensordata: np.ndarray) -> int:
+    """Lanes whose toe touches the ground (touch sensor > 0): the solver's cost depends on how many do."""
+    return int(np.sum(robot.ids.sensor(sensordata, "toe_touch", 1)[..., 0] > 0.0))
+
+
+def _rates(result: dict[str, Any], lanes: int, calls: int, seconds: float, dt: float) -> dict[str, Any]:
+    steps_per_s = lanes * N_SUBSTEPS * calls / seconds if seconds > 0 else None
+    result["steps_per_s"] = round(steps_per_s, 1) if steps_per_s else None
+    result["sim_lane_s_per_s"] = round(steps_per_s * dt, 2) if steps_per_s else None  # lane-seconds / wall second
+    return result
+
+
+# ----- child cases -----
+
+
+def case_mjx(case: dict[str, Any]) -> dict[str, Any]:
+    """`make_physics_step` over N lanes, `calls` consecutive calls after compiling."""
+    enable_compilation_cache()
+    import jax
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    from hopper_mjx.config import RobotConfig
+    from hopper_mjx.physics import lane_is_finite, make_physics_step
+    from hopper_mjx.robot import load_robot
+
+    lanes, calls, impl, warmup = case["lanes"], case["calls"], case["impl"], case.get("warmup", 0)
+    overrides = {k: case[k] for k in ("solver_iterations", "ls_iterations") if k in case}
+    robot = load_robot(RobotConfig(impl=impl, **overrides))
+    model = robot.mj_model
+    step = make_physics_step(robot, n_substeps=N_SUBSTEPS)
+
+    qpos, qvel = initial_states(model, lanes, case["seed"])
+    ctrl = [jnp.asarray(c, jnp.float32) for c in random_torques(robot, warmup + calls + 1, lanes, case["seed"])]
+    push = jnp.zeros((lanes, 3))
+    ground_pos = jnp.zeros((lanes, 3))
+    ground_quat = jnp.tile(jnp.array([1.0, 0.0, 0.0, 0.0]), (lanes, 1))
+    if impl == "warp":  # MJX-Warp's contact buffer is shared by all lanes; its default silently drops contacts
+        template = mjx.make_data(robot.mjx_model, naconmax=2 * lanes)
+    else:
+        template = mjx.make_data(robot.mjx_model)
+    data = jax.vmap(lambda q, v: template.replace(qpos=q, qvel=v))(
+        jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32)
+    )
+    data = jax.block_until_ready(data)
+
+    def call(d: Any, i: int) -> Any:
+        return step(d, ctrl[i], push, ground_pos, ground_quat)
+
+    data, timing = time_calls(call, data, calls, budget_s=case.get("budget_s"), warmup=warmup)
+    done = len(timing.call_s)
+    finite = np.asarray(lane_is_finite(data))
+    torso_z = np.asarray(data.qpos[:, 2])
+    result = {
+        **timing.summary(),
+        "nonfinite_lanes": int(lanes - finite.sum()),
+        "contact_lanes_end": contact_lanes(robot, np.asarray(data.sensordata)),
+        "warmup_calls": warmup,
+        "solver_iterations": int(model.opt.iterations),
+        "ls_iterations": int(model.opt.ls_iterations),
+        "sim_s": round((warmup + done + 1) * N_SUBSTEPS * model.opt.timestep, 3),  # incl. the compile call
+        "completed": done == calls,
+        "fallen_lanes": int(np.sum(torso_z < 0.05)),  # torso near or under the ground (only the toe collides)
+    }
+    return _rates(result, lanes, done, timing.total_s, model.opt.timestep)
+
+
+def case_c_batch(case: dict[str, Any]) -> dict[str, Any]:
+    """MuJoCo's C stepping over N simulations on a thread pool (`mujoco.batch.Batch`, else `mujoco.rollout`)."""
+    import mujoco
+
+    from hopper_mjx.robot import load_robot
+
+    lanes, calls, nthread, warmup = case["lanes"], case["calls"], case["nthread"], case.get("warmup", 0)
+    robot = load_robot()
+    model = robot.mj_model
+    qpos0, qvel0 = initial_states(model, lanes, case["seed"])
+    ctrl = random_torques(robot, warmup + calls + 1, lanes, case["seed"])
+    if warmup:  # the rollout fallback has no warm-up; it is only there for MuJoCo builds without mujoco.batch
+        ctrl = ctrl[warmup:]
+    try:
+        from mujoco.batch import Batch
+    except ImportError:
+        return _c_rollout(case, robot, qpos0, qvel0, ctrl)
+
+    start = time.perf_counter()
+    batch = Batch(model, nsim=lanes, nthread=nthread)
+    qpos, qvel, ctl, sim_time = batch.bind("qpos"), batch.bind("qvel"), batch.bind("ctrl"), batch.bind("time")
+    sensordata = batch.bind("sensordata")
+    qpos[:] = qpos0
+    qvel[:] = qvel0
+    errors: set[int] = set()
+
+    def call(i: int) -> None:
+        ctl[:] = ctrl[i]
+        try:
+            batch.step(nstep=N_SUBSTEPS)
+        except mujoco.batch.SimulationError as error:  # those lanes keep their state; count them
+            errors.update(int(k) for k in error.ids)
+
+    call(0)
+    setup_s = time.perf_counter() - start
+    progress(0, calls)
+    for i in range(1, warmup + 1):
+        call(i)
+    times = []
+    for i in range(warmup + 1, warmup + calls + 1):
+        start = time.perf_counter()
+        call(i)
+        times.append(time.perf_counter() - start)
+        progress(i - warmup, calls)
+    expected = (warmup + calls + 1) * N_SUBSTEPS * model.opt.timestep
+    # mj_step's instability check resets a diverging simulation (time back to 0) instead of leaving NaN.
+    reset = np.asarray(sim_time) < expected - 0.5 * model.opt.timestep
+    bad = ~_finite_lanes(np.asarray(qpos), np.asarray(qvel)) | reset
+    bad[list(errors)] = True
+    result = {
+        "api": "mujoco.batch.Batch",
+        "nthread": nthread,
+        "compile_s": round(setup_s, 3),  # no compilation: Batch construction + the first call
+        "calls": calls,
+        "total_s": round(sum(times), 4),
+        "median_call_s": round(float(np.median(times)), 5),
+        "nonfinite_lanes": int(bad.sum()),
+        "reset_lanes": int(reset.sum()),
+        "error_lanes": len(errors),
+        "contact_lanes_end": contact_lanes(robot, np.asarray(sensordata)),
+        "warmup_calls": warmup,
+        "solver_iterations": int(model.opt.iterations),
+        "ls_iterations": int(model.opt.ls_iterations),
+    }
+    return _rates(result, lanes, calls, sum(times), model.opt.timestep)
+
+
+def _c_rollout(
+    case: dict[str, Any], robot: Any, qpos0: np.ndarray, qvel0: np.ndarray, ctrl: np.ndarray
+) -> dict[str, Any]:
+    """Fallback for MuJoCo builds without mujoco.batch: mujoco.rollout on `nthread` threads, one call per period."""
+    import mujoco
+    from mujoco import rollout
+
+    lanes, calls, nthread = case["lanes"], case["calls"], case["nthread"]
+    model = robot.mj_model
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    data = mujoco.MjData(model)
+    state = np.zeros((lanes, mujoco.mj_stateSize(model, spec)))
+    for k in range(lanes):
+        data.qpos[:], data.qvel[:] = qpos0[k], qvel0[k]
+        mujoco.mj_getState(model, data, state[k], spec)
+    datas = [mujoco.MjData(model) for _ in range(nthread)]
+    with rollout.Rollout(nthread=nthread) as runner:
+
+        def call(i: int) -> np.ndarray:
+            control = np.repeat(ctrl[i][:, None, :], N_SUBSTEPS, axis=1)
+            states, _ = runner.rollout(model, datas, state, control, nstep=N_SUBSTEPS)
+            return states[:, -1, :]
+
+        start = time.perf_counter()
+        state = call(0)
+        setup_s = time.perf_counter() - start
+        progress(0, calls)
+        times = []
+        for i in range(1, calls + 1):
+            start = time.perf_counter()
+            state = call(i)
+            times.append(time.perf_counter() - start)
+            progress(i, calls)
+    nq = model.nq
+    bad = ~_finite_lanes(state[:, 1 : 1 + nq], state[:, 1 + nq : 1 + nq + model.nv])
+    result = {
+        "api": "mujoco.rollout",
+        "nthread": nthread,
+        "compile_s": round(setup_s, 3),
+        "calls": calls,
+        "total_s": round(sum(times), 4),
+        "nonfinite_lanes": int(bad.sum()),
+    }
+    return _rates(result, lanes, calls, sum(times), model.opt.timestep)
+
+
+def case_c_single(case: dict[str, Any]) -> dict[str, Any]:
+    """One MjData stepped by mj_step in a Python loop: the scale for what 'fast' means per lane."""
+    import mujoco
+
+    from hopper_mjx.robot import load_robot
+
+    calls = case["calls"]
+    robot = load_robot()
+    model = robot.mj_model
+    data = mujoco.MjData(model)
+    qpos0, qvel0 = initial_states(model, 1, case["seed"])
+    ctrl = random_torques(robot, calls, 1, case["seed"])[:, 0]
+    data.qpos[:], data.qvel[:] = qpos0[0], qvel0[0]
+    progress(0, calls)
+    start = time.perf_counter()
+    for i in range(calls):
+        data.ctrl[:] = ctrl[i]
+        for _ in range(N_SUBSTEPS):
+            mujoco.mj_step(model, data)
+    seconds = time.perf_counter() - start
+    progress(calls, calls)
+    bad = not _finite_lanes(data.qpos[None], data.qvel[None])[0]
+    bad |= data.time < calls * N_SUBSTEPS * model.opt.timestep - 0.5 * model.opt.timestep
+    result = {"api": "mj_step loop", "compile_s": 0.0, "calls": calls, "total_s": round(seconds, 4)}
+    result["nonfinite_lanes"] = int(bad)
+    return _rates(result, 1, calls, seconds, model.opt.timestep)
+
+
+CASES = {"mjx": case_mjx, "c_batch": case_c_batch, "c_single": case_c_single}
+
+
+# ----- parent -----
+
+
+def warp_available() -> str | None:
+    """None when MJX-Warp can run here, else why not (it is an optional extra; never installed by this script)."""
+    try:
+        import mujoco_warp  # noqa: F401
+        import warp  # noqa: F401
+    except Exception as error:  # ImportError, or warp failing to initialise
+        return f"{type(error).__name__}: {error}"
+    return None
+
+
+def run_case(case: dict[str, Any], label: dict[str, Any], timeout_scale: float = 1.0) -> dict[str, Any]:
+    """Run `case` in a child process with the hang guard; stall limits grow with the lane count."""
+    lanes = case.get("lanes", 1)
+    stall = 120.0 + 0.1 * lanes * timeout_scale  # one call at 4096 lanes is ~10-30 s here; a deadlock is forever
+    first = 300.0 + 0.1 * lanes * timeout_scale  # includes a cold compile (30-60 s; warp builds kernels ~45 s)
+    total = first + stall * case.get("calls", 1)
+    argv = [str(Path(__file__).resolve()), "--case", json.dumps(case)]
+    print(f"-- {label}", flush=True)
+    result = run_isolated(argv, label, stall_s=stall, first_stall_s=first, total_s=total)
+    print(f"   {_short(result)}", flush=True)
+    return result
+
+
+def _short(result: dict[str, Any]) -> str:
+    keys = ("steps_per_s", "sim_lane_s_per_s", "compile_s", "nonfinite_lanes", "peak_rss_mb", "hang", "error")
+    return ", ".join(f"{k}={result[k]}" for k in keys if k in result)
+
+
+def throughput(quick: bool, warmup: int) -> list[dict[str, Any]]:
+    """All backends at each lane count."""
+    lanes_list = QUICK_LANES if quick else FULL_LANES
+    calls = QUICK_CALLS if quick else FULL_CALLS
+    warp_missing = warp_available()
+    results: list[dict[str, Any]] = []
+    for lanes in lanes_list:
+        base = {"lanes": lanes, "calls": calls, "seed": 0, "warmup": warmup}
+        results.append(run_case({"kind": "mjx", "impl": "jax", **base}, {"backend": "mjx-jax", "lanes": lanes}))
+        if warp_missing:
+            results.append({"backend": "mjx-warp", "lanes": lanes, "skipped": True, "reason": warp_missing})
+        else:
+            label = {"backend": "mjx-warp", "lanes": lanes}
+            results.append(run_case({"kind": "mjx", "impl": "warp", **base}, label))
+        label = {"backend": "mujoco-c", "lanes": lanes}
+        results.append(run_case({"kind": "c_batch", "nthread": 2, **base}, label))
+    single = SINGLE_CALLS_QUICK if quick else SINGLE_CALLS_FULL
+    label = {"backend": "mujoco-c-single", "lanes": 1}
+    results.append(run_case({"kind": "c_single", "calls": single, "seed": 0}, label))
+    return results
+
+
+def solver_options(quick: bool, budget_s: float | None) -> list[dict[str, Any]]:
+    """mjx-jax at N = 1024 for each solver setting, long enough to see which settings blow up."""
+    sim_s = OPTION_SIM_S_QUICK if quick else OPTION_SIM_S_FULL
+    from hopper_mjx.config import RobotConfig
+
+    calls = round(sim_s / (N_SUBSTEPS * RobotConfig().timestep)) - 1  # the compile call is the first period
+    budget = budget_s or (OPTION_BUDGET_QUICK if quick else OPTION_BUDGET_FULL)
+    results = []
+    for iterations, ls_iterations in OPTION_SETTINGS:
+        case = {
+            "kind": "mjx",
+            "impl": "jax",
+            "lanes": OPTION_LANES,
+            "calls": calls,
+            "seed": 0,
+            "solver_iterations": iterations,
+            "ls_iterations": ls_iterations,
+            "budget_s": budget,
+        }
+        label = {"backend": "mjx-jax", "lanes": OPTION_LANES, "option": f"iterations={iterations} ls={ls_iterations}"}
+        results.append(run_case(case, label))
+    return results
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = make_parser(__doc__)
+    parser.add_argument(
+        "--options",
+        action="store_true",
+        help="time mjx-jax at N=1024 for several (iterations, ls_iterations) settings over 10 s simulated (quick: 2 s)",
+    )
+    parser.add_argument(
+        "--budget",
+        type=float,
+        metavar="S",
+        help="--options: wall seconds of timed calls per setting before stopping early "
+        f"(default {OPTION_BUDGET_FULL:.0f}, quick {OPTION_BUDGET_QUICK:.0f}); the result says how far it got",
+    )
+    parser.add_argument(
+        "--warmup-calls",
+        type=int,
+        default=0,
+        metavar="K",
+        help="untimed calls before the timed ones (default 0). The lanes start 0.2 m up and land after ~21 "
+        "calls, so the default 20 timed calls are mostly flight; K = 30 times them in contact",
+    )
+    args = parser.parse_args(argv)
+    if args.case:
+        case = json.loads(args.case)
+        report_child_result(CASES[case["kind"]](case))
+        return 0
+
+    if args.options:
+        name = "physics_options"
+        results = solver_options(args.quick, args.budget)
+        columns = [
+            ("option", "solver"),
+            ("steps_per_s", "steps/s"),
+            ("sim_lane_s_per_s", "lane-s/s"),
+            ("sim_s", "simulated s"),
+            ("completed", "completed"),
+            ("nonfinite_lanes", "non-finite lanes"),
+            ("fallen_lanes", "fallen lanes"),
+            ("compile_s", "compile s"),
+            ("hang", "hang"),
+        ]
+    else:
+        name = "physics"
+        results = throughput(args.quick, args.warmup_calls)
+        columns = [
+            ("backend", "backend"),
+            ("lanes", "lanes"),
+            ("steps_per_s", "steps/s"),
+            ("sim_lane_s_per_s", "lane-s/s"),
+            ("compile_s", "compile s"),
+            ("peak_rss_mb", "peak RSS MiB"),
+            ("nonfinite_lanes", "non-finite lanes"),
+            ("hang", "hang"),
+            ("reason", "skipped"),
+        ]
+    if args.quick:
+        name += "_quick"
+    extra = {
+        "mode": "quick" if args.quick else "full",
+        "n_substeps": N_SUBSTEPS,
+        "torque_bounds_nm": {"T1": T1_MAX, "T2": ARM_MAX, "T3": ARM_MAX},
+    }
+    path = write_results(name, results, args.json, extra)
+    print()
+    print(markdown_table(results, columns))
+    print(f"\nwrote {path}" + (f" and {args.json}" if args.json else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,36 @@
+"""Suite-wide fixtures: one persistent compilation cache, and compiled functions shared across tests."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+jax.config.update("jax_compilation_cache_dir", str(REPO / ".jax_cache"))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+from hopper_mjx.config import Config, replace  # noqa: E402
+from hopper_mjx.env import HopperEnv  # noqa: E402
+from hopper_mjx.robot import load_robot  # noqa: E402
+
+ENV_LANES = 4
+
+
+@pytest.fixture(scope="session")
+def robot():
+    return load_robot()
+
+
+@pytest.fixture(scope="session")
+def baseline_env(robot):
+    """The environment with the classical flight controller (no policy needed), shared by the env tests."""
+    cfg = replace(Config(), env={"flight_controller": "baseline", "episode_s": 40.0})
+    return HopperEnv(cfg, robot)
+
+
+@pytest.fixture(scope="session")
+def baseline_step(baseline_env):
+    """env.step jitted once for ENV_LANES lanes; every env test calls this one compiled function."""
+    return jax.jit(baseline_env.step)

@@ -30,7 +30,15 @@ def baseline_env(robot):
     return HopperEnv(cfg, robot)
 
 
+BASELINE_TRACES: list[int] = []  # one entry per trace of the shared step: retraces show up here
+
+
 @pytest.fixture(scope="session")
 def baseline_step(baseline_env):
     """env.step jitted once for ENV_LANES lanes; every env test calls this one compiled function."""
-    return jax.jit(baseline_env.step)
+
+    def step(state, action):
+        BASELINE_TRACES.append(1)
+        return baseline_env.step(state, action)
+
+    return jax.jit(step)

@@ -1,0 +1,647 @@
+"""The evaluation engine: run scenarios on many seeds in parallel lanes and measure what the paper reports.
+
+One jitted rollout per (config, lanes): a `lax.while_loop` over chunks of a `lax.scan` of `env.step`, which
+stops early once every lane has ended. The policy's weights, the seeds and the disturbance schedules are
+arguments (data), so every scenario reuses the compiled rollout. Each lane counts only its first episode:
+the env auto-resets a lane that ends, and the rollout masks everything after that first `done`.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import functools
+import importlib
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hopper_mjx import controllers as ctl
+from hopper_mjx import disturbances as dist
+from hopper_mjx.config import Config, ConfigError, DisturbanceConfig, EnvConfig, replace
+from hopper_mjx.env import ACTION_DIM, HopperEnv
+from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError, mlp_forward
+from hopper_mjx.scenarios import FALLS, NOT_IN_PAPER, SURVIVES, Disturbance, Scenario
+from hopper_mjx.signals import OBS_DIM, OBS_NAMES
+
+FIRST_EVAL_SEED = 1_000_000  # training seeds start at 0; evaluation seeds never overlap them
+CONTROLLERS = ("none", "baseline", "policy")
+RECORD_LANES = 4  # lanes whose trajectories are kept for figures and video
+CHUNK_STEPS = 50  # control steps per while-loop chunk (0.5 s): the rollout can stop after any chunk
+SATURATION_TOL = 1e-4  # a torque within this fraction of its limit counts as saturated
+TORQUES = ("t1", "t2", "t3")
+OBS = {name: i for i, name in enumerate(OBS_NAMES)}
+ENV_FIELDS_FROM_POLICY = ("control_dt", "reward", "policy_in_all_phases", "max_leg_tilt", "min_torso_height")
+
+
+class EvalError(Exception):
+    """A user-facing problem (bad seed, policy, checkpoint); the message is one line that says what to do."""
+
+
+def enable_compilation_cache(path: str | Path) -> None:
+    """Keep compiled rollouts on disk: a second run of the same config skips most of the 20-60 s compile."""
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+
+
+# ----- configuration, seeds, policies -----
+
+
+def eval_config(controller: str, duration_s: float, base: Config | None = None) -> Config:
+    """The config of an evaluation: `base`'s robot and controllers, no random disturbances, default initial states."""
+    if controller not in CONTROLLERS:
+        raise EvalError(f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}")
+    if not (duration_s > 0 and math.isfinite(duration_s)):
+        raise EvalError(f"--duration-s must be a positive number of seconds, got {duration_s}")
+    base = base or Config()
+    defaults = EnvConfig()
+    try:
+        cfg = replace(
+            base,
+            env={
+                "episode_s": float(duration_s),
+                "flight_controller": controller,
+                "init_tilt_deg": defaults.init_tilt_deg,
+                "init_speed": defaults.init_speed,
+                "drop_height_min": defaults.drop_height_min,
+                "drop_height_max": defaults.drop_height_max,
+            },
+        )
+        cfg.n_substeps  # noqa: B018 -- validates control_dt against the timestep
+    except ConfigError as error:
+        raise EvalError(str(error)) from None
+    return dataclasses.replace(cfg, disturbances=DisturbanceConfig())
+
+
+def check_seeds(first_seed: int, seeds: int) -> None:
+    """Evaluation seeds must not overlap training's (which start at 0)."""
+    if first_seed < FIRST_EVAL_SEED:
+        raise EvalError(
+            f"--seed must be >= {FIRST_EVAL_SEED:,} so evaluation never reuses training seeds, got {first_seed}"
+        )
+    if seeds < 1:
+        raise EvalError(f"--seeds must be >= 1, got {seeds}")
+
+
+def check_policy(policy: NumpyPolicy, source: str) -> NumpyPolicy:
+    """The actor must read this env's 24 observations in Table 1's order and output (T2, T3)."""
+    if policy.obs_dim != OBS_DIM or policy.action_dim != ACTION_DIM:
+        raise EvalError(
+            f"{source}: the policy maps {policy.obs_dim} observations to {policy.action_dim} actions; "
+            f"this env needs {OBS_DIM} -> {ACTION_DIM}"
+        )
+    if tuple(policy.obs_names) != OBS_NAMES:
+        raise EvalError(f"{source}: the policy's observation names differ from Table 1's order in hopper_mjx.signals")
+    return policy
+
+
+def load_policy(path: str | Path) -> NumpyPolicy:
+    """Read `policy.npz` (from `checkpoint.export_policy`) and check it fits this env."""
+    try:
+        policy = NumpyPolicy.load(path)
+    except PolicyFileError as error:
+        raise EvalError(str(error)) from None
+    return check_policy(policy, str(path))
+
+
+def load_checkpoint_policy(directory: str | Path) -> NumpyPolicy:
+    """The newest checkpoint's policy, through the training package's `checkpoint.load_policy_from_checkpoint`."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise EvalError(f"no checkpoint directory at {str(directory)!r}")
+    try:
+        module = importlib.import_module("hopper_mjx.checkpoint")
+    except ImportError:
+        module = None
+    load = getattr(module, "load_policy_from_checkpoint", None)
+    if load is None:
+        raise EvalError(
+            "--checkpoint needs the training module (hopper_mjx.checkpoint.load_policy_from_checkpoint), "
+            "which is not installed here; pass an exported --policy policy.npz instead"
+        )
+    try:
+        policy = load(directory)
+    except (OSError, ValueError, KeyError) as error:
+        raise EvalError(f"cannot load a policy from checkpoint {str(directory)!r}: {error}") from None
+    if isinstance(policy, (str, Path)):
+        return load_policy(policy)
+    if not isinstance(policy, NumpyPolicy):
+        raise EvalError(f"load_policy_from_checkpoint returned {type(policy).__name__}, expected a NumpyPolicy")
+    return check_policy(policy, str(directory))
+
+
+def config_from_policy(policy: NumpyPolicy, log: Callable[[str], None] = print) -> Config:
+    """The robot, controller and env settings the policy was trained with (metadata['config']), else defaults.
+
+    Evaluating a policy on other physics or gains than it learned on would mislead, so use its own where given.
+    """
+    sections = policy.metadata.get("config") if isinstance(policy.metadata, dict) else None
+    if not isinstance(sections, dict):
+        log("note: the policy file carries no training config; evaluating with the default config")
+        return Config()
+    keep = {
+        "robot": lambda k: k != "xml_path",  # the MJCF of this checkout, not a path from the training machine
+        "controller": lambda k: True,
+        "env": lambda k: k in ENV_FIELDS_FROM_POLICY,
+    }
+    updates = {}
+    for section, wanted in keep.items():
+        values = sections.get(section)
+        if isinstance(values, dict):
+            fields = {f.name for f in dataclasses.fields(getattr(Config(), section))}
+            updates[section] = {
+                k: tuple(v) if isinstance(v, list) else v for k, v in values.items() if k in fields and wanted(k)
+            }
+    try:
+        cfg = replace(Config(), **updates)
+    except (ConfigError, TypeError, ValueError) as error:
+        log(f"note: the policy's training config does not apply here ({error}); evaluating with the default config")
+        return Config()
+    scale = np.asarray(policy.action_scale, np.float64)
+    if not np.allclose(scale, cfg.controller.arm_torque_limit):
+        log(
+            f"note: policy action_scale {scale.tolist()} N*m differs from arm_torque_limit {cfg.controller.arm_torque_limit}"
+        )
+    return cfg
+
+
+def policy_params(policy: NumpyPolicy | None) -> tuple | None:
+    """The actor as a pytree of arrays: an argument of the jitted rollout, so new weights do not recompile."""
+    if policy is None:
+        return None
+    layers = tuple((jnp.asarray(k), jnp.asarray(b)) for k, b in policy.layers)
+    return layers, jnp.asarray(policy.obs_mean), jnp.asarray(policy.obs_var), jnp.float32(policy.obs_clip)
+
+
+def schedule_for(plan: Sequence[Disturbance]) -> dist.Schedule:
+    """Per-lane schedules from per-lane disturbances (each distinct one validated once by `fixed_schedule`)."""
+    unique = list(dict.fromkeys(plan))
+    try:
+        one = [dist.fixed_schedule(1, **d.kwargs()) for d in unique]
+    except ConfigError as error:
+        raise EvalError(str(error)) from None
+    index = np.asarray([unique.index(d) for d in plan]) if len(unique) > 1 else np.zeros(len(plan), int)
+    stacked = jax.tree.map(lambda *x: jnp.concatenate(x), *one)
+    return jax.tree.map(lambda x: x[index], stacked)
+
+
+# ----- the trajectory of the recorded lanes -----
+
+
+@dataclass(frozen=True)
+class Trace:
+    """Recorded lanes at the control rate (100 Hz), NaN after each lane's end; arrays are (lanes, steps, ...)."""
+
+    time: np.ndarray  # (T,) s, the time after each control step
+    seeds: np.ndarray  # (R,)
+    labels: tuple[str, ...]  # legend text per lane
+    qpos: np.ndarray  # (R, T, nq): free joint (x, y, z, quat), then the joints
+    qvel: np.ndarray  # (R, T, nv)
+    obs: np.ndarray  # (R, T, 24) Table 1
+    ground_pos: np.ndarray  # (R, T, 3) m
+    ground_quat: np.ndarray  # (R, T, 4)
+    phase: np.ndarray  # (R, T) controllers.FLIGHT / LANDING / TAKEOFF
+    hops: np.ndarray  # (R, T) touchdowns so far
+    height: np.ndarray  # (R, T) m, torso centre above the lane's ground plane
+    alive: np.ndarray  # (R, T) bool: still in the first episode
+    fell: np.ndarray  # (R,) bool: the first episode ended by a fall (else it reached the time limit)
+    events: tuple[dict, ...]  # per lane: that lane's Disturbance.active()
+    scenario: str = ""
+    description: str = ""
+    arm_dofs: tuple[int, int] = (0, 0)  # qvel indices of the arm joints
+    torque_limits: tuple[float, float, float] = (1.0, 1.0, 1.0)  # N*m, T1, T2, T3
+
+    def obs_of(self, name: str) -> np.ndarray:
+        """One Table 1 signal (R, T) by name, e.g. 'P_s' (spring deformation, m)."""
+        return self.obs[..., OBS[name]]
+
+    @property
+    def body_pos(self) -> np.ndarray:
+        return self.qpos[..., :3]  # m, torso centre
+
+    @property
+    def torques(self) -> np.ndarray:
+        return self.obs[..., OBS["T_1"] : OBS["T_3"] + 1]  # N*m
+
+    def touchdown_rows(self, lane: int) -> np.ndarray:
+        """Rows at which lane `lane` counted a new touchdown."""
+        hops = np.nan_to_num(self.hops[lane], nan=-1.0)
+        return np.nonzero(np.diff(hops, prepend=0.0) > 0)[0]
+
+    def save(self, path: str | Path) -> None:
+        """As an .npz (the video renderer reads it in its own process)."""
+        arrays = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("events", "labels")}
+        np.savez_compressed(
+            path, **arrays, labels=np.asarray(self.labels), events=np.asarray(json.dumps(list(self.events)))
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> Trace:
+        with np.load(path, allow_pickle=False) as npz:
+            raw = {k: npz[k] for k in npz.files}
+        raw["labels"] = tuple(str(x) for x in raw["labels"])
+        raw["events"] = tuple(json.loads(str(raw["events"])))
+        for key in ("scenario", "description"):
+            raw[key] = str(raw[key])
+        raw["arm_dofs"] = tuple(int(x) for x in raw["arm_dofs"])
+        raw["torque_limits"] = tuple(float(x) for x in raw["torque_limits"])
+        return cls(**raw)
+
+
+# ----- the compiled rollout -----
+
+
+@dataclass
+class Rollout:
+    """A compiled rollout for one (config, lanes, recorded lanes): `run(params, seeds, schedule, record)`."""
+
+    env: HopperEnv
+    lanes: int
+    record: int
+    steps: int  # control steps per episode
+    run: Callable
+    called: bool = False  # compiled already (for the progress message)
+
+
+@functools.lru_cache(maxsize=8)
+def get_rollout(cfg: Config, lanes: int, record: int = RECORD_LANES) -> Rollout:
+    """Build (once per config and lane count, shared by every caller in the process) the jitted rollout."""
+    env = HopperEnv(cfg)
+    ids = env.robot.ids
+    steps = cfg.episode_steps
+    chunk = min(CHUNK_STEPS, steps)
+    chunks = -(-steps // chunk)
+    limits = jnp.asarray([cfg.controller.fourlink_torque_limit] + [cfg.controller.arm_torque_limit] * 2)
+    height = jax.vmap(dist.height_above_ground)
+
+    def act(params: tuple | None, obs: jax.Array) -> jax.Array:
+        if params is None:  # 'none' / 'baseline': the env ignores the action in flight
+            return jnp.zeros((lanes, ACTION_DIM))
+        layers, mean, var, clip = params
+        return mlp_forward(layers, mean, var, clip, obs, jnp)
+
+    def reset(seeds: jax.Array, schedule: dist.Schedule) -> tuple:
+        keys = jax.vmap(jax.random.PRNGKey)(seeds)
+        # One single-lane reset per seed, so lane i depends on seed i only (not on the lane count).
+        one = jax.vmap(lambda k, s: env.reset(k, 1, jax.tree.map(lambda x: x[None], s)))(keys, schedule)
+        state = one.replace(
+            lanes=jax.tree.map(lambda x: x[:, 0], one.lanes),
+            ranges=jax.tree.map(lambda x: x[0], one.ranges),
+            metrics=jax.tree.map(lambda x: x[0], one.metrics),
+        )
+        pos = state.lanes.data.xpos[:, ids.torso_body]
+        h = height(pos, state.lanes.ground_pos, state.lanes.ground_quat)
+        zeros, zeros3 = jnp.zeros(lanes), jnp.zeros((lanes, 3))
+        acc = {
+            "alive": jnp.ones(lanes, bool),
+            "fell": jnp.zeros(lanes, bool),
+            "end_step": jnp.zeros(lanes, jnp.int32),
+            "hops": jnp.zeros(lanes, jnp.int32),
+            "path": zeros,
+            "xy": pos[:, :2],
+            "h1": h,
+            "h2": h,
+            "phase1": state.lanes.phase,
+            "apex_sum": zeros,
+            "apex_sq": zeros,
+            "apex_n": jnp.zeros(lanes, jnp.int32),
+            "torque_sq": zeros3,
+            "saturated": zeros3,
+            "live_steps": jnp.zeros(lanes, jnp.int32),
+            "return": zeros,
+        }
+        return state, acc
+
+    def step(carry: tuple, t: jax.Array, params: tuple | None, record: jax.Array) -> tuple:
+        state, acc = carry
+        new = env.step(state, act(params, state.obs))
+        lane = new.lanes
+        done, was = new.done, acc["alive"]
+        ending, live = was & done, was & ~done  # after `done` the lane holds a fresh episode: mask it
+        pos = lane.data.xpos[:, ids.torso_body]
+        h = height(pos, lane.ground_pos, lane.ground_quat)
+        apex = live & (acc["phase1"] == ctl.FLIGHT) & (acc["h1"] > acc["h2"]) & (acc["h1"] >= h)
+        livef = live.astype(jnp.float32)
+        torque = lane.torques
+        acc = {
+            "alive": live,
+            "fell": acc["fell"] | (ending & new.terminated),
+            "end_step": jnp.where(ending, t + 1, acc["end_step"]),
+            "hops": jnp.where(live, lane.hops, acc["hops"]),
+            "path": acc["path"] + livef * jnp.linalg.norm(pos[:, :2] - acc["xy"], axis=-1),
+            "xy": jnp.where(live[:, None], pos[:, :2], acc["xy"]),
+            "h1": jnp.where(live, h, acc["h1"]),
+            "h2": jnp.where(live, acc["h1"], acc["h2"]),
+            "phase1": jnp.where(live, lane.phase, acc["phase1"]),
+            "apex_sum": acc["apex_sum"] + jnp.where(apex, acc["h1"], 0.0),
+            "apex_sq": acc["apex_sq"] + jnp.where(apex, acc["h1"] ** 2, 0.0),
+            "apex_n": acc["apex_n"] + apex.astype(jnp.int32),
+            "torque_sq": acc["torque_sq"] + livef[:, None] * torque**2,
+            "saturated": acc["saturated"]
+            + livef[:, None] * (jnp.abs(torque) >= limits * (1 - SATURATION_TOL)).astype(jnp.float32),
+            "live_steps": acc["live_steps"] + live.astype(jnp.int32),
+            "return": acc["return"] + jnp.where(was, lane.reward, 0.0),  # the ending step's reward is kept
+        }
+        row = jnp.concatenate(
+            [
+                lane.data.qpos[record],
+                lane.data.qvel[record],
+                lane.obs[record],
+                lane.ground_pos[record],
+                lane.ground_quat[record],
+                jnp.stack([lane.phase[record], lane.hops[record], h[record], live[record]], axis=-1),
+            ],
+            axis=-1,
+        ).astype(jnp.float32)
+        return (new, acc), row
+
+    def run(params: tuple | None, seeds: jax.Array, schedule: dist.Schedule, record: jax.Array) -> tuple:
+        state, acc = reset(seeds, schedule)
+        width = env.robot.mj_model.nq + env.robot.mj_model.nv + OBS_DIM + 3 + 4 + 4
+        rows = jnp.zeros((chunks * chunk, record.shape[0], width), jnp.float32)
+
+        def body(carry: tuple) -> tuple:
+            c, state, acc, rows = carry
+            ts = c * chunk + jnp.arange(chunk)
+            (state, acc), chunk_rows = jax.lax.scan(lambda cr, t: step(cr, t, params, record), (state, acc), ts)
+            return c + 1, state, acc, jax.lax.dynamic_update_slice(rows, chunk_rows, (c * chunk, 0, 0))
+
+        def more(carry: tuple) -> jax.Array:
+            return (carry[0] < chunks) & jnp.any(carry[2]["alive"])  # stop once every lane has ended
+
+        _, _, acc, rows = jax.lax.while_loop(more, body, (jnp.int32(0), state, acc, rows))
+        return acc, rows
+
+    return Rollout(env=env, lanes=lanes, record=min(record, lanes), steps=steps, run=jax.jit(run))
+
+
+# ----- running scenarios and summarizing them -----
+
+
+def outcome(survival_rate: float) -> str:
+    """'survives' when every seed survived, 'falls' when every seed fell, 'mixed' otherwise."""
+    return SURVIVES if survival_rate == 1.0 else FALLS if survival_rate == 0.0 else "mixed"
+
+
+def _mean(x: np.ndarray) -> float | None:
+    return float(np.mean(x)) if x.size else None
+
+
+class Evaluator:
+    """Runs scenarios for one controller/policy on `lanes` seeds each, reusing one compiled rollout."""
+
+    def __init__(self, cfg: Config, lanes: int, policy: NumpyPolicy | None = None, record: int = RECORD_LANES) -> None:
+        if (policy is None) != (cfg.env.flight_controller != "policy"):
+            raise EvalError("a policy is needed exactly when env.flight_controller is 'policy'")
+        self.cfg, self.lanes, self.policy = cfg, lanes, policy
+        self.rollout = get_rollout(cfg, lanes, min(record, lanes))
+        self.params = policy_params(policy)
+
+    @property
+    def duration_s(self) -> float:
+        return self.rollout.steps * self.cfg.env.control_dt
+
+    def run_plan(self, scenario: Scenario, first_seed: int, forces: Sequence[float] | None = None) -> dict:
+        """One rollout of `scenario` on seeds first_seed .. first_seed + lanes - 1: per-lane results and the trace."""
+        seeds = np.arange(first_seed, first_seed + self.lanes)
+        plan, groups = scenario.lane_plan(seeds.tolist(), self.duration_s, forces)
+        record = scenario.record_lanes(self.lanes, self.rollout.record, forces)
+        acc, rows = self.rollout.run(
+            self.params, jnp.asarray(seeds, jnp.uint32), schedule_for(plan), jnp.asarray(record, jnp.int32)
+        )
+        self.rollout.called = True
+        acc = {k: np.asarray(v) for k, v in acc.items()}
+        values = scenario.group_values(self.lanes, forces)
+        labels = tuple(
+            f"seed {seeds[i]}" + (f", {scenario.group_key} {values[groups[i]]:g}" if values else "") for i in record
+        )
+        trace = self._trace(np.asarray(rows)[: self.rollout.steps], seeds[record], labels, [plan[i] for i in record])
+        trace = dataclasses.replace(trace, fell=acc["fell"][record])
+        trace = dataclasses.replace(trace, scenario=scenario.name, description=scenario.description)
+        return {"seeds": seeds, "groups": np.asarray(groups), "values": values, "acc": acc, "trace": trace}
+
+    def _trace(self, rows: np.ndarray, seeds: np.ndarray, labels: tuple, plan: list[Disturbance]) -> Trace:
+        model, ids = self.rollout.env.robot.mj_model, self.rollout.env.robot.ids
+        rows = np.swapaxes(rows, 0, 1)  # (R, T, width)
+        alive = rows[..., -1] > 0.5
+        rows = np.where(alive[..., None], rows, np.nan)
+        cut = np.cumsum([model.nq, model.nv, OBS_DIM, 3, 4])
+        qpos, qvel, obs, gpos, gquat, rest = np.split(rows, cut, axis=-1)
+        ccfg = self.cfg.controller
+        return Trace(
+            time=(np.arange(rows.shape[1]) + 1) * self.cfg.env.control_dt,
+            seeds=seeds,
+            labels=labels,
+            qpos=qpos,
+            qvel=qvel,
+            obs=obs,
+            ground_pos=gpos,
+            ground_quat=gquat,
+            phase=rest[..., 0],
+            hops=rest[..., 1],
+            height=rest[..., 2],
+            alive=alive,
+            fell=np.zeros(len(seeds), bool),
+            events=tuple(d.active() for d in plan),
+            arm_dofs=(ids.arm1_dof, ids.arm2_dof),
+            torque_limits=(ccfg.fourlink_torque_limit, ccfg.arm_torque_limit, ccfg.arm_torque_limit),
+        )
+
+    def run(self, scenario: Scenario, first_seed: int) -> tuple[dict, Trace]:
+        """The result entry of one scenario (results.json) and the trace of its recorded lanes."""
+        start = time.perf_counter()
+        out = self.run_plan(scenario, first_seed)
+        result = self.summarize(scenario, out)
+        trace = out["trace"]
+        if scenario.kind == "sweep":
+            result, trace = self._refine_sweep(scenario, first_seed, out, result)
+        result["wall_s"] = round(time.perf_counter() - start, 2)
+        return result, trace
+
+    def _refine_sweep(self, scenario: Scenario, first_seed: int, first: dict, result: dict) -> tuple[dict, Trace]:
+        """Second grid between the last force every seed survived and the next: the threshold to a finer step."""
+        curve = result["groups"]
+        ok = [g["survival_rate"] == 1.0 for g in curve]
+        prefix = ok.index(False) if False in ok else len(ok)  # forces 0 .. prefix-1 all survived
+        trace = first["trace"]
+        if 0 < prefix < len(curve):
+            forces = np.linspace(curve[prefix - 1]["force_n"], curve[prefix]["force_n"], len(curve))
+            second = self.run_plan(scenario, first_seed, forces[1:-1])
+            curve = sorted(curve + self.summarize(scenario, second)["groups"], key=lambda g: g["force_n"])
+            trace = second["trace"]
+            ok = [g["survival_rate"] == 1.0 for g in curve]
+            prefix = ok.index(False) if False in ok else len(ok)
+        result["groups"] = curve
+        result["max_survivable_force_n"] = curve[prefix - 1]["force_n"] if prefix else None
+        result["first_failing_force_n"] = curve[prefix]["force_n"] if prefix < len(curve) else None
+        return result, trace
+
+    def summarize(self, scenario: Scenario, out: dict) -> dict:
+        """The paper's measures over all lanes of one rollout, plus per-group ones for grouped scenarios."""
+        acc, dt = out["acc"], self.cfg.env.control_dt
+        result = {
+            "scenario": scenario.name,
+            "description": scenario.description,
+            "params": scenario.params(),
+            "controller": self.cfg.env.flight_controller,
+            "seeds": self.lanes,
+            "first_seed": int(out["seeds"][0]),
+            "duration_s": self.duration_s,
+            "paper_outcome": scenario.paper_outcome,
+            **_measures(acc, np.ones(self.lanes, bool), dt),
+        }
+        result["outcome"] = outcome(result["survival_rate"])
+        result["agrees_with_paper"] = (
+            None if scenario.paper_outcome == NOT_IN_PAPER else result["outcome"] == scenario.paper_outcome
+        )
+        if out["values"]:
+            key = scenario.group_key
+            result["groups"] = [
+                {key: value, **_measures(acc, out["groups"] == g, dt, brief=True)}
+                for g, value in enumerate(out["values"])
+                if np.any(out["groups"] == g)
+            ]
+        torque_rms = np.sqrt(acc["torque_sq"].sum(0) / max(1, acc["live_steps"].sum()))
+        saturation = acc["saturated"].sum(0) / max(1, acc["live_steps"].sum())
+        for i, name in enumerate(TORQUES):
+            result[f"torque_rms_{name}_nm"] = float(torque_rms[i])
+            result[f"saturation_{name}"] = float(saturation[i])
+        result["per_lane"] = {
+            "seed": out["seeds"].tolist(),
+            "fell": acc["fell"].tolist(),
+            "end_time_s": np.round(acc["end_step"] * dt, 4).tolist(),
+            "hops": acc["hops"].tolist(),
+        }
+        return result
+
+
+def _measures(acc: dict, mask: np.ndarray, dt: float, brief: bool = False) -> dict:
+    """Survival, hops, fall time; with `brief` False also distance, apex height and return (over lanes in `mask`)."""
+    fell = acc["fell"][mask]
+    fall_times = acc["end_step"][mask][fell] * dt
+    out = {
+        "survival_rate": float(1.0 - fell.mean()),
+        "hops_mean": float(acc["hops"][mask].mean()),
+        "fall_time_mean_s": _mean(fall_times),
+    }
+    if brief:
+        return {"seeds": int(mask.sum()), **out}
+    n = acc["apex_n"][mask].sum()
+    apex_mean = acc["apex_sum"][mask].sum() / n if n else None
+    apex_var = acc["apex_sq"][mask].sum() / n - apex_mean**2 if n else None
+    out.update(
+        survived=int((~fell).sum()),
+        fell=int(fell.sum()),
+        fall_time_min_s=float(fall_times.min()) if fall_times.size else None,
+        fall_time_max_s=float(fall_times.max()) if fall_times.size else None,
+        distance_m=float(acc["path"][mask].mean()),
+        displacement_m=float(np.linalg.norm(acc["xy"][mask], axis=-1).mean()),  # every lane starts at x = y = 0
+        apex_height_mean_m=None if apex_mean is None else float(apex_mean),
+        apex_height_std_m=None if apex_var is None else float(np.sqrt(max(apex_var, 0.0))),
+        apexes=int(n),
+        return_mean=float(acc["return"][mask].mean()),
+    )
+    return out
+
+
+# ----- reports -----
+
+CSV_SKIP = ("per_lane",)
+
+
+def write_results(results: list[dict], out_dir: str | Path) -> tuple[Path, Path]:
+    """results.json (a list, one entry per scenario) and results.csv (one row each, nested values as JSON)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    json_path, csv_path = out_dir / "results.json", out_dir / "results.csv"
+    json_path.write_text(json.dumps(results, indent=1) + "\n")
+    columns = list(dict.fromkeys(k for r in results for k in r if k not in CSV_SKIP))
+    with csv_path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, columns)
+        writer.writeheader()
+        for r in results:
+            writer.writerow(
+                {k: json.dumps(v) if isinstance(v, (dict, list)) else v for k, v in r.items() if k in columns}
+            )
+    return json_path, csv_path
+
+
+def _fmt(value: float | None, spec: str) -> str:
+    return "-" if value is None else format(value, spec)
+
+
+def format_table(results: list[dict]) -> str:
+    """The paper's outcome beside ours, with the measures behind ours."""
+    head = (
+        f"{'scenario':<14}{'paper':>9}{'ours':>9}{'survival':>9}{'hops':>7}{'fall t s':>9}{'dist m':>8}"
+        f"{'apex m':>13}{'T1 rms':>8}{'T2 rms':>8}{'T3 rms':>8}{'T2,T3 sat':>11}"
+    )
+    lines = [head, "-" * len(head)]
+    for r in results:
+        apex = (
+            "-" if r["apex_height_mean_m"] is None else f"{r['apex_height_mean_m']:.3f}+-{r['apex_height_std_m']:.3f}"
+        )
+        sat = f"{r['saturation_t2']:.2f},{r['saturation_t3']:.2f}"
+        lines.append(
+            f"{r['scenario'][:13]:<14}{r['paper_outcome']:>9}{r['outcome']:>9}{r['survival_rate']:>9.0%}"
+            f"{r['hops_mean']:>7.1f}{_fmt(r['fall_time_mean_s'], '.2f'):>9}{r['distance_m']:>8.2f}{apex:>13}"
+            f"{r['torque_rms_t1_nm']:>8.2f}{r['torque_rms_t2_nm']:>8.2f}{r['torque_rms_t3_nm']:>8.2f}{sat:>11}"
+        )
+        if r.get("max_survivable_force_n") is not None or r["scenario"] == "push_sweep":
+            lines.append(
+                f"{'':<14}largest push every seed survived: {_fmt(r.get('max_survivable_force_n'), '.1f')} N; "
+                f"first failing: {_fmt(r.get('first_failing_force_n'), '.1f')} N"
+            )
+        for g in r.get("groups", []) if r["params"]["kind"] == "directions" else []:
+            lines.append(f"{'':<14}direction {g['direction_deg']:>5.0f} deg: survival {g['survival_rate']:.0%}")
+    return "\n".join(lines)
+
+
+def evaluate(
+    scenarios: Sequence[Scenario],
+    evaluator: Evaluator,
+    first_seed: int,
+    out_dir: str | Path | None = None,
+    figures: bool = True,
+    log: Callable[[str], None] = print,
+    tags: dict | None = None,
+) -> tuple[list[dict], dict[str, Trace]]:
+    """Run every scenario, log one line each, and (with `out_dir`) write results, traces and figures.
+
+    `tags` are added to every result entry (e.g. which policy file was evaluated).
+    """
+    check_seeds(first_seed, evaluator.lanes)
+    results, traces = [], {}
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    for n, scenario in enumerate(scenarios, 1):
+        if not evaluator.rollout.called:
+            log(
+                f"compiling the rollout ({evaluator.lanes} lanes x {evaluator.duration_s:g} s, flight controller "
+                f"{evaluator.cfg.env.flight_controller!r}); once per config, cached on disk"
+            )
+        result, trace = evaluator.run(scenario, first_seed)
+        result.update(tags or {})
+        results.append(result)
+        traces[scenario.name] = trace
+        log(
+            f"[{n}/{len(scenarios)}] {scenario.name}: survival {result['survival_rate']:.0%}, "
+            f"{result['hops_mean']:.1f} hops, {result['wall_s']:.1f} s"
+        )
+        if out is not None:
+            trace.save(out / f"{scenario.name}_trace.npz")
+            if figures:
+                from hopper_mjx.figures import scenario_figures  # matplotlib only when figures are asked for
+
+                scenario_figures(trace, out)
+    if out is not None:
+        write_results(results, out)
+    return results, traces

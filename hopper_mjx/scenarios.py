@@ -1,0 +1,277 @@
+"""Evaluation scenarios as data: the paper's tests (Results section) and ours beyond it.
+
+A scenario says which disturbances each lane meets; the evaluation runs it on many seeds at once.
+Lanes are split round-robin across a scenario's groups (push directions, push forces), so one compiled
+rollout serves every scenario: the schedules are data (`disturbances.fixed_schedule`), not code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+SURVIVES, FALLS, NOT_IN_PAPER = "survives", "falls", "-"
+KINDS = ("fixed", "directions", "random_push", "sweep")
+RANDOM_TIME_STEP = 0.01  # s: random push starts are rounded to the control period (a multiple of the physics step)
+
+
+class ScenarioError(ValueError):
+    """An unknown scenario name or a bad scenario parameter; the message lists what is allowed."""
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """One lane's disturbances: the keyword arguments of `disturbances.fixed_schedule`."""
+
+    push_force: float = 0.0  # N, horizontal, on the upper body
+    push_direction_deg: float = 0.0  # deg from +x
+    push_start: float = 0.0  # s into the episode
+    push_duration: float = 0.1  # s
+    drop: float = 0.0  # m the ground is lowered at drop_hop (negative raises it)
+    drop_hop: int = 0  # touchdown number (from 1), 0 = none
+    drop_second_hop: int = 0  # touchdown where the same drop repeats, 0 = none
+    tilt_deg: float = 0.0  # deg
+    tilt_axis_deg: float = 0.0  # horizontal tilt axis, deg from +x (90 = about y)
+    tilt_hop: int = 0  # touchdown whose ground is tilted, 0 = none
+
+    def kwargs(self) -> dict:
+        """As keyword arguments of `fixed_schedule`."""
+        return dataclasses.asdict(self)
+
+    def active(self) -> dict:
+        """Only the parts that do something, for reports (a push without force is no push)."""
+        out: dict = {}
+        if self.push_force > 0:
+            out.update(
+                push_force_n=self.push_force,
+                push_direction_deg=self.push_direction_deg,
+                push_start_s=self.push_start,
+                push_duration_s=self.push_duration,
+            )
+        if self.drop != 0 and self.drop_hop:
+            out.update(drop_m=self.drop, drop_hop=self.drop_hop)
+            if self.drop_second_hop:
+                out["drop_second_hop"] = self.drop_second_hop
+        if self.tilt_deg != 0 and self.tilt_hop:
+            out.update(tilt_deg=self.tilt_deg, tilt_axis_deg=self.tilt_axis_deg, tilt_hop=self.tilt_hop)
+        return out
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A named test: the disturbance every lane meets, or how lanes split across directions/forces/times.
+
+    kind: 'fixed' (the same `disturbance` on every lane), 'directions' (the push of `disturbance` turned to
+    `directions` evenly spaced headings), 'random_push' (the push at a per-seed random start time and heading),
+    'sweep' (the push of `disturbance` at `sweep_points` forces over `sweep_forces`, to find the largest survivable).
+    """
+
+    name: str
+    description: str
+    paper_outcome: str = NOT_IN_PAPER  # 'survives' / 'falls' as reported in the paper, '-' when not a paper test
+    disturbance: Disturbance = Disturbance()
+    kind: str = "fixed"
+    directions: int = 8  # headings for 'directions'
+    random_time_s: tuple[float, float] = (0.5, 10.0)  # s, start-time range for 'random_push'
+    sweep_forces: tuple[float, float] = (0.0, 60.0)  # N, force range for 'sweep'
+    sweep_points: int = 16  # forces on the first sweep grid (fewer when there are fewer lanes)
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ScenarioError(f"scenario {self.name!r}: kind must be one of {', '.join(KINDS)}, got {self.kind!r}")
+        if self.paper_outcome not in (SURVIVES, FALLS, NOT_IN_PAPER):
+            raise ScenarioError(f"scenario {self.name!r}: paper_outcome {self.paper_outcome!r}")
+        if self.kind == "sweep" and not (0 <= self.sweep_forces[0] < self.sweep_forces[1]):
+            raise ScenarioError(f"scenario {self.name!r}: sweep_forces must be 0 <= min < max, got {self.sweep_forces}")
+
+    @property
+    def group_key(self) -> str | None:
+        """What the lane groups differ in, for the report ('direction_deg', 'force_n'), or None."""
+        return {"directions": "direction_deg", "sweep": "force_n"}.get(self.kind)
+
+    def params(self) -> dict:
+        """JSON-ready description of what this scenario does."""
+        out: dict = {"kind": self.kind, **self.disturbance.active()}
+        if self.kind == "directions":
+            out["directions"] = self.directions
+            out.pop("push_direction_deg", None)
+        elif self.kind == "random_push":
+            out["push_start_range_s"] = list(self.random_time_s)
+            for key in ("push_start_s", "push_direction_deg"):
+                out.pop(key, None)
+        elif self.kind == "sweep":
+            out["sweep_forces_n"] = list(self.sweep_forces)
+            out.pop("push_force_n", None)
+        return out
+
+    def sweep_grid(self, lanes: int) -> np.ndarray:
+        """The first sweep grid of forces, N: `sweep_points` of them, or one per lane when lanes are fewer."""
+        return np.linspace(*self.sweep_forces, max(2, min(self.sweep_points, lanes)))
+
+    def group_values(self, lanes: int, forces: Sequence[float] | None = None) -> list[float] | None:
+        """The value each group stands for (heading in deg or force in N), None for ungrouped kinds."""
+        if self.kind == "directions":
+            return [360.0 * g / self.directions for g in range(self.directions)]
+        if self.kind == "sweep":
+            return [float(f) for f in (self.sweep_grid(lanes) if forces is None else forces)]
+        return None
+
+    def lane_plan(
+        self, seeds: Sequence[int], duration_s: float, forces: Sequence[float] | None = None
+    ) -> tuple[list[Disturbance], list[int]]:
+        """Each lane's disturbance and its group index (0 for ungrouped kinds); lane i has seed seeds[i].
+
+        `forces` replaces the sweep grid (the engine refines the sweep around the first failure with it).
+        """
+        lanes = len(seeds)
+        values = self.group_values(lanes, forces)
+        groups = [i % len(values) for i in range(lanes)] if values else [0] * lanes
+        base = self.disturbance
+        if self.kind == "directions":
+            plan = [dataclasses.replace(base, push_direction_deg=values[g]) for g in groups]
+        elif self.kind == "sweep":
+            plan = [dataclasses.replace(base, push_force=values[g]) for g in groups]
+        elif self.kind == "random_push":
+            lo, hi = self.random_time_s
+            hi = max(lo, min(hi, duration_s - 1.0))  # leave a second after the push to see its effect
+            plan = []
+            for seed in seeds:
+                rng = np.random.default_rng(seed)  # per seed, so a lane replays alone with --seeds 1 --seed S
+                start = round(rng.uniform(lo, hi) / RANDOM_TIME_STEP) * RANDOM_TIME_STEP
+                plan.append(dataclasses.replace(base, push_start=start, push_direction_deg=rng.uniform(0.0, 360.0)))
+        else:
+            plan = [base] * lanes
+        return plan, groups
+
+    def record_lanes(self, lanes: int, count: int, forces: Sequence[float] | None = None) -> list[int]:
+        """Which lanes to record for figures: spread across the groups, so each shown lane differs."""
+        count = min(count, lanes)
+        values = self.group_values(lanes, forces)
+        if not values or len(values) <= count:
+            return list(range(count))
+        return sorted({int(round(g)) for g in np.linspace(0, min(len(values), lanes) - 1, count)})
+
+
+def push(force: float = 25.0, duration: float = 0.1, direction_deg: float = 0.0, at_time: float = 0.8) -> Scenario:
+    """A parametric push (N, s, deg from +x, s into the episode), from the CLI."""
+    if force < 0 or duration <= 0 or at_time < 0:
+        raise ScenarioError(f"push: force >= 0 N, duration > 0 s, time >= 0 s, got {force}, {duration}, {at_time}")
+    name = f"push_{force:g}N_{duration:g}s_{direction_deg:g}deg_at{at_time:g}s"
+    return Scenario(
+        name,
+        f"push of {force:g} N for {duration:g} s toward {direction_deg:g} deg at {at_time:g} s",
+        disturbance=Disturbance(
+            push_force=force, push_duration=duration, push_direction_deg=direction_deg, push_start=at_time
+        ),
+    )
+
+
+def drop(height_cm: float = 3.0, at_hop: int = 3, second_hop: int = 0) -> Scenario:
+    """A parametric ground drop (cm, negative raises it) at touchdown `at_hop` (and `second_hop`), from the CLI."""
+    if at_hop < 1 or second_hop < 0:
+        raise ScenarioError(f"drop: --at-hop must be >= 1 and the second hop >= 0, got {at_hop}, {second_hop}")
+    again = f"+{second_hop}" if second_hop else ""
+    return Scenario(
+        f"drop_{height_cm:g}cm_hop{at_hop}{again}",
+        f"ground {height_cm:g} cm lower at hop {at_hop}" + (f" and {second_hop}" if second_hop else ""),
+        disturbance=Disturbance(drop=height_cm / 100.0, drop_hop=at_hop, drop_second_hop=second_hop),
+    )
+
+
+def tilt(deg: float = 3.0, axis_deg: float = 0.0, at_hop: int = 3) -> Scenario:
+    """A parametric ground tilt (deg, about the horizontal axis at `axis_deg` from +x) at touchdown `at_hop`."""
+    if at_hop < 1:
+        raise ScenarioError(f"tilt: --at-hop must be >= 1, got {at_hop}")
+    return Scenario(
+        f"tilt_{deg:g}deg_axis{axis_deg:g}_hop{at_hop}",
+        f"ground tilted {deg:g} deg about the axis at {axis_deg:g} deg from +x at hop {at_hop}",
+        disturbance=Disturbance(tilt_deg=deg, tilt_axis_deg=axis_deg, tilt_hop=at_hop),
+    )
+
+
+PAPER_PUSH_TIME = 0.8  # s, the impact in the paper's Fig. 16
+ABOUT_Y = 90.0  # deg: the paper tilts the ground "around the y-axis"
+
+
+def _paper_push(force: float) -> Disturbance:
+    return Disturbance(push_force=force, push_duration=0.1, push_start=PAPER_PUSH_TIME)  # along +x
+
+
+def _paper_drop(drop_m: float) -> Disturbance:
+    return Disturbance(drop=drop_m, drop_hop=3, drop_second_hop=13)
+
+
+def _paper_tilt(deg: float) -> Disturbance:
+    return Disturbance(tilt_deg=deg, tilt_axis_deg=ABOUT_Y, tilt_hop=3)
+
+
+PAPER_SCENARIOS: tuple[Scenario, ...] = (
+    Scenario("flat", "flat ground, no disturbance", SURVIVES),
+    Scenario("push25", "25 N for 0.1 s on the upper body along +x at 0.8 s", SURVIVES, _paper_push(25.0)),
+    Scenario("push32", "32 N for 0.1 s on the upper body along +x at 0.8 s", FALLS, _paper_push(32.0)),
+    Scenario("drop3", "ground 3 cm lower at hops 3 and 13", SURVIVES, _paper_drop(0.03)),
+    Scenario("drop4", "ground 4 cm lower at hops 3 and 13", FALLS, _paper_drop(0.04)),
+    Scenario("tilt3", "ground tilted 3 deg about y at hop 3", SURVIVES, _paper_tilt(3.0)),
+    Scenario("tilt4", "ground tilted 4 deg about y at hop 3", FALLS, _paper_tilt(4.0)),
+)
+
+OUR_SCENARIOS: tuple[Scenario, ...] = (
+    Scenario(
+        "push_dirs",
+        "25 N for 0.1 s at 0.8 s from 8 horizontal directions (lanes split across them)",
+        disturbance=_paper_push(25.0),
+        kind="directions",
+    ),
+    Scenario(
+        "push_random",
+        "25 N for 0.1 s at a random time (0.5-10 s) and heading per seed",
+        disturbance=Disturbance(push_force=25.0, push_duration=0.1),
+        kind="random_push",
+    ),
+    Scenario("step_up", "ground 2 cm higher at hop 3", disturbance=Disturbance(drop=-0.02, drop_hop=3)),
+    Scenario(
+        "mixed",
+        "15 N push at 2 s toward 45 deg, ground 2 cm lower at hop 6, tilted 2 deg about y at hop 10",
+        disturbance=Disturbance(
+            push_force=15.0,
+            push_start=2.0,
+            push_direction_deg=45.0,
+            drop=0.02,
+            drop_hop=6,
+            tilt_deg=2.0,
+            tilt_axis_deg=ABOUT_Y,
+            tilt_hop=10,
+        ),
+    ),
+    Scenario(
+        "push_sweep",
+        "largest survivable 0.1 s push along +x at 0.8 s: a force grid across lanes, refined once",
+        disturbance=_paper_push(0.0),
+        kind="sweep",
+    ),
+)
+
+SCENARIOS: dict[str, Scenario] = {s.name: s for s in PAPER_SCENARIOS + OUR_SCENARIOS}
+GROUPS: dict[str, tuple[Scenario, ...]] = {
+    "all": PAPER_SCENARIOS + OUR_SCENARIOS,
+    "paper": PAPER_SCENARIOS,
+    "ours": OUR_SCENARIOS,
+}
+PARAMETRIC = ("push", "drop", "tilt")
+
+
+def names() -> list[str]:
+    """Every name `select` accepts."""
+    return list(GROUPS) + list(SCENARIOS) + list(PARAMETRIC)
+
+
+def select(name: str) -> tuple[Scenario, ...]:
+    """The scenarios named by `name`: one scenario, or a group ('all', 'paper', 'ours')."""
+    if name in GROUPS:
+        return GROUPS[name]
+    if name in SCENARIOS:
+        return (SCENARIOS[name],)
+    raise ScenarioError(f"unknown scenario {name!r}; choose from: {', '.join(names())}")

@@ -1,0 +1,87 @@
+"""The paper's controllers against hand-computed values (Eq. 1-5), phase detection and saturation."""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+import pytest
+
+from hopper_mjx import controllers as ctl
+from hopper_mjx.config import ConfigError, ControllerConfig
+
+CFG = ControllerConfig()
+
+
+def test_k1_follows_eq2_and_e1_vanishes_at_rest():
+    assert CFG.k1 == pytest.approx(4 * CFG.k2 * CFG.leg_free_length / math.pi)
+    assert float(ctl.jump_error(jnp.float32(math.pi / 4), jnp.float32(0.0), CFG)) == pytest.approx(0.0, abs=1e-6)
+    # By hand: alpha = 0.7, d = -0.05 m, k2 = 1/0.3, L0 = 0.3 -> e1 = 4/pi*0.7 - (0.3 - 0.05)/0.3
+    expected = 4 / math.pi * 0.7 - 0.25 / 0.3
+    assert float(ctl.jump_error(jnp.float32(0.7), jnp.float32(-0.05), CFG)) == pytest.approx(expected, rel=1e-5)
+
+
+def test_jump_gains_switch_at_the_phase_boundaries():
+    cfg = ControllerConfig(landing_kp=2.0, landing_kd=0.1, takeoff_kp=7.0, takeoff_kd=0.3, fourlink_torque_limit=100.0)
+    alpha, alpha_rate, d, d_rate = 0.7, 0.5, -0.05, 0.2
+    e1 = cfg.k1 * alpha - cfg.k2 * (cfg.leg_free_length + d)
+    e1_rate = cfg.k1 * alpha_rate - cfg.k2 * d_rate
+    args = (jnp.float32(alpha), jnp.float32(alpha_rate), jnp.float32(d), jnp.float32(d_rate), cfg)
+    assert float(ctl.jump_torque(jnp.int32(ctl.LANDING), *args)) == pytest.approx(-(2.0 * e1 + 0.1 * e1_rate), rel=1e-5)
+    assert float(ctl.jump_torque(jnp.int32(ctl.TAKEOFF), *args)) == pytest.approx(-(7.0 * e1 + 0.3 * e1_rate), rel=1e-5)
+    assert float(ctl.jump_torque(jnp.int32(ctl.FLIGHT), *args)) == 0.0  # T1 = 0 in flight (paper)
+    returning = ControllerConfig(flight_return_kp=1.5, flight_return_kd=0.1)
+    flight = ctl.jump_torque(
+        jnp.int32(ctl.FLIGHT), jnp.float32(0.9), jnp.float32(0.2), jnp.float32(0), jnp.float32(0), returning
+    )
+    assert float(flight) == pytest.approx(-(1.5 * (0.9 - math.pi / 4) + 0.1 * 0.2), rel=1e-5)
+
+
+def test_phase_detector_has_hysteresis_and_latches_takeoff():
+    phase = lambda prev, force, rate: int(ctl.detect_phase(jnp.int32(prev), jnp.float32(force), jnp.float32(rate), CFG))  # noqa: E731
+    assert phase(ctl.FLIGHT, 0.5, -1.0) == ctl.FLIGHT  # below the on threshold: still flying
+    assert phase(ctl.FLIGHT, 5.0, -1.0) == ctl.LANDING  # touchdown, spring compressing
+    assert phase(ctl.LANDING, 0.5, -1.0) == ctl.LANDING  # above the off threshold: one weak step does not end contact
+    assert phase(ctl.LANDING, 30.0, -0.001) == ctl.LANDING  # near maximum compression
+    assert phase(ctl.LANDING, 30.0, 0.5) == ctl.TAKEOFF  # extending: after maximum compression
+    assert phase(ctl.TAKEOFF, 30.0, -0.5) == ctl.TAKEOFF  # latched until lift-off
+    assert phase(ctl.TAKEOFF, 0.1, 0.5) == ctl.FLIGHT  # lift-off
+
+
+def test_arm_pd_safe_and_risky_gains():
+    cfg = ControllerConfig(arm_safe_kp=2.0, arm_safe_kd=0.1, arm_risky_kp=0.5, arm_risky_kd=0.02, risky_leg_angle=0.01)
+    # Arm above horizontal (+0.2 rad), leg leaning the other way: the correction helps -> safe gains.
+    safe = ctl.arm_torque(jnp.float32(0.2), jnp.float32(0.3), jnp.float32(-0.1), cfg)
+    assert float(safe) == pytest.approx(-(2.0 * 0.2 + 0.1 * 0.3), rel=1e-5)
+    # Same arm, leg leaning the same way: the reaction would tilt the leg further (Fig. 7 modes 1, 3) -> risky.
+    risky = ctl.arm_torque(jnp.float32(0.2), jnp.float32(0.3), jnp.float32(0.1), cfg)
+    assert float(risky) == pytest.approx(-(0.5 * 0.2 + 0.02 * 0.3), rel=1e-5)
+    assert bool(ctl.landing_is_risky(jnp.float32(0.2), jnp.float32(0.1), cfg))
+    assert not bool(ctl.landing_is_risky(jnp.float32(0.2), jnp.float32(0.005), cfg))  # inside the dead band
+
+
+def test_every_torque_saturates():
+    cfg = ControllerConfig(landing_kp=1e4, arm_safe_kp=1e4, baseline_kp=1e4)
+    t1 = ctl.jump_torque(
+        jnp.int32(ctl.LANDING), jnp.float32(1.0), jnp.float32(0), jnp.float32(-0.1), jnp.float32(0), cfg
+    )
+    assert float(t1) == -cfg.fourlink_torque_limit
+    assert float(ctl.arm_torque(jnp.float32(-1.0), jnp.float32(0), jnp.float32(0), cfg)) == cfg.arm_torque_limit
+    flight = ctl.baseline_flight_torques(jnp.array([0.3, -0.3]), jnp.zeros(2), jnp.zeros(3), cfg)
+    assert jnp.allclose(flight, jnp.array([-1.0, 1.0]) * cfg.arm_torque_limit)
+
+
+def test_baseline_turns_the_leg_back_to_vertical():
+    # Leg tilted +0.1 rad about y: T2 > 0, whose reaction -T2 on the torso turns the leg back.
+    t2, t3 = ctl.baseline_flight_torques(jnp.array([0.0, 0.1]), jnp.zeros(2), jnp.zeros(3), CFG)
+    assert float(t2) > 0 and float(t3) == 0.0
+    # Moving in +x, the toe is placed ahead: target leg angle about y is negative, so upright gives T2 > 0.
+    t2, _ = ctl.baseline_flight_torques(jnp.zeros(2), jnp.zeros(2), jnp.array([1.0, 0, 0]), CFG)
+    assert float(t2) == pytest.approx(CFG.baseline_kp * CFG.baseline_kv)
+
+
+def test_bad_controller_config():
+    with pytest.raises(ConfigError, match="contact_on_force"):
+        ControllerConfig(contact_on_force=0.1, contact_off_force=0.5)
+    with pytest.raises(ConfigError, match="arm_torque_limit"):
+        ControllerConfig(arm_torque_limit=0.0)

@@ -1,0 +1,202 @@
+"""The batched environment: observations, resets, non-finite lanes, disturbances, retracing, sustained hopping."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from conftest import BASELINE_TRACES, ENV_LANES
+from mujoco import mjx
+
+from hopper_mjx import disturbances as dist
+from hopper_mjx.config import Config, ConfigError, DisturbanceConfig, EnvConfig
+from hopper_mjx.signals import OBS_DIM, OBS_NAMES, observation, read_signals
+
+ZERO_ACTION = jnp.zeros((ENV_LANES, 2))
+
+
+def rollout(step, state, steps: int, record=lambda s: None):
+    """Run `steps` control steps with the shared compiled step; return the last state and the records."""
+    records = []
+    for _ in range(steps):
+        state = step(state, ZERO_ACTION)
+        records.append(jax.device_get(record(state)))
+    return state, records
+
+
+def test_observation_names_and_meaning(baseline_env):
+    """Table 1, spot-checked against MuJoCo's C data for the same tilted, moving state."""
+    env, robot = baseline_env, baseline_env.robot
+    model, ids = robot.mj_model, robot.ids
+    assert len(OBS_NAMES) == OBS_DIM == 24
+    qpos = np.array(model.qpos0)
+    qpos[:3] = [0.1, -0.2, 0.5]
+    half = np.deg2rad(12.0) / 2
+    axis = np.array([0.6, 0.8, 0.0])
+    qpos[3:7] = [np.cos(half), *(np.sin(half) * axis)]
+    qpos[ids.arm1_qpos], qpos[ids.arm2_qpos] = 0.3, -0.4
+    qpos[ids.fourlink_qpos] = 0.7
+    qpos[ids.spring_qpos] = -0.03
+    qvel = np.zeros(model.nv)
+    qvel[:6] = [0.5, -0.3, -1.0, 0.4, -0.6, 0.2]
+    qvel[ids.spring_dof] = 0.25
+    data = env._fresh_data(jnp.asarray(qpos), jnp.asarray(qvel), jnp.zeros(3), jnp.array([1.0, 0, 0, 0]))
+    torques = jnp.array([1.5, -0.25, 0.5])
+    obs = np.asarray(observation(read_signals(ids, data), torques))
+    c = mujoco.MjData(model)
+    c.qpos[:], c.qvel[:] = qpos, qvel
+    mujoco.mj_forward(model, c)
+    o = dict(zip(OBS_NAMES, obs, strict=True))
+    assert np.all(np.isfinite(obs))
+    assert np.allclose(obs[0:3], c.sensordata[ids.sensor_adr["torso_linvel"] :][:3], atol=1e-5)
+    velocity = np.zeros(6)
+    mujoco.mj_objectVelocity(model, c, mujoco.mjtObj.mjOBJ_SITE, ids.toe_site, velocity, 0)
+    assert np.allclose(obs[3:6], velocity[3:], atol=1e-4)
+    assert o["P_t_z"] == pytest.approx(c.site_xpos[ids.toe_site][2], abs=1e-5)
+    leg_up = c.site_xmat[ids.leg_site].reshape(3, 3)[:, 2]
+    assert o["A_l_x"] == pytest.approx(np.arctan2(-leg_up[1], leg_up[2]), abs=1e-5)
+    assert o["A_l_y"] == pytest.approx(np.arctan2(leg_up[0], leg_up[2]), abs=1e-5)
+    assert abs(o["A_l_x"]) > 0.05 and abs(o["A_l_y"]) > 0.05  # a 12 deg tilt shows on both axes
+    assert o["A_4l"] == pytest.approx(0.7) and o["P_s"] == pytest.approx(-0.03) and o["V_s"] == pytest.approx(0.25)
+    assert o["A_a1"] == pytest.approx(0.3) and o["A_a2"] == pytest.approx(-0.4)
+    arm1_rod = c.site_xmat[ids.arm1_site].reshape(3, 3)[:, 0]
+    assert o["A_a1_y"] == pytest.approx(np.arctan2(-arm1_rod[2], arm1_rod[0]), abs=1e-5)
+    assert o["W_b_z"] == pytest.approx(c.sensordata[ids.sensor_adr["torso_angvel"] + 2], abs=1e-5)
+    assert [o["T_1"], o["T_2"], o["T_3"]] == pytest.approx([1.5, -0.25, 0.5])
+    assert o["F_n"] == 0.0  # in the air
+
+
+def test_same_seed_same_trajectory_and_resets_are_randomized(baseline_env, baseline_step):
+    a = baseline_env.reset(jax.random.PRNGKey(3), ENV_LANES)
+    b = baseline_env.reset(jax.random.PRNGKey(3), ENV_LANES)
+    heights = np.asarray(a.lanes.data.qpos[:, 2])
+    assert len(np.unique(heights)) == ENV_LANES, "each lane must start from its own random state"
+    a, _ = rollout(baseline_step, a, 30)
+    b, _ = rollout(baseline_step, b, 30)
+    assert np.array_equal(np.asarray(a.obs), np.asarray(b.obs))
+    c = baseline_env.reset(jax.random.PRNGKey(4), ENV_LANES)
+    assert not np.allclose(np.asarray(c.lanes.data.qpos[:, 2]), heights)
+
+
+def test_non_finite_lane_is_reset_and_counted(baseline_env, baseline_step):
+    state = baseline_env.reset(jax.random.PRNGKey(5), ENV_LANES)
+    state, _ = rollout(baseline_step, state, 5)
+    clean = baseline_step(state, ZERO_ACTION)
+    poisoned = state.replace(
+        lanes=state.lanes.replace(data=state.lanes.data.replace(qvel=state.lanes.data.qvel.at[1].set(jnp.nan)))
+    )
+    after = baseline_step(poisoned, ZERO_ACTION)
+    assert float(after.metrics["nonfinite"]) == 1.0
+    assert bool(after.terminated[1]) and int(after.lanes.steps[1]) == 0  # ended and reset for real
+    assert np.all(np.isfinite(np.asarray(after.obs))) and np.all(np.isfinite(np.asarray(after.lanes.data.qpos)))
+    others = np.array([0, 2, 3])
+    assert np.array_equal(np.asarray(after.obs)[others], np.asarray(clean.obs)[others])
+    assert np.array_equal(np.asarray(after.lanes.data.qpos)[others], np.asarray(clean.lanes.data.qpos)[others])
+
+
+def test_baseline_sustains_hopping_and_counts_hops(baseline_env, baseline_step, record_property):
+    """The full 3D robot with the jump PD and the classical flight controller: ~2 hops/s at a steady ~0.40 m apex."""
+    state = baseline_env.reset(jax.random.PRNGKey(6), ENV_LANES)
+    ids = baseline_env.robot.ids
+
+    def record(s):
+        d = s.lanes.data
+        closure = jnp.linalg.norm(d.site_xpos[:, ids.link4_end_site] - d.site_xpos[:, ids.rhombus_bottom_site], axis=-1)
+        return d.qpos[:, 2], s.lanes.phase, s.lanes.hops, s.done, closure
+
+    state, records = rollout(baseline_step, state, 1200, record)  # 12 s
+    z, phase, hops, done, closure = (np.stack(x) for x in zip(*records, strict=True))
+    assert not done.any(), "the baseline must keep every lane up for 12 s"
+    assert np.all(hops[-1] >= 22), f"hops in 12 s: {hops[-1]}"
+    assert closure.max() < 1e-3, f"loop closure error {closure.max()} m in MJX"
+    for lane in range(ENV_LANES):
+        zl = np.where(phase[:, lane] == 0, z[:, lane], -np.inf)
+        peaks = zl[1:-1][(zl[1:-1] >= zl[:-2]) & (zl[1:-1] > zl[2:])]
+        peaks = peaks[np.isfinite(peaks)][12:]  # after the first ~12 hops, as the higher first bounces settle
+        assert len(peaks) >= 10
+        assert np.all(np.abs(peaks / peaks.mean() - 1) < 0.05), peaks
+        assert 0.37 < peaks.mean() < 0.44
+    record_property("baseline_apex_m", float(peaks.mean()))
+
+
+def test_push_changes_momentum_by_force_times_duration(baseline_env, baseline_step):
+    """A 20 N x 0.1 s push in flight adds 2 N*s of horizontal momentum (within 2%)."""
+    schedule = dist.fixed_schedule(
+        ENV_LANES, push_force=20.0, push_direction_deg=60.0, push_start=0.02, push_duration=0.1
+    )
+    state = baseline_env.reset(jax.random.PRNGKey(7), ENV_LANES, schedule=schedule)
+    model = baseline_env.robot.mj_model
+
+    def momentum(s, lane):
+        c = mjx.get_data(model, jax.tree.map(lambda x: x[lane], s.lanes.data))
+        mujoco.mj_forward(model, c)
+        mujoco.mj_subtreeVel(model, c)
+        torso = baseline_env.robot.ids.torso_body
+        return model.body_subtreemass[torso] * c.subtree_linvel[torso][:2]
+
+    before = [momentum(state, i) for i in range(ENV_LANES)]
+    state, _ = rollout(baseline_step, state, 13)  # 0.13 s, all in the air (drop from >= 0.18 m)
+    assert np.all(np.asarray(state.lanes.hops) == 0)
+    expected = 20.0 * 0.1 * np.array([np.cos(np.pi / 3), np.sin(np.pi / 3)])
+    for lane in range(ENV_LANES):
+        change = momentum(state, lane) - before[lane]
+        assert np.linalg.norm(change - expected) < 0.02 * np.linalg.norm(expected), change
+
+
+def test_ground_moves_at_each_lanes_hop_only(baseline_env, baseline_step):
+    hop_of_lane = np.array([2, 3, 0, 5])  # lane 2 has no drop
+    one = dist.fixed_schedule(ENV_LANES, drop=0.03, drop_hop=2)
+    schedule = one.replace(
+        drop_hop=jnp.asarray(hop_of_lane, jnp.int32),
+        drop=jnp.asarray(np.where(hop_of_lane > 0, 0.03, 0.0), jnp.float32),
+    )
+    state = baseline_env.reset(jax.random.PRNGKey(8), ENV_LANES, schedule=schedule)
+    state, records = rollout(
+        baseline_step, state, 300, lambda s: (s.lanes.ground_pos[:, 2], s.lanes.hops, s.lanes.phase)
+    )
+    ground, hops, phase = (np.stack(x) for x in zip(*records, strict=True))
+    for lane, k in enumerate(hop_of_lane):
+        if k == 0:
+            assert np.all(ground[:, lane] == 0.0)
+            continue
+        assert np.all(ground[hops[:, lane] < k - 1, lane] == 0.0), "moved before the flight that leads to hop k"
+        assert np.all(ground[hops[:, lane] >= k, lane] == pytest.approx(-0.03)), (
+            "touchdown k must meet the lowered ground"
+        )
+        changed = np.argmax(ground[:, lane] != 0.0)
+        assert hops[changed, lane] == k - 1 and phase[changed, lane] == 0, (
+            "the ground changes in the flight before hop k"
+        )
+
+
+def test_changing_disturbance_ranges_does_not_retrace(baseline_env, baseline_step):
+    """Ranges are data of the compiled step: new ranges reuse the executable already in the jit cache."""
+    state = baseline_env.reset(jax.random.PRNGKey(9), ENV_LANES)
+    state = baseline_step(baseline_step(state, ZERO_ACTION), ZERO_ACTION)
+    traced = len(BASELINE_TRACES)
+    wider = dist.ranges_from_config(
+        DisturbanceConfig(push_prob=1.0, push_force_min=5.0, push_force_max=30.0, tilt_prob=0.5, tilt_max_deg=4.0)
+    )
+    state = baseline_step(state.replace(ranges=wider), ZERO_ACTION)
+    state = baseline_step(state, ZERO_ACTION)
+    assert len(BASELINE_TRACES) == traced
+
+
+def test_bad_env_inputs(baseline_env, baseline_step):
+    state = baseline_env.reset(jax.random.PRNGKey(10), ENV_LANES)
+    with pytest.raises(ValueError, match=r"action must have shape \(4, 2\)"):
+        baseline_env.step(state, jnp.zeros((ENV_LANES, 3)))
+    with pytest.raises(ConfigError, match="push_force_min/max"):
+        DisturbanceConfig(push_force_min=30.0, push_force_max=20.0)
+    with pytest.raises(ConfigError, match="push_duration"):
+        DisturbanceConfig(push_duration=-0.1)
+    with pytest.raises(ConfigError, match="hops count from 1"):
+        DisturbanceConfig(drop_hop_min=0)
+    with pytest.raises(ConfigError, match="hops count from 1"):
+        dist.fixed_schedule(2, drop=0.03, drop_hop=-1)
+    with pytest.raises(ConfigError, match="lanes"):
+        baseline_env.reset(jax.random.PRNGKey(0), 0)
+    with pytest.raises(ConfigError, match="control_dt"):
+        _ = Config(env=EnvConfig(control_dt=0.003)).n_substeps

@@ -206,7 +206,7 @@ def run_isolated(
             break
         if line is None:
             break
-        if line.startswith(PROGRESS_TAG):
+        if line.startswith(PROGRESS_TAG.strip()):
             heartbeats += 1
         elif line.startswith(RESULT_TAG):
             result = json.loads(line[len(RESULT_TAG) :])

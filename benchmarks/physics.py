@@ -45,12 +45,12 @@ LIFT = 0.2  # m above the rest pose
 T1_MAX, ARM_MAX = 3.0, 1.0  # N*m, random torque bounds
 FULL_LANES = (256, 1024, 4096)
 QUICK_LANES = (256, 1024)
-FULL_CALLS, QUICK_CALLS = 20, 5
+FULL_CALLS, QUICK_CALLS = 20, 10
 SINGLE_CALLS_FULL, SINGLE_CALLS_QUICK = 10000, 2000  # the loop is fast: run it long enough to time
 OPTION_SETTINGS = ((4, 4), (8, 6), (15, 10), (100, 50))  # (solver iterations, line-search iterations)
 OPTION_LANES = 1024
 OPTION_SIM_S_FULL, OPTION_SIM_S_QUICK = 10.0, 2.0
-OPTION_BUDGET_FULL, OPTION_BUDGET_QUICK = 900.0, 20.0  # wall s of timed calls per setting before giving up
+OPTION_BUDGET_FULL, OPTION_BUDGET_QUICK = 900.0, 15.0  # wall s of timed calls per setting before giving up
 
 
 # ----- inputs shared by every backend -----
@@ -106,6 +106,25 @@ def contact_lanes(robot: Any, sensordata: np.ndarray) -> int:
     return int(np.sum(robot.ids.sensor(sensordata, "toe_touch", 1)[..., 0] > 0.0))
 
 
+def toe_depths(robot: Any, sensordata: np.ndarray) -> np.ndarray:
+    """How far each lane's toe sphere is below the (flat, z = 0) ground, m; positive = penetration.
+
+    A too-small solver iteration cap shows up here (soft, sinking contacts) long before it shows up as NaN.
+    """
+    radius = float(robot.mj_model.geom_size[robot.ids.toe_geom][0])
+    return radius - robot.ids.sensor(sensordata, "toe_pos", 3)[..., 2]
+
+
+def _quality(robot: Any, sensordata: np.ndarray) -> dict[str, Any]:
+    depth = toe_depths(robot, np.asarray(sensordata, np.float64))
+    with np.errstate(invalid="ignore"):
+        return {
+            "contact_lanes_end": contact_lanes(robot, sensordata),
+            "toe_sunk_lanes": int(np.sum(depth > 0.01)),  # toe more than 1 cm into the ground
+            "max_toe_depth_m": round(float(np.nanmax(depth)), 4),
+        }
+
+
 def _rates(result: dict[str, Any], lanes: int, calls: int, seconds: float, dt: float) -> dict[str, Any]:
     steps_per_s = lanes * N_SUBSTEPS * calls / seconds if seconds > 0 else None
     result["steps_per_s"] = round(steps_per_s, 1) if steps_per_s else None
@@ -145,6 +164,11 @@ def case_mjx(case: dict[str, Any]) -> dict[str, Any]:
     data = jax.vmap(lambda q, v: template.replace(qpos=q, qvel=v))(
         jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32)
     )
+    # Commit every input to the device: vmap's output mixes committed and uncommitted leaves, and the step's
+    # own (committed) output would then lower differently and compile a second time on the second call.
+    device = jax.devices()[0]
+    data, push, ground_pos, ground_quat = jax.device_put((data, push, ground_pos, ground_quat), device)
+    ctrl = jax.device_put(ctrl, device)
     data = jax.block_until_ready(data)
 
     def call(d: Any, i: int) -> Any:
@@ -157,7 +181,7 @@ def case_mjx(case: dict[str, Any]) -> dict[str, Any]:
     result = {
         **timing.summary(),
         "nonfinite_lanes": int(lanes - finite.sum()),
-        "contact_lanes_end": contact_lanes(robot, np.asarray(data.sensordata)),
+        **_quality(robot, np.asarray(data.sensordata)),
         "warmup_calls": warmup,
         "solver_iterations": int(model.opt.iterations),
         "ls_iterations": int(model.opt.ls_iterations),
@@ -179,12 +203,10 @@ def case_c_batch(case: dict[str, Any]) -> dict[str, Any]:
     model = robot.mj_model
     qpos0, qvel0 = initial_states(model, lanes, case["seed"])
     ctrl = random_torques(robot, warmup + calls + 1, lanes, case["seed"])
-    if warmup:  # the rollout fallback has no warm-up; it is only there for MuJoCo builds without mujoco.batch
-        ctrl = ctrl[warmup:]
     try:
         from mujoco.batch import Batch
-    except ImportError:
-        return _c_rollout(case, robot, qpos0, qvel0, ctrl)
+    except ImportError:  # the fallback has no warm-up; it is only there for MuJoCo builds without mujoco.batch
+        return _c_rollout(case, robot, qpos0, qvel0, ctrl[warmup:])
 
     start = time.perf_counter()
     batch = Batch(model, nsim=lanes, nthread=nthread)
@@ -227,7 +249,7 @@ def case_c_batch(case: dict[str, Any]) -> dict[str, Any]:
         "nonfinite_lanes": int(bad.sum()),
         "reset_lanes": int(reset.sum()),
         "error_lanes": len(errors),
-        "contact_lanes_end": contact_lanes(robot, np.asarray(sensordata)),
+        **_quality(robot, np.asarray(sensordata)),
         "warmup_calls": warmup,
         "solver_iterations": int(model.opt.iterations),
         "ls_iterations": int(model.opt.ls_iterations),
@@ -343,9 +365,9 @@ def _short(result: dict[str, Any]) -> str:
     return ", ".join(f"{k}={result[k]}" for k in keys if k in result)
 
 
-def throughput(quick: bool, warmup: int) -> list[dict[str, Any]]:
+def throughput(quick: bool, warmup: int, lanes_list: list[int] | None = None) -> list[dict[str, Any]]:
     """All backends at each lane count."""
-    lanes_list = QUICK_LANES if quick else FULL_LANES
+    lanes_list = lanes_list or (QUICK_LANES if quick else FULL_LANES)
     calls = QUICK_CALLS if quick else FULL_CALLS
     warp_missing = warp_available()
     results: list[dict[str, Any]] = []
@@ -365,7 +387,7 @@ def throughput(quick: bool, warmup: int) -> list[dict[str, Any]]:
     return results
 
 
-def solver_options(quick: bool, budget_s: float | None) -> list[dict[str, Any]]:
+def solver_options(quick: bool, budget_s: float | None, lanes: int = OPTION_LANES) -> list[dict[str, Any]]:
     """mjx-jax at N = 1024 for each solver setting, long enough to see which settings blow up."""
     sim_s = OPTION_SIM_S_QUICK if quick else OPTION_SIM_S_FULL
     from hopper_mjx.config import RobotConfig
@@ -377,14 +399,14 @@ def solver_options(quick: bool, budget_s: float | None) -> list[dict[str, Any]]:
         case = {
             "kind": "mjx",
             "impl": "jax",
-            "lanes": OPTION_LANES,
+            "lanes": lanes,
             "calls": calls,
             "seed": 0,
             "solver_iterations": iterations,
             "ls_iterations": ls_iterations,
             "budget_s": budget,
         }
-        label = {"backend": "mjx-jax", "lanes": OPTION_LANES, "option": f"iterations={iterations} ls={ls_iterations}"}
+        label = {"backend": "mjx-jax", "lanes": lanes, "option": f"iterations={iterations} ls={ls_iterations}"}
         results.append(run_case(case, label))
     return results
 
@@ -404,6 +426,14 @@ def main(argv: list[str] | None = None) -> int:
         f"(default {OPTION_BUDGET_FULL:.0f}, quick {OPTION_BUDGET_QUICK:.0f}); the result says how far it got",
     )
     parser.add_argument(
+        "--lanes",
+        type=int,
+        nargs="+",
+        metavar="N",
+        help=f"lane counts (default {' '.join(map(str, FULL_LANES))}; quick {' '.join(map(str, QUICK_LANES))}; "
+        f"--options: the first one, default {OPTION_LANES})",
+    )
+    parser.add_argument(
         "--warmup-calls",
         type=int,
         default=0,
@@ -419,7 +449,8 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.options:
         name = "physics_options"
-        results = solver_options(args.quick, args.budget)
+        lanes = args.lanes[0] if args.lanes else OPTION_LANES
+        results = solver_options(args.quick, args.budget, lanes)
         columns = [
             ("option", "solver"),
             ("steps_per_s", "steps/s"),
@@ -427,13 +458,15 @@ def main(argv: list[str] | None = None) -> int:
             ("sim_s", "simulated s"),
             ("completed", "completed"),
             ("nonfinite_lanes", "non-finite lanes"),
+            ("toe_sunk_lanes", "toe > 1 cm deep"),
+            ("max_toe_depth_m", "max toe depth m"),
             ("fallen_lanes", "fallen lanes"),
             ("compile_s", "compile s"),
             ("hang", "hang"),
         ]
     else:
         name = "physics"
-        results = throughput(args.quick, args.warmup_calls)
+        results = throughput(args.quick, args.warmup_calls, args.lanes)
         columns = [
             ("backend", "backend"),
             ("lanes", "lanes"),

@@ -278,8 +278,8 @@ class DDPGConfig:
     """Global gradient-norm clip for both networks."""
     noise: str = "ou"
     """Exploration noise: 'ou' (Ornstein-Uhlenbeck per lane) or 'gaussian'."""
-    noise_sigma: float = 0.3
-    """Noise scale, in units of the action range."""
+    noise_sigma: float = 0.05
+    """Noise scale, in units of the action range (small: 0.3 N*m turns the body past the fall limit within one flight)."""
     noise_theta: float = 0.15
     """OU mean-reversion rate per control step."""
     noise_decay: float = 0.999
@@ -396,3 +396,25 @@ PRESETS: dict[str, Config] = {
         train=TrainConfig(lanes=512, iterations=4000, checkpoint_every=200, log_every=20),
     ),
 }
+
+
+def config_to_dict(cfg: Config) -> dict:
+    """Plain nested dict of every field (JSON-ready), stored beside checkpoints and in exported policies."""
+    return dataclasses.asdict(cfg)
+
+
+def config_from_dict(values: dict) -> Config:
+    """Rebuild a Config from `config_to_dict` output; unknown keys are an error (a sign of a foreign file)."""
+    sections = {}
+    for f in dataclasses.fields(Config):
+        section_type = type(getattr(Config(), f.name))
+        given = dict(values.get(f.name, {}))
+        known = {g.name: g for g in dataclasses.fields(section_type)}
+        unknown = set(given) - set(known)
+        if unknown:
+            raise ConfigError(f"unknown {f.name} fields in the stored config: {sorted(unknown)}")
+        for name, value in given.items():
+            if isinstance(value, list):
+                given[name] = tuple(value)
+        sections[f.name] = section_type(**given)
+    return Config(**sections)

@@ -48,6 +48,7 @@ class LaneState:
     reward: jax.Array  # reward of this step, Eq. 6
     terminated: jax.Array  # bool: fell (or went non-finite) during this step
     truncated: jax.Array  # bool: reached the time limit during this step
+    nonfinite: jax.Array  # bool: the physics went non-finite during this step (then also terminated)
     phase: jax.Array  # int32: controllers.FLIGHT / LANDING / TAKEOFF
     hops: jax.Array  # int32: touchdowns this episode
     steps: jax.Array  # int32: control steps this episode
@@ -159,6 +160,7 @@ class HopperEnv:
             reward=jnp.float32(0.0),
             terminated=jnp.bool_(False),
             truncated=jnp.bool_(False),
+            nonfinite=jnp.bool_(False),
             phase=jnp.int32(ctl.FLIGHT),
             hops=jnp.int32(0),
             steps=jnp.int32(0),
@@ -197,10 +199,18 @@ class HopperEnv:
         random draw for this first episode; auto-resets draw from the ranges again."""
         check_lanes(lanes)
         ranges = dist.ranges_from_config(self.cfg.disturbances)
+        # Jitted so the state's arrays are committed like the step's outputs: the first step then compiles once.
+        return self._jit_reset(key, ranges, schedule, lanes)
+
+    @partial(jax.jit, static_argnums=(0, 4))
+    def _jit_reset(
+        self, key: jax.Array, ranges: dist.DisturbanceRanges, schedule: dist.Schedule | None, lanes: int
+    ) -> EnvState:
         keys = jax.random.split(key, lanes)
-        lane_states = jax.vmap(self._reset_lane, in_axes=(0, None))(keys, ranges)
-        if schedule is not None:
-            lane_states = jax.vmap(lambda k, s: self.initial_state(k, s))(keys, schedule)
+        if schedule is None:
+            lane_states = jax.vmap(self._reset_lane, in_axes=(0, None))(keys, ranges)
+        else:
+            lane_states = jax.vmap(self.initial_state)(keys, schedule)
             lane_states = lane_states.replace(key=jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys))
         return EnvState(lanes=lane_states, ranges=ranges, metrics=self._empty_metrics(lanes))
 
@@ -302,6 +312,7 @@ class HopperEnv:
             reward=reward,
             terminated=terminated,
             truncated=truncated,
+            nonfinite=~finite,
             phase=phase,
             hops=hops,
             steps=steps,
@@ -311,7 +322,7 @@ class HopperEnv:
             episode_return=lane.episode_return + reward,
         )
         info = {f"reward/{k}": v for k, v in terms.items()}
-        info.update(nonfinite=~finite, fell=fell & finite)
+        info.update(fell=fell & finite)
         return stepped, info
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
@@ -334,7 +345,7 @@ class HopperEnv:
             reward=jnp.mean(stepped.reward),
             episodes=jnp.sum(donef),
             falls=jnp.sum(info["fell"].astype(jnp.float32)),
-            nonfinite=jnp.sum(info["nonfinite"].astype(jnp.float32)),
+            nonfinite=jnp.sum(stepped.nonfinite.astype(jnp.float32)),
             episode_return=jnp.sum(stepped.episode_return * donef),
             episode_length=jnp.sum(stepped.steps * donef),
             episode_hops=jnp.sum(stepped.hops * donef),
@@ -349,6 +360,7 @@ class HopperEnv:
             reward=stepped.reward,
             terminated=stepped.terminated,
             truncated=stepped.truncated,
+            nonfinite=stepped.nonfinite,
         )
         return jax.tree.map(partial(_select, done), fresh, stepped)
 

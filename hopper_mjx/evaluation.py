@@ -423,8 +423,9 @@ class Evaluator:
             f"seed {seeds[i]}" + (f", {scenario.group_key} {values[groups[i]]:g}" if values else "") for i in record
         )
         trace = self._trace(np.asarray(rows)[: self.rollout.steps], seeds[record], labels, [plan[i] for i in record])
-        trace = dataclasses.replace(trace, fell=acc["fell"][record])
-        trace = dataclasses.replace(trace, scenario=scenario.name, description=scenario.description)
+        trace = dataclasses.replace(
+            trace, fell=acc["fell"][record], scenario=scenario.name, description=scenario.description
+        )
         return {"seeds": seeds, "groups": np.asarray(groups), "values": values, "acc": acc, "trace": trace}
 
     def _trace(self, rows: np.ndarray, seeds: np.ndarray, labels: tuple, plan: list[Disturbance]) -> Trace:
@@ -537,6 +538,7 @@ def _measures(acc: dict, mask: np.ndarray, dt: float, brief: bool = False) -> di
     apex_mean = acc["apex_sum"][mask].sum() / n if n else None
     apex_var = acc["apex_sq"][mask].sum() / n - apex_mean**2 if n else None
     out.update(
+        hops_before_fall_mean=_mean(acc["hops"][mask][fell]),  # over the lanes that fell; hops_mean is over all
         survived=int((~fell).sum()),
         fell=int(fell.sum()),
         fall_time_min_s=float(fall_times.min()) if fall_times.size else None,
@@ -579,8 +581,9 @@ def _fmt(value: float | None, spec: str) -> str:
 
 def format_table(results: list[dict]) -> str:
     """The paper's outcome beside ours, with the measures behind ours."""
+    w = max([len("scenario")] + [len(r["scenario"]) for r in results]) + 2
     head = (
-        f"{'scenario':<14}{'paper':>9}{'ours':>9}{'survival':>9}{'hops':>7}{'fall t s':>9}{'dist m':>8}"
+        f"{'scenario':<{w}}{'paper':>9}{'ours':>9}{'survival':>9}{'hops':>7}{'fall t s':>9}{'dist m':>8}"
         f"{'apex m':>13}{'T1 rms':>8}{'T2 rms':>8}{'T3 rms':>8}{'T2,T3 sat':>11}"
     )
     lines = [head, "-" * len(head)]
@@ -590,17 +593,17 @@ def format_table(results: list[dict]) -> str:
         )
         sat = f"{r['saturation_t2']:.2f},{r['saturation_t3']:.2f}"
         lines.append(
-            f"{r['scenario'][:13]:<14}{r['paper_outcome']:>9}{r['outcome']:>9}{r['survival_rate']:>9.0%}"
+            f"{r['scenario']:<{w}}{r['paper_outcome']:>9}{r['outcome']:>9}{r['survival_rate']:>9.0%}"
             f"{r['hops_mean']:>7.1f}{_fmt(r['fall_time_mean_s'], '.2f'):>9}{r['distance_m']:>8.2f}{apex:>13}"
             f"{r['torque_rms_t1_nm']:>8.2f}{r['torque_rms_t2_nm']:>8.2f}{r['torque_rms_t3_nm']:>8.2f}{sat:>11}"
         )
         if r.get("max_survivable_force_n") is not None or r["scenario"] == "push_sweep":
             lines.append(
-                f"{'':<14}largest push every seed survived: {_fmt(r.get('max_survivable_force_n'), '.1f')} N; "
+                f"{'':<{w}}largest push every seed survived: {_fmt(r.get('max_survivable_force_n'), '.1f')} N; "
                 f"first failing: {_fmt(r.get('first_failing_force_n'), '.1f')} N"
             )
         for g in r.get("groups", []) if r["params"]["kind"] == "directions" else []:
-            lines.append(f"{'':<14}direction {g['direction_deg']:>5.0f} deg: survival {g['survival_rate']:.0%}")
+            lines.append(f"{'':<{w}}direction {g['direction_deg']:>5.0f} deg: survival {g['survival_rate']:.0%}")
     return "\n".join(lines)
 
 

@@ -153,18 +153,24 @@ def path(trace: Trace, out_dir: Path) -> Path:
     return _save(fig, out_dir, trace, "path")
 
 
+def ground_slopes(quat: np.ndarray) -> np.ndarray:
+    """The ground's tilt about world x and y (..., 2), rad, measured like the leg angles (from its normal)."""
+    w, x, y, z = np.moveaxis(quat, -1, 0)
+    normal = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=-1)  # R @ e_z
+    return np.stack([np.arctan2(-normal[..., 1], normal[..., 2]), np.arctan2(normal[..., 0], normal[..., 2])], -1)
+
+
 def leg_angles(trace: Trace, out_dir: Path) -> Path:
-    """Figs. 17, 19, 23: the leg (foot) angles about world x and y vs time, with the ground tilt."""
+    """Figs. 17, 19, 23: the leg (foot) angles about world x and y vs time, with the ground's tilt about each."""
     fig, axes = _new(2)
-    w, x, y = trace.ground_quat[0, :, 0], trace.ground_quat[0, :, 1], trace.ground_quat[0, :, 2]
-    tilt = np.degrees(2 * np.arccos(np.clip(np.abs(w), 0, 1))) * np.where(np.abs(x) + np.abs(y) > 0, 1, 0)
-    for ax, name, axis in zip(axes, ("A_l_x", "A_l_y"), ("x", "y"), strict=True):
-        ax.plot(trace.time, np.degrees(trace.obs_of(name)[0]), lw=0.8, label="leg angle")
-        ax.set_ylabel(f"leg about {axis} (deg)")
+    slopes = np.degrees(ground_slopes(trace.ground_quat[0]))
+    for i, (ax, name, axis) in enumerate(zip(axes, ("A_l_x", "A_l_y"), ("x", "y"), strict=True)):
+        ax.plot(trace.time, np.degrees(trace.obs_of(name)[0]), lw=0.8, label="leg")
+        if np.nanmax(np.abs(slopes[:, i]), initial=0.0) > 1e-6:
+            ax.plot(trace.time, slopes[:, i], lw=0.8, ls="--", color="tab:green", label="ground tilt")
+        ax.set_ylabel(f"angle about {axis} (deg)")
+        ax.legend(loc="upper right", fontsize=8)
         _mark_events(ax, trace)
-    if np.nanmax(np.abs(tilt), initial=0.0) > 0:
-        axes[0].plot(trace.time, tilt, lw=0.8, ls="--", color="tab:green", label="ground tilt")
-    axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("time (s)")
     _title(fig, trace, "foot (leg) angles", "Figs. 17, 19, 23")
     return _save(fig, out_dir, trace, "leg_angles")
@@ -181,19 +187,44 @@ def scenario_figures(trace: Trace, out_dir: str | Path) -> list[Path]:
 # ----- video -----
 
 
+def _render_model(xml_path: str) -> object:
+    """The robot's MJCF with a checkered floor, a sky and brighter light, so motion over the ground shows."""
+    import mujoco
+
+    spec = mujoco.MjSpec.from_file(xml_path)
+    floor = spec.add_texture(name="floor", type=mujoco.mjtTexture.mjTEXTURE_2D)
+    floor.builtin = mujoco.mjtBuiltin.mjBUILTIN_CHECKER
+    floor.rgb1, floor.rgb2 = [0.55, 0.6, 0.55], [0.42, 0.47, 0.42]
+    floor.width = floor.height = 256
+    sky = spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX)
+    sky.builtin = mujoco.mjtBuiltin.mjBUILTIN_GRADIENT
+    sky.rgb1, sky.rgb2 = [0.75, 0.85, 0.95], [0.35, 0.45, 0.6]
+    sky.width = sky.height = 256
+    material = spec.add_material(name="floor")
+    material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "floor"
+    material.texrepeat = [10, 10]  # per m (texuniform): 0.05 m checker squares
+    material.texuniform = True
+    ground = spec.geom("ground")
+    ground.material, ground.rgba = "floor", [1, 1, 1, 1]
+    ground.size = [5, 5, 0.05]  # m: rendered extent (the physics plane is infinite either way)
+    spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
+    spec.visual.headlight.diffuse = [0.6, 0.6, 0.6]
+    return spec.compile()
+
+
 def render_frames(trace: Trace, lane: int, seconds: float, fps: int, size: tuple[int, int]) -> list[np.ndarray]:
     """RGB frames of one lane, replayed from its recorded qpos and ground pose (needs a working MUJOCO_GL)."""
     import mujoco
 
     from hopper_mjx.config import MODEL_PATH
 
-    model = mujoco.MjModel.from_xml_path(str(MODEL_PATH))
+    model = _render_model(str(MODEL_PATH))
     data = mujoco.MjData(model)
     torso = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "torso")
     mocap = model.body_mocapid[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "ground")]
     camera = mujoco.MjvCamera()
     camera.type = mujoco.mjtCamera.mjCAMERA_FREE
-    camera.distance, camera.azimuth, camera.elevation = 1.4, 90.0, -12.0  # m, deg, deg: from -y, slightly above
+    camera.distance, camera.azimuth, camera.elevation = 1.2, 90.0, -20.0  # m, deg, deg: from -y, a little above
     step = max(1, round(1.0 / (fps * (trace.time[1] - trace.time[0]))))
     rows = _valid(trace, lane)
     rows = rows[trace.time[rows] <= seconds][::step]

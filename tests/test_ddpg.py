@@ -132,6 +132,16 @@ def test_replay_insert_wraps_around_and_keeps_newest():
         replay_insert(buffer, _items(list(range(6))))
 
 
+def test_replay_insert_with_mask_packs_valid_items_only():
+    buffer = replay_init(5, {"x": jnp.zeros(())})
+    buffer = replay_insert(buffer, {"x": jnp.array([1.0, 2.0, 3.0])}, valid=jnp.array([True, False, True]))
+    assert int(buffer.size) == 2 and int(buffer.position) == 2
+    assert list(np.asarray(buffer.data["x"])) == [1.0, 3.0, 0.0, 0.0, 0.0]
+    buffer = replay_insert(buffer, {"x": jnp.array([4.0, 5.0, 6.0, 7.0])}, valid=jnp.array([True, True, False, True]))
+    assert int(buffer.size) == 5 and int(buffer.position) == 0
+    assert list(np.asarray(buffer.data["x"])) == [1.0, 3.0, 4.0, 5.0, 7.0]
+
+
 def test_replay_sample_only_returns_filled_items():
     buffer = replay_init(100, {"id": jnp.zeros((), jnp.int32), "vec": jnp.zeros((2,), jnp.float32)})
     buffer = replay_insert(buffer, _items([1, 2, 3, 4, 5, 6, 7]))

@@ -42,26 +42,39 @@ def replay_init(capacity: int, example_transition: Any) -> ReplayBuffer:
     return ReplayBuffer(data=data, position=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
 
 
-def replay_insert(buffer: ReplayBuffer, batch: Any) -> ReplayBuffer:
+def replay_insert(buffer: ReplayBuffer, batch: Any, valid: jax.Array | None = None) -> ReplayBuffer:
     """Write a batch (same pytree, leading dim B <= capacity) at `position`, wrapping around.
 
     Item j of the batch goes to slot (position + j) % capacity, so after any sequence of inserts the
-    buffer holds the newest `capacity` items.
+    buffer holds the newest `capacity` items. With a boolean mask `valid` [B], only the valid items are
+    written, packed in order (e.g. to keep transitions of non-finite simulation lanes out of the buffer).
     """
     capacity = buffer.capacity
     n_batch = jax.tree.leaves(batch)[0].shape[0]
     if not 1 <= n_batch <= capacity:  # static shapes, not traced values
         raise ValueError(f"replay_insert needs 1 <= batch size <= capacity {capacity}, got {n_batch}")
-    slots = (buffer.position + jnp.arange(n_batch, dtype=jnp.int32)) % capacity  # [B], all distinct
-    data = jax.tree.map(
-        lambda stored, new: stored.at[slots].set(new.astype(stored.dtype), unique_indices=True),
-        buffer.data,
-        batch,
-    )
+    if valid is None:
+        slots = (buffer.position + jnp.arange(n_batch, dtype=jnp.int32)) % capacity  # [B], all distinct
+        written = jnp.int32(n_batch)
+        data = jax.tree.map(
+            lambda stored, new: stored.at[slots].set(new.astype(stored.dtype), unique_indices=True),
+            buffer.data,
+            batch,
+        )
+    else:
+        valid = valid.astype(bool)
+        offsets = jnp.cumsum(valid.astype(jnp.int32)) - 1
+        slots = jnp.where(valid, (buffer.position + offsets) % capacity, capacity)  # out of range: dropped
+        written = jnp.sum(valid.astype(jnp.int32))
+        data = jax.tree.map(
+            lambda stored, new: stored.at[slots].set(new.astype(stored.dtype), mode="drop"),
+            buffer.data,
+            batch,
+        )
     return ReplayBuffer(
         data=data,
-        position=(buffer.position + n_batch) % capacity,
-        size=jnp.minimum(buffer.size + n_batch, capacity),
+        position=(buffer.position + written) % capacity,
+        size=jnp.minimum(buffer.size + written, capacity),
     )
 
 

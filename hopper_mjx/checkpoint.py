@@ -1,0 +1,161 @@
+"""Checkpoints of the whole TrainState (orbax) that resume exactly, and the NumPy policy export."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+from hopper_mjx.config import Config, ConfigError, config_from_dict, config_to_dict
+from hopper_mjx.ddpg.normalizer import NormalizerState
+from hopper_mjx.numpy_policy import NumpyPolicy
+from hopper_mjx.signals import OBS_NAMES
+
+CONFIG_FILE = "config.json"
+CHECKPOINT_DIR = "checkpoints"
+OBS_CLIP = 10.0  # same clip as hopper_mjx.ddpg.normalizer.normalize's default
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, incomplete or unreadable; the message says which and where."""
+
+
+def manager(run_dir: str | Path, keep: int = 3, read_only: bool = False) -> ocp.CheckpointManager:
+    """Orbax manager for `run_dir/checkpoints`, keeping the newest `keep` steps.
+
+    Saving is synchronous: the next iteration donates the state's buffers, so they must be on disk first.
+    Orbax writes into a temporary folder and renames it when complete, so a process killed mid-save leaves
+    the previous checkpoint as the latest one.
+    """
+    options = ocp.CheckpointManagerOptions(
+        max_to_keep=keep, create=not read_only, enable_async_checkpointing=False, read_only=read_only
+    )
+    return ocp.CheckpointManager(Path(run_dir).resolve() / CHECKPOINT_DIR, options=options)
+
+
+def save_config(run_dir: str | Path, cfg: Config, command: str) -> None:
+    """Write the run's config (and the command that made it) beside its checkpoints."""
+    path = Path(run_dir) / CONFIG_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"config": config_to_dict(cfg), "command": command}, indent=2))
+
+
+def load_config(run_dir: str | Path) -> Config:
+    """The config a run was started with."""
+    path = Path(run_dir) / CONFIG_FILE
+    if not path.is_file():
+        raise CheckpointError(f"no {CONFIG_FILE} in {str(run_dir)!r}: not a hopper_mjx run directory")
+    try:
+        return config_from_dict(json.loads(path.read_text())["config"])
+    except (json.JSONDecodeError, KeyError, TypeError, ConfigError) as error:
+        raise CheckpointError(f"{str(path)!r} is not a readable run config: {error}") from None
+
+
+def _pack(tree: Any) -> dict[str, Any]:
+    """The non-empty leaves of a pytree by position; orbax cannot store zero-size arrays (mjx.Data has some)."""
+    leaves = jax.tree.leaves(tree)
+    return {f"leaf_{i:05d}": leaf for i, leaf in enumerate(leaves) if np.prod(np.shape(leaf)) > 0}
+
+
+def _unpack(abstract: Any, packed: dict[str, Any]) -> Any:
+    """Inverse of `_pack` into the structure of `abstract`: empty leaves come back as empty arrays."""
+    leaves, treedef = jax.tree.flatten(abstract)
+    restored = [packed.get(f"leaf_{i:05d}", None) for i in range(len(leaves))]
+    restored = [jax.numpy.zeros(a.shape, a.dtype) if r is None else r for r, a in zip(restored, leaves, strict=True)]
+    return jax.tree.unflatten(treedef, restored)
+
+
+def save(mngr: ocp.CheckpointManager, step: int, state: Any) -> None:
+    """Save the whole training state pytree at `step` (blocking)."""
+    mngr.save(step, args=ocp.args.StandardSave(_pack(state)), force=True)
+    mngr.wait_until_finished()
+
+
+def restore(run_dir: str | Path, abstract_state: Any, step: int | None = None) -> tuple[Any, int]:
+    """Restore the newest (or the given) step into the structure of `abstract_state`."""
+    folder = Path(run_dir) / CHECKPOINT_DIR
+    if not folder.is_dir():
+        raise CheckpointError(f"no checkpoints in {str(run_dir)!r} (expected a {CHECKPOINT_DIR}/ folder)")
+    mngr = manager(run_dir, read_only=True)
+    step = mngr.latest_step() if step is None else step
+    if step is None:
+        raise CheckpointError(f"no complete checkpoint in {str(folder)!r}")
+    try:
+        packed = mngr.restore(step, args=ocp.args.StandardRestore(_pack(abstract_state)))
+        state = _unpack(abstract_state, packed)
+    except Exception as error:  # orbax raises several types for truncated or foreign files
+        message = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise CheckpointError(
+            f"checkpoint step {step} in {str(folder)!r} is corrupt or incompatible: {message}"
+        ) from None
+    return state, int(step)
+
+
+def _git_commit() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, cwd=Path(__file__).parent
+        )
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def export_policy(
+    actor_params: Any,
+    normalizer: NormalizerState,
+    cfg: Config,
+    path: str | Path,
+    command: str,
+    extra: dict | None = None,
+) -> Path:
+    """Write the actor, its normalizer, the observation names, the action scale and the provenance to `path`."""
+    params = jax.device_get(actor_params)["params"]
+    layers = sorted(params, key=lambda name: int(name.rsplit("_", 1)[1]))  # Dense_0, Dense_1, ...
+    arrays: dict[str, np.ndarray] = {}
+    for i, name in enumerate(layers):
+        arrays[f"kernel_{i}"] = np.asarray(params[name]["kernel"], np.float32)
+        arrays[f"bias_{i}"] = np.asarray(params[name]["bias"], np.float32)
+    metadata = {"config": config_to_dict(cfg), "command": command, "git_commit": _git_commit(), **(extra or {})}
+    arrays.update(
+        obs_mean=np.asarray(normalizer.mean, np.float32),
+        obs_var=np.asarray(normalizer.var, np.float32),
+        obs_clip=np.float32(OBS_CLIP),
+        action_scale=np.full(arrays[f"kernel_{len(layers) - 1}"].shape[1], cfg.controller.arm_torque_limit, np.float32),
+        obs_names=np.asarray(OBS_NAMES),
+        metadata=np.asarray(json.dumps(metadata)),
+    )
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)  # never leave a half-written policy under the real name
+    NumpyPolicy.load(path)  # what we wrote must read back
+    return path
+
+
+def load_policy_from_checkpoint(run_dir: str | Path, step: int | None = None) -> NumpyPolicy:
+    """The policy of a run's newest (or given) checkpoint, as a NumpyPolicy (exported to a temp file)."""
+    import tempfile
+
+    from hopper_mjx.training import make_train
+
+    cfg = load_config(run_dir)
+    trainer = make_train(cfg)
+    abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+    state, step = restore(run_dir, abstract, step)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = export_policy(
+            state.ddpg.actor_params,
+            state.ddpg.normalizer,
+            cfg,
+            Path(tmp) / "policy.npz",
+            f"checkpoint {run_dir} step {step}",
+        )
+        return NumpyPolicy.load(path)

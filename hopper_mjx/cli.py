@@ -1,0 +1,113 @@
+"""Command-line flags generated from the config dataclasses: `--section.field VALUE`, field docstrings as help."""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import inspect
+import sys
+import typing
+from typing import Any, NoReturn
+
+from hopper_mjx import config as config_module
+from hopper_mjx.config import PRESETS, Config, ConfigError
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse that reports a bad flag or value in one line (plus a pointer to --help) and exits 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstring under each field of a dataclass (the convention used in config.py)."""
+    tree = ast.parse(inspect.getsource(cls))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs: dict[str, str] = {}
+    for node, following in zip(body, body[1:], strict=False):
+        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            if isinstance(following, ast.Expr) and isinstance(following.value, ast.Constant):
+                docs[node.target.id] = " ".join(str(following.value.value).split())
+    return docs
+
+
+def _parser_for(kind: Any, name: str) -> Any:
+    """A string -> value converter for a field's type, with a clear error."""
+    origin = typing.get_origin(kind)
+    if kind is bool:
+
+        def to_bool(text: str) -> bool:
+            lowered = text.lower()
+            if lowered in ("true", "1", "yes", "on"):
+                return True
+            if lowered in ("false", "0", "no", "off"):
+                return False
+            raise argparse.ArgumentTypeError(f"{name} expects true or false, got {text!r}")
+
+        return to_bool
+    if origin is tuple:
+        item = typing.get_args(kind)[0]
+
+        def to_tuple(text: str) -> tuple:
+            try:
+                return tuple(item(part) for part in text.split(",") if part.strip())
+            except ValueError:
+                raise argparse.ArgumentTypeError(
+                    f"{name} expects comma-separated {item.__name__}s, got {text!r}"
+                ) from None
+
+        return to_tuple
+
+    def convert(text: str) -> Any:
+        try:
+            return kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} expects a {kind.__name__}, got {text!r}") from None
+
+    return convert
+
+
+def add_config_flags(parser: argparse.ArgumentParser) -> None:
+    """One flag per config field, grouped by section, defaulting to 'not given'."""
+    hints = typing.get_type_hints(Config)
+    for section in dataclasses.fields(Config):
+        section_type = hints[section.name]
+        docs = field_docs(section_type)
+        group = parser.add_argument_group(f"{section.name} ({section_type.__doc__.splitlines()[0]})")
+        field_hints = typing.get_type_hints(section_type, vars(config_module))
+        for f in dataclasses.fields(section_type):
+            flag = f"--{section.name}.{f.name.replace('_', '-')}"
+            default = f.default if f.default is not dataclasses.MISSING else None
+            group.add_argument(
+                flag,
+                dest=f"{section.name}.{f.name}",
+                type=_parser_for(field_hints[f.name], flag),
+                default=argparse.SUPPRESS,
+                metavar=type(default).__name__.upper() if default is not None else "VALUE",
+                help=f"{docs.get(f.name, '')} [default: {default}]",
+            )
+
+
+def overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    """{section: {field: value}} for the config flags given on the command line."""
+    result: dict[str, dict[str, Any]] = {}
+    for key, value in vars(args).items():
+        if "." in key:
+            section, name = key.split(".", 1)
+            result.setdefault(section, {})[name] = value
+    return result
+
+
+def build_config(preset: str, changes: dict[str, dict[str, Any]]) -> Config:
+    """The preset with the command-line changes applied (validated by the dataclasses)."""
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
+    return config_module.replace(PRESETS[preset], **changes)
+
+
+def fail(prog: str, message: str) -> NoReturn:
+    """Exit 2 with a one-line message (for errors found after parsing, e.g. a bad config value)."""
+    sys.stderr.write(f"{prog}: error: {message}\n")
+    raise SystemExit(2)

@@ -1,0 +1,198 @@
+"""The host side of training: progress bar, CSV and TensorBoard logs, checkpoints, the final policy export."""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from hopper_mjx import checkpoint
+from hopper_mjx.config import Config
+from hopper_mjx.training import TrainState, make_train
+
+POLICY_FILE = "policy.npz"
+
+
+class MetricsLog:
+    """Appends one row per log interval to metrics.csv and a TensorBoard event file in the run directory."""
+
+    def __init__(self, run_dir: Path, enabled: bool = True) -> None:
+        self.enabled = enabled
+        self.path = run_dir / "metrics.csv"
+        self.columns: list[str] | None = None
+        self.writer = None
+        if enabled:
+            from tensorboardX import SummaryWriter
+
+            self.writer = SummaryWriter(str(run_dir / "tensorboard"))
+            if self.path.is_file():
+                with self.path.open() as f:
+                    header = f.readline().strip()
+                self.columns = header.split(",") if header else None
+
+    def write(self, row: dict[str, float]) -> None:
+        if not self.enabled:
+            return
+        if self.columns is None:
+            self.columns = list(row)
+            with self.path.open("w", newline="") as f:
+                csv.writer(f).writerow(self.columns)
+        with self.path.open("a", newline="") as f:
+            csv.writer(f).writerow([row.get(c, "") for c in self.columns])
+        for name, value in row.items():
+            if name != "iteration" and isinstance(value, float | int) and math.isfinite(value):
+                self.writer.add_scalar(name, value, int(row["env_steps"]))
+        self.writer.flush()
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+class Window:
+    """Sums of the iteration metrics since the last log line, turned into per-episode means."""
+
+    def __init__(self) -> None:
+        self.sums: dict[str, float] = {}
+        self.iterations = 0
+        self.seconds = 0.0
+
+    def add(self, metrics: dict[str, Any], seconds: float) -> None:
+        for k, v in metrics.items():
+            self.sums[k] = self.sums.get(k, 0.0) + float(v)
+        self.iterations += 1
+        self.seconds += seconds
+
+    def summary(self, cfg: Config) -> dict[str, float]:
+        n, s = max(self.iterations, 1), self.sums
+        episodes = s.get("episodes", 0.0)
+        per_episode = (lambda k: s.get(k, 0.0) / episodes) if episodes else (lambda k: float("nan"))
+        steps = self.iterations * cfg.train.lanes * cfg.train.env_steps_per_iter
+        out = {
+            "env_steps_per_s": steps / max(self.seconds, 1e-9),
+            "updates_per_s": self.iterations * cfg.train.updates_per_iter / max(self.seconds, 1e-9),
+            "episodes": episodes,
+            "mean_return": per_episode("episode_return"),
+            "mean_episode_s": per_episode("episode_length") * cfg.env.control_dt,
+            "hops_per_episode": per_episode("episode_hops"),
+            "falls": s.get("falls", 0.0),
+            "nonfinite": s.get("nonfinite", 0.0),
+        }
+        for k, v in s.items():
+            if k.startswith(("reward/", "learn/")) or k in ("reward", "noise_sigma"):
+                out[k] = v / n
+        return out
+
+
+def train(
+    cfg: Config,
+    run_dir: str | Path,
+    command: str,
+    resume: bool = False,
+    is_writer: bool = True,
+    show_progress: bool = True,
+) -> tuple[TrainState, Path | None]:
+    """Run (or resume) training; checkpoints every `checkpoint_every` iterations; returns the state and the policy path."""
+    run_dir = Path(run_dir)
+    trainer = make_train(cfg)
+    if resume:
+        abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(cfg.train.seed))
+        state, step = checkpoint.restore(run_dir, abstract)
+        print(f"resumed {run_dir} at iteration {step}")
+    else:
+        state = trainer.init(jax.random.PRNGKey(cfg.train.seed))
+        if is_writer:
+            checkpoint.save_config(run_dir, cfg, command)
+    start = int(state.iteration)
+    mngr = checkpoint.manager(run_dir, cfg.train.keep_checkpoints) if is_writer else None
+    log = MetricsLog(run_dir, enabled=is_writer)
+    total = cfg.train.iterations
+    window, started, last = Window(), time.time(), None
+    progress = _progress(show_progress and is_writer)
+    with progress:
+        task = progress.add_task("compiling", total=total, completed=start, stats="first iteration compiles the step")
+        for it in range(start, total):
+            tick = time.time()
+            state, metrics = trainer.iteration(state)
+            metrics = jax.device_get(metrics)
+            window.add(metrics, time.time() - tick if it > start else 0.0)
+            done = it + 1
+            if done % cfg.train.log_every == 0 or done == total:
+                row = {"iteration": done, "env_steps": int(state.env_steps), "wall_s": time.time() - started}
+                row.update(window.summary(cfg))
+                log.write(row)
+                last = row
+                progress.update(task, completed=done, description="training", stats=_stats(row))
+                window = Window()
+            else:
+                progress.update(task, completed=done)
+            if mngr is not None and (done % cfg.train.checkpoint_every == 0 or done == total):
+                checkpoint.save(mngr, done, state)
+    log.close()
+    if last is not None:
+        print("last log:", _stats(last))
+    policy = None
+    if is_writer:
+        policy = checkpoint.export_policy(
+            state.ddpg.actor_params,
+            state.ddpg.normalizer,
+            cfg,
+            run_dir / POLICY_FILE,
+            command,
+            {"iterations": int(state.iteration), "env_steps": int(state.env_steps)},
+        )
+        print(f"checkpoints: {run_dir / checkpoint.CHECKPOINT_DIR}  policy: {policy}")
+    return state, policy
+
+
+def export_from_checkpoint(run_dir: str | Path, out: str | Path | None, command: str) -> Path:
+    """`train.py --export RUN_DIR`: write the newest checkpoint's policy to policy.npz."""
+    cfg = checkpoint.load_config(run_dir)
+    trainer = make_train(cfg)
+    abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+    state, step = checkpoint.restore(run_dir, abstract)
+    out = Path(out) if out else Path(run_dir) / POLICY_FILE
+    return checkpoint.export_policy(
+        state.ddpg.actor_params,
+        state.ddpg.normalizer,
+        cfg,
+        out,
+        command,
+        {"iterations": step, "env_steps": int(state.env_steps)},
+    )
+
+
+def _stats(row: dict[str, float]) -> str:
+    fmt = lambda v, spec: "-" if not np.isfinite(v) else format(v, spec)  # noqa: E731
+    return (
+        f"{fmt(row['env_steps_per_s'], ',.0f')} env steps/s | episodes {row['episodes']:.0f} | "
+        f"return {fmt(row['mean_return'], '.1f')} | hops/episode {fmt(row['hops_per_episode'], '.1f')} | "
+        f"episode {fmt(row['mean_episode_s'], '.2f')} s"
+    )
+
+
+def _progress(enabled: bool) -> Any:
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        TextColumn("{task.fields[stats]}"),
+        disable=not enabled,
+    )

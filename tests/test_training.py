@@ -1,0 +1,223 @@
+"""The hopper training loop, train.py, exact-resume checkpoints, and the NumPy policy export."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from hopper_mjx import checkpoint
+from hopper_mjx.config import Config, replace
+from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError
+from hopper_mjx.training import make_train
+
+REPO = Path(__file__).resolve().parent.parent
+# Episodes of 0.05 s: every iteration of 5 steps ends all lanes by truncation.
+TINY = [
+    "--train.lanes", "8",
+    "--train.env-steps-per-iter", "5",
+    "--train.updates-per-iter", "3",
+    "--train.warmup-iters", "1",
+    "--train.log-every", "1",
+    "--train.checkpoint-every", "1",
+    "--ddpg.batch-size", "16",
+    "--ddpg.buffer-size", "2000",
+    "--ddpg.actor-hidden", "32,32",
+    "--ddpg.critic-hidden", "32,32",
+    "--env.episode-s", "0.05",
+]  # fmt: skip
+
+
+def tiny_config() -> Config:
+    return replace(
+        Config(),
+        train={
+            "lanes": 8,
+            "env_steps_per_iter": 5,
+            "updates_per_iter": 3,
+            "warmup_iters": 1,
+            "log_every": 1,
+            "checkpoint_every": 1,
+        },
+        ddpg={"batch_size": 16, "buffer_size": 2000, "actor_hidden": (32, 32), "critic_hidden": (32, 32)},
+        env={"episode_s": 0.05},
+    )  # the same config as TINY, so these tests reuse the CLI run's compiled iteration from the persistent cache
+
+
+def train_cli(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(REPO / "train.py"), "--no-progress", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=REPO,
+    )
+
+
+@pytest.fixture(scope="module")
+def straight_run(tmp_path_factory):
+    """python train.py (quick preset, tiny overrides) for 3 iterations, a checkpoint after each."""
+    run_dir = tmp_path_factory.mktemp("straight")
+    result = train_cli("--run-dir", str(run_dir), "--train.iterations", "3", *TINY)
+    assert result.returncode == 0, result.stderr[-3000:]
+    return run_dir
+
+
+def restored(run_dir: Path, step: int | None = None):
+    cfg = checkpoint.load_config(run_dir)
+    abstract = jax.eval_shape(make_train(cfg).init, jax.random.PRNGKey(0))
+    return checkpoint.restore(run_dir, abstract, step)
+
+
+def test_train_cli_writes_checkpoints_logs_and_policy(straight_run):
+    assert sorted(p.name for p in (straight_run / "checkpoints").iterdir()) == ["1", "2", "3"]
+    rows = (straight_run / "metrics.csv").read_text().strip().splitlines()
+    assert len(rows) == 4 and rows[0].startswith("iteration,env_steps")
+    assert any((straight_run / "tensorboard").iterdir())
+    policy = NumpyPolicy.load(straight_run / "policy.npz")
+    assert policy.obs_dim == 24 and policy.action_dim == 2
+    assert "train.py" in policy.metadata["command"] and policy.metadata["iterations"] == 3
+
+
+def test_resume_in_a_fresh_process_continues_exactly(straight_run, tmp_path):
+    """3 iterations straight == 2 iterations, save, restore in a new process, 1 more iteration."""
+    resumed = tmp_path / "resumed"
+    first = train_cli("--run-dir", str(resumed), "--train.iterations", "2", *TINY)
+    assert first.returncode == 0, first.stderr[-3000:]
+    second = train_cli("--run-dir", str(resumed), "--resume", "--train.iterations", "3")
+    assert second.returncode == 0, second.stderr[-3000:]
+    a, _ = restored(straight_run, 3)
+    b, _ = restored(resumed, 3)
+    assert int(a.iteration) == int(b.iteration) == 3
+    for (path, x), (_, y) in zip(
+        jax.tree_util.tree_flatten_with_path(a)[0], jax.tree_util.tree_flatten_with_path(b)[0], strict=True
+    ):
+        assert np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True), jax.tree_util.keystr(path)
+    assert int(a.replay.size) == 3 * 8 * 5
+
+
+def test_bad_command_lines_fail_in_one_line(tmp_path):
+    for args, expected in (
+        (["--no-such-flag", "1"], "unrecognized arguments"),
+        (["--train.lanes", "many"], "expects a int"),
+        (["--train.lanes", "0"], "train.lanes must be >= 1"),
+        (["--env.reward", "nice"], "env.reward must be"),
+        (["--resume", "--run-dir", str(tmp_path / "nothing")], "not a hopper_mjx run directory"),
+    ):
+        result = train_cli(*args, timeout=120)
+        assert result.returncode == 2, (args, result.stderr)
+        lines = [line for line in result.stderr.splitlines() if line.strip()]
+        assert len(lines) == 1 and expected in lines[0], (args, result.stderr)
+
+
+def test_missing_and_corrupt_checkpoints_give_clear_errors(straight_run, tmp_path):
+    with pytest.raises(checkpoint.CheckpointError, match="no checkpoints"):
+        checkpoint.restore(tmp_path, None)
+    broken = tmp_path / "broken"
+    subprocess.run(["cp", "-r", str(straight_run), str(broken)], check=True)
+    for f in (broken / "checkpoints" / "3").rglob("*"):
+        if f.is_file() and f.stat().st_size > 0:
+            f.write_bytes(b"\x00garbage")
+    with pytest.raises(checkpoint.CheckpointError, match="corrupt or incompatible"):
+        restored(broken, 3)
+    state, step = restored(broken, 2)  # older steps are untouched
+    assert step == 2 and int(state.iteration) == 2
+
+
+def test_killed_while_saving_leaves_the_previous_checkpoint(tmp_path):
+    """SIGKILL during a (large, slow) save: the half-written step is ignored, the previous one restores."""
+    script = textwrap.dedent(
+        f"""
+        import sys, jax
+        from hopper_mjx import checkpoint
+        from hopper_mjx.config import Config, replace
+        from hopper_mjx.training import make_train
+        cfg = replace(Config(), train={{"lanes": 8}}, ddpg={{"buffer_size": 3_000_000}})
+        state = make_train(cfg).init(jax.random.PRNGKey(0))
+        checkpoint.save_config({str(tmp_path)!r}, cfg, "test")
+        mngr = checkpoint.manager({str(tmp_path)!r})
+        checkpoint.save(mngr, 1, state)
+        print("saved 1", flush=True)
+        checkpoint.save(mngr, 2, state.replace(iteration=state.iteration + 1))
+        print("saved 2", flush=True)
+        """
+    )
+    process = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, cwd=REPO)
+    assert process.stdout.readline().strip() == "saved 1"
+    deadline = time.time() + 120
+    while time.time() < deadline and not any(
+        "2" in p.name and "tmp" in p.name for p in (tmp_path / "checkpoints").iterdir()
+    ):
+        time.sleep(0.01)
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    state, step = restored(tmp_path)
+    assert step == 1 and int(state.iteration) == 0
+
+
+def test_iteration_is_traced_once_and_collects_real_transitions():
+    cfg = tiny_config()
+    trainer = make_train(cfg)
+    state = trainer.init(jax.random.PRNGKey(1))
+    state, _ = trainer.iteration(state)  # compiles
+    traces = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda event, _duration, **_: traces.append(event) if "trace" in event or "compile" in event else None
+    )
+    for _ in range(4):
+        state, metrics = trainer.iteration(state)
+    jax.block_until_ready(state)
+    assert traces == [], f"the iteration retraced: {traces}"
+    assert int(state.iteration) == 5 and int(state.env_steps) == 5 * 8 * 5
+    assert int(state.replay.size) == 5 * 8 * 5
+    assert np.isfinite(float(metrics["learn/critic_loss"]))
+    data = state.replay.data
+    assert np.all(np.isfinite(np.asarray(data.obs))) and np.asarray(data.terminated).max() <= 1.0
+
+
+def test_numpy_policy_matches_the_flax_actor(straight_run, tmp_path):
+    state, _ = restored(straight_run)
+    cfg = checkpoint.load_config(straight_run)
+    trainer = make_train(cfg)
+    obs = jax.random.normal(jax.random.PRNGKey(2), (64, 24)) * 2.0
+    flax_actions = np.asarray(trainer.ddpg.act(state.ddpg, obs))
+    path = checkpoint.export_policy(state.ddpg.actor_params, state.ddpg.normalizer, cfg, tmp_path / "p.npz", "test")
+    policy = NumpyPolicy.load(path)
+    assert np.abs(policy(np.asarray(obs)) - flax_actions).max() < 1e-5
+    assert np.abs(policy(np.asarray(obs[0])) - flax_actions[0]).max() < 1e-5
+    with pytest.raises(ValueError, match=r"observation must have shape \(24,\)"):
+        policy(np.zeros(23))
+    np.load(path, allow_pickle=False)  # nothing in the file needs pickle
+    hostile = tmp_path / "pickled.npz"
+    np.savez(hostile, kernel_0=np.array([object()], dtype=object))
+    with pytest.raises(PolicyFileError):
+        NumpyPolicy.load(hostile)
+    wrong = tmp_path / "wrong.npz"
+    arrays = dict(np.load(path, allow_pickle=False))
+    arrays["kernel_1"] = arrays["kernel_1"][:-1]
+    np.savez(wrong, **arrays)
+    with pytest.raises(PolicyFileError, match="layer 1"):
+        NumpyPolicy.load(wrong)
+    with pytest.raises(PolicyFileError, match="no policy file"):
+        NumpyPolicy.load(tmp_path / "absent.npz")
+
+
+def test_truncation_bootstraps_and_termination_does_not():
+    """A lane that times out is stored with terminated = 0 and its real final observation."""
+    trainer = make_train(tiny_config())
+    state = trainer.init(jax.random.PRNGKey(3))
+    state, metrics = trainer.iteration(state)  # 5 steps = 0.05 s: every lane truncates at the last step
+    data = jax.tree.map(np.asarray, state.replay.data)
+    last = slice(4 * 8, 5 * 8)
+    assert float(metrics["episodes"]) == 8
+    assert np.all(data.terminated[last] == 0.0)
+    assert not np.allclose(data.next_obs[last], np.asarray(state.env.obs))  # next_obs is the end, not the reset
+    assert np.allclose(data.next_obs[last][:, 12], np.asarray(data.obs[last][:, 12]), atol=0.2)

@@ -1,0 +1,87 @@
+"""Train the hopper's flight-phase balance policy with DDPG on batched MJX.
+
+python train.py                          # the `quick` preset: minutes on a laptop CPU
+python train.py --preset paper --run-dir runs/paper
+python train.py --preset robust --train.lanes 1024 --ddpg.actor-lr 1e-4
+python train.py --resume --run-dir runs/paper
+python train.py --export runs/paper      # newest checkpoint -> runs/paper/policy.npz
+"""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(REPO / ".jax_cache"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+    from hopper_mjx import checkpoint, cli, run
+    from hopper_mjx.config import PRESETS, ConfigError
+
+    parser = cli.OneLineParser(
+        prog="train.py", description=__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--preset", default="quick", choices=list(PRESETS), help="starting configuration [default: quick]"
+    )
+    parser.add_argument(
+        "--run-dir", default=None, help="where checkpoints, logs and policy.npz go [default: runs/<preset>]"
+    )
+    parser.add_argument("--seed", type=int, default=None, help="training seed (same as --train.seed)")
+    parser.add_argument(
+        "--resume", action="store_true", help="continue the run in --run-dir from its newest checkpoint"
+    )
+    parser.add_argument(
+        "--export", metavar="RUN_DIR", default=None, help="export RUN_DIR's newest checkpoint to policy.npz and exit"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
+    cli.add_config_flags(parser)
+    args = parser.parse_args(argv)
+    command = "python train.py " + shlex.join(argv)
+
+    try:
+        if args.export:
+            path = run.export_from_checkpoint(args.export, None, command)
+            print(f"exported {path}")
+            return 0
+        run_dir = Path(args.run_dir or f"runs/{args.preset}")
+        if args.resume:
+            cfg = checkpoint.load_config(run_dir)
+            changes = cli.overrides(args)
+            if set(changes) - {"train"} or set(changes.get("train", {})) - {
+                "iterations",
+                "checkpoint_every",
+                "log_every",
+            }:
+                cli.fail(
+                    parser.prog,
+                    "--resume continues the stored config; only --train.iterations, --train.checkpoint-every, --train.log-every may change",
+                )
+            cfg = cli.config_module.replace(cfg, **changes) if changes else cfg
+        else:
+            changes = cli.overrides(args)
+            if args.seed is not None:
+                changes.setdefault("train", {})["seed"] = args.seed
+            cfg = cli.build_config(args.preset, changes)
+            if (run_dir / checkpoint.CHECKPOINT_DIR).exists():
+                cli.fail(
+                    parser.prog,
+                    f"{run_dir} already holds a run; pass --resume to continue it or choose another --run-dir",
+                )
+        print(f"preset {args.preset}: {cfg.train.lanes} lanes x {cfg.train.iterations} iterations -> {run_dir}")
+        run.train(cfg, run_dir, command, resume=args.resume, show_progress=not args.no_progress)
+    except (ConfigError, checkpoint.CheckpointError) as error:
+        cli.fail(parser.prog, str(error))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -387,7 +387,9 @@ def throughput(quick: bool, warmup: int, lanes_list: list[int] | None = None) ->
     return results
 
 
-def solver_options(quick: bool, budget_s: float | None, lanes: int = OPTION_LANES) -> list[dict[str, Any]]:
+def solver_options(
+    quick: bool, budget_s: float | None, lanes: int = OPTION_LANES, settings: list[tuple[int, int]] | None = None
+) -> list[dict[str, Any]]:
     """mjx-jax at N = 1024 for each solver setting, long enough to see which settings blow up."""
     sim_s = OPTION_SIM_S_QUICK if quick else OPTION_SIM_S_FULL
     from hopper_mjx.config import RobotConfig
@@ -395,7 +397,7 @@ def solver_options(quick: bool, budget_s: float | None, lanes: int = OPTION_LANE
     calls = round(sim_s / (N_SUBSTEPS * RobotConfig().timestep)) - 1  # the compile call is the first period
     budget = budget_s or (OPTION_BUDGET_QUICK if quick else OPTION_BUDGET_FULL)
     results = []
-    for iterations, ls_iterations in OPTION_SETTINGS:
+    for iterations, ls_iterations in settings or OPTION_SETTINGS:
         case = {
             "kind": "mjx",
             "impl": "jax",
@@ -434,6 +436,12 @@ def main(argv: list[str] | None = None) -> int:
         f"--options: the first one, default {OPTION_LANES})",
     )
     parser.add_argument(
+        "--settings",
+        nargs="+",
+        metavar="I,L",
+        help="--options: only these (iterations, ls_iterations) pairs, e.g. 8,6 (default: all of them)",
+    )
+    parser.add_argument(
         "--warmup-calls",
         type=int,
         default=0,
@@ -450,7 +458,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.options:
         name = "physics_options"
         lanes = args.lanes[0] if args.lanes else OPTION_LANES
-        results = solver_options(args.quick, args.budget, lanes)
+        settings = [tuple(int(v) for v in pair.split(",")) for pair in args.settings] if args.settings else None
+        results = solver_options(args.quick, args.budget, lanes, settings)
         columns = [
             ("option", "solver"),
             ("steps_per_s", "steps/s"),

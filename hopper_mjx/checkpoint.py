@@ -127,7 +127,11 @@ def export_policy(
         obs_mean=np.asarray(normalizer.mean, np.float32),
         obs_var=np.asarray(normalizer.var, np.float32),
         obs_clip=np.float32(OBS_CLIP),
-        action_scale=np.full(arrays[f"kernel_{len(layers) - 1}"].shape[1], cfg.controller.arm_torque_limit, np.float32),
+        action_scale=np.full(
+            arrays[f"kernel_{len(layers) - 1}"].shape[1],
+            min(cfg.env.action_scale, cfg.controller.arm_torque_limit),
+            np.float32,
+        ),
         obs_names=np.asarray(OBS_NAMES),
         metadata=np.asarray(json.dumps(metadata)),
     )

@@ -226,7 +226,12 @@ class EnvConfig:
     policy_in_all_phases: bool = False
     """Let the policy drive the arms in stance too (default: the stance arm PD does, as in the paper)."""
     flight_controller: str = "policy"
-    """Who sets T2, T3 in flight: 'policy' (the action), 'baseline' (classical PD), or 'none' (zero torque)."""
+    """Who sets T2, T3 in flight: 'policy' (the action, as in the paper), 'residual' (baseline + action),
+    'baseline' (the classical PD alone), or 'none' (zero torque)."""
+    actuators_off: bool = False
+    """T1 = T2 = T3 = 0 throughout: the passive robot of the paper's drop test (Fig. 8)."""
+    action_scale: float = 1.0
+    """Torque per unit action, N*m (paper: the actor's [-1, 1] is [-1, 1] N*m; capped by the arm torque limit)."""
     max_leg_tilt: float = 0.6
     """Terminate when the leg tilts more than this from vertical about x or y, rad (Eq. 6's 0.6)."""
     min_torso_height: float = 0.12
@@ -243,12 +248,13 @@ class EnvConfig:
     def __post_init__(self) -> None:
         _check(self.control_dt > 0, f"env.control_dt must be > 0, got {self.control_dt}")
         _check(self.episode_s > 0, f"env.episode_s must be > 0, got {self.episode_s}")
+        _check(self.action_scale > 0, f"env.action_scale must be > 0, got {self.action_scale}")
         _check(
             self.reward in ("paper", "paper_fixed"), f"env.reward must be 'paper' or 'paper_fixed', got {self.reward!r}"
         )
         _check(
-            self.flight_controller in ("policy", "baseline", "none"),
-            f"env.flight_controller must be 'policy', 'baseline' or 'none', got {self.flight_controller!r}",
+            self.flight_controller in ("policy", "residual", "baseline", "none"),
+            f"env.flight_controller must be 'policy', 'residual', 'baseline' or 'none', got {self.flight_controller!r}",
         )
         _check_range("env.drop_height_min/max", self.drop_height_min, self.drop_height_max)
         _check(self.drop_height_min >= 0, f"env.drop_height_min must be >= 0, got {self.drop_height_min}")

@@ -85,7 +85,7 @@ def horizontal(angle: jax.Array) -> jax.Array:
 
 def sample_schedule(key: jax.Array, ranges: DisturbanceRanges, timestep: float) -> Schedule:
     """Draw one lane's schedule. Push start times are rounded to the physics grid so F*duration is exact."""
-    keys = jax.random.split(key, 10)
+    keys = jax.random.split(key, 11)
     has_push = jax.random.uniform(keys[0]) < ranges.push_prob
     has_drop = jax.random.uniform(keys[1]) < ranges.drop_prob
     has_tilt = jax.random.uniform(keys[2]) < ranges.tilt_prob
@@ -101,7 +101,7 @@ def sample_schedule(key: jax.Array, ranges: DisturbanceRanges, timestep: float) 
         drop_second_hop=jnp.where(has_drop, ranges.drop_second_hop.astype(jnp.int32), NO_HOP),
         tilt=jnp.where(has_tilt, _uniform(keys[8], ranges.tilt), 0.0),
         tilt_axis=horizontal(_uniform(keys[9], ranges.tilt_axis)),
-        tilt_hop=jnp.where(has_tilt, _hop(keys[9], ranges.tilt_hop), NO_HOP),
+        tilt_hop=jnp.where(has_tilt, _hop(keys[10], ranges.tilt_hop), NO_HOP),
     )
 
 

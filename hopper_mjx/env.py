@@ -23,7 +23,7 @@ from hopper_mjx.physics import apply_inputs, check_lanes, lane_is_finite
 from hopper_mjx.robot import Robot, load_robot
 from hopper_mjx.signals import OBS_DIM, Signals, observation, read_signals
 
-ACTION_DIM = 2  # (T2, T3), each in [-1, 1], scaled by the arm torque limit
+ACTION_DIM = 2  # (T2, T3), each in [-1, 1], times env.action_scale N*m
 REWARD_TERMS = (
     "leg_x",
     "leg_y",
@@ -239,13 +239,14 @@ class HopperEnv:
     def _arm_torques(self, s: Signals, action: jax.Array, phase: jax.Array) -> jax.Array:
         """(T2, T3): the flight controller's in flight, the stance PD's in contact (N*m)."""
         ccfg, ecfg = self.cfg.controller, self.cfg.env
-        if ecfg.flight_controller == "policy":
-            flight = action
-        elif ecfg.flight_controller == "baseline":
-            flight = ctl.baseline_flight_torques(s.leg_angles, s.leg_rates, s.body_velocity, ccfg)
-        else:
-            flight = jnp.zeros(2)
-        if ecfg.policy_in_all_phases and ecfg.flight_controller == "policy":
+        baseline = ctl.baseline_flight_torques(s.leg_angles, s.leg_rates, s.body_velocity, ccfg)
+        flight = {
+            "policy": action,
+            "baseline": baseline,
+            "residual": ctl.saturate(baseline + action, ccfg.arm_torque_limit),
+            "none": jnp.zeros(2),
+        }[ecfg.flight_controller]
+        if ecfg.policy_in_all_phases and ecfg.flight_controller in ("policy", "residual"):
             return flight
         # arm 1 turns about y (pairs with the leg angle about y), arm 2 about x.
         stance = ctl.arm_torque(s.arm_world_angles, s.arm_world_rates, s.leg_angles[::-1], ccfg)
@@ -255,7 +256,9 @@ class HopperEnv:
         cfg, ids, model = self.cfg, self.robot.ids, self.robot.mjx_model
         ccfg = cfg.controller
         dt = self.robot.cfg.timestep
-        action = jnp.clip(action, -1.0, 1.0) * ccfg.arm_torque_limit
+        action = jnp.clip(
+            jnp.clip(action, -1.0, 1.0) * cfg.env.action_scale, -ccfg.arm_torque_limit, ccfg.arm_torque_limit
+        )
         start_time = lane.steps * cfg.env.control_dt
 
         def substep(carry: tuple, i: jax.Array) -> tuple:
@@ -272,7 +275,8 @@ class HopperEnv:
             ground_quat = jnp.where(liftoff, next_quat, ground_quat)
             t1 = ctl.jump_torque(new_phase, s.alpha, s.alpha_rate, s.spring_d, s.spring_rate, ccfg)
             arms = self._arm_torques(s, action, new_phase)
-            torques = jnp.concatenate([t1[None], arms])
+            torques = jnp.concatenate([t1[None], arms]) * (0.0 if cfg.env.actuators_off else 1.0)
+            t1, arms = torques[0], torques[1:]
             ctrl = (
                 jnp.zeros(model.nu)
                 .at[ids.fourlink_act]

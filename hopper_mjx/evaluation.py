@@ -25,14 +25,15 @@ import numpy as np
 
 from hopper_mjx import controllers as ctl
 from hopper_mjx import disturbances as dist
-from hopper_mjx.config import Config, ConfigError, DisturbanceConfig, EnvConfig, replace
+from hopper_mjx.config import Config, ConfigError, DisturbanceConfig, EnvConfig, config_from_dict, replace
 from hopper_mjx.env import ACTION_DIM, HopperEnv
 from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError, mlp_forward
 from hopper_mjx.scenarios import FALLS, NOT_IN_PAPER, SURVIVES, Disturbance, Scenario
 from hopper_mjx.signals import OBS_DIM, OBS_NAMES
 
 FIRST_EVAL_SEED = 1_000_000  # training seeds start at 0; evaluation seeds never overlap them
-CONTROLLERS = ("none", "baseline", "policy")
+CONTROLLERS = ("none", "baseline")  # without a policy
+LEARNED = ("policy", "residual")  # flight controllers that use the policy's action (residual: baseline + action)
 RECORD_LANES = 4  # lanes whose trajectories are kept for figures and video
 CHUNK_STEPS = 50  # control steps per while-loop chunk (0.5 s): the rollout can stop after any chunk
 SATURATION_TOL = 1e-4  # a torque within this fraction of its limit counts as saturated
@@ -56,8 +57,8 @@ def enable_compilation_cache(path: str | Path) -> None:
 
 def eval_config(controller: str, duration_s: float, base: Config | None = None) -> Config:
     """The config of an evaluation: `base`'s robot and controllers, no random disturbances, default initial states."""
-    if controller not in CONTROLLERS:
-        raise EvalError(f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}")
+    if controller not in CONTROLLERS + LEARNED:
+        raise EvalError(f"controller must be one of {', '.join(CONTROLLERS + LEARNED)}, got {controller!r}")
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise EvalError(f"--duration-s must be a positive number of seconds, got {duration_s}")
     base = base or Config()
@@ -68,6 +69,7 @@ def eval_config(controller: str, duration_s: float, base: Config | None = None) 
             env={
                 "episode_s": float(duration_s),
                 "flight_controller": controller,
+                "actuators_off": controller == "none",  # the paper's passive drop: T1 = T2 = T3 = 0
                 "init_tilt_deg": defaults.init_tilt_deg,
                 "init_speed": defaults.init_speed,
                 "drop_height_min": defaults.drop_height_min,
@@ -128,7 +130,7 @@ def load_checkpoint_policy(directory: str | Path) -> NumpyPolicy:
         )
     try:
         policy = load(directory)
-    except (OSError, ValueError, KeyError) as error:
+    except (OSError, ValueError, KeyError, RuntimeError) as error:  # checkpoint.CheckpointError is a RuntimeError
         raise EvalError(f"cannot load a policy from checkpoint {str(directory)!r}: {error}") from None
     if isinstance(policy, (str, Path)):
         return load_policy(policy)
@@ -142,34 +144,33 @@ def config_from_policy(policy: NumpyPolicy, log: Callable[[str], None] = print) 
 
     Evaluating a policy on other physics or gains than it learned on would mislead, so use its own where given.
     """
-    sections = policy.metadata.get("config") if isinstance(policy.metadata, dict) else None
-    if not isinstance(sections, dict):
+    stored = policy.metadata.get("config") if isinstance(policy.metadata, dict) else None
+    if not isinstance(stored, dict):
         log("note: the policy file carries no training config; evaluating with the default config")
         return Config()
-    keep = {
-        "robot": lambda k: k != "xml_path",  # the MJCF of this checkout, not a path from the training machine
-        "controller": lambda k: True,
-        "env": lambda k: k in ENV_FIELDS_FROM_POLICY,
-    }
-    updates = {}
-    for section, wanted in keep.items():
-        values = sections.get(section)
-        if isinstance(values, dict):
-            fields = {f.name for f in dataclasses.fields(getattr(Config(), section))}
-            updates[section] = {
-                k: tuple(v) if isinstance(v, list) else v for k, v in values.items() if k in fields and wanted(k)
-            }
     try:
-        cfg = replace(Config(), **updates)
+        trained = config_from_dict(stored)
     except (ConfigError, TypeError, ValueError) as error:
         log(f"note: the policy's training config does not apply here ({error}); evaluating with the default config")
         return Config()
+    default = Config()
+    xml = trained.robot.xml_path if Path(trained.robot.xml_path).is_file() else default.robot.xml_path
+    env = {k: getattr(trained.env, k) for k in ENV_FIELDS_FROM_POLICY}
+    if trained.env.flight_controller in LEARNED:
+        env["flight_controller"] = trained.env.flight_controller
+    robot = dataclasses.replace(trained.robot, xml_path=xml)
+    cfg = replace(dataclasses.replace(default, robot=robot, controller=trained.controller), env=env)
     scale = np.asarray(policy.action_scale, np.float64)
     if not np.allclose(scale, cfg.controller.arm_torque_limit):
         log(
             f"note: policy action_scale {scale.tolist()} N*m differs from arm_torque_limit {cfg.controller.arm_torque_limit}"
         )
     return cfg
+
+
+def learned_controller(cfg: Config) -> str:
+    """How a policy's action drives the arms in flight: as trained ('policy' or 'residual'), else 'policy'."""
+    return cfg.env.flight_controller if cfg.env.flight_controller in LEARNED else "policy"
 
 
 def policy_params(policy: NumpyPolicy | None) -> tuple | None:
@@ -282,7 +283,7 @@ def get_rollout(cfg: Config, lanes: int, record: int = RECORD_LANES) -> Rollout:
     height = jax.vmap(dist.height_above_ground)
 
     def act(params: tuple | None, obs: jax.Array) -> jax.Array:
-        if params is None:  # 'none' / 'baseline': the env ignores the action in flight
+        if params is None:  # 'none' / 'baseline': the env ignores the action
             return jnp.zeros((lanes, ACTION_DIM))
         layers, mean, var, clip = params
         return mlp_forward(layers, mean, var, clip, obs, jnp)
@@ -398,8 +399,8 @@ class Evaluator:
     """Runs scenarios for one controller/policy on `lanes` seeds each, reusing one compiled rollout."""
 
     def __init__(self, cfg: Config, lanes: int, policy: NumpyPolicy | None = None, record: int = RECORD_LANES) -> None:
-        if (policy is None) != (cfg.env.flight_controller != "policy"):
-            raise EvalError("a policy is needed exactly when env.flight_controller is 'policy'")
+        if (policy is None) != (cfg.env.flight_controller not in LEARNED):
+            raise EvalError(f"a policy is needed exactly when env.flight_controller is one of {', '.join(LEARNED)}")
         self.cfg, self.lanes, self.policy = cfg, lanes, policy
         self.rollout = get_rollout(cfg, lanes, min(record, lanes))
         self.params = policy_params(policy)

@@ -1,0 +1,265 @@
+"""Tests of the evaluation CLI and engine: passive falls, reports and figures, disturbances where and as big as
+asked, clear errors. Tiny runs (4 seeds x 3 s) share two compiled rollouts (baseline, none) across the module."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+from PIL import Image
+
+from hopper_mjx import controllers as ctl
+from hopper_mjx import evaluation as ev
+from hopper_mjx import scenarios as sc
+from hopper_mjx.figures import FIG_PX, FIGURES
+from hopper_mjx.signals import OBS_DIM, OBS_NAMES
+
+REPO = Path(__file__).resolve().parents[1]
+ev.enable_compilation_cache(REPO / ".jax_cache")
+LANES, DURATION = 4, 3.0  # seeds, s: every run here shares these so the compiled rollouts are reused
+SEED = ev.FIRST_EVAL_SEED
+SMALL = ["--seeds", str(LANES), "--duration-s", str(DURATION)]
+
+spec = importlib.util.spec_from_file_location("eval_cli", REPO / "eval.py")
+eval_cli = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(eval_cli)
+
+
+@pytest.fixture(scope="module")
+def baseline() -> ev.Evaluator:
+    return ev.Evaluator(ev.eval_config("baseline", DURATION), LANES)
+
+
+@pytest.fixture(scope="module")
+def flat(baseline) -> dict:
+    return baseline.run_plan(sc.SCENARIOS["flat"], SEED)
+
+
+def run_cli(argv: list[str], capsys) -> tuple[int, str, str]:
+    """eval.py's main: (exit code, stdout, stderr)."""
+    try:
+        code = eval_cli.main(argv)
+    except SystemExit as exit_:
+        code = exit_.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def write_policy(path: Path, obs_dim: int = OBS_DIM, hidden: int = 8, seed: int = 0) -> Path:
+    """A small random actor in the exported policy.npz format."""
+    rng = np.random.default_rng(seed)
+    np.savez(
+        path,
+        kernel_0=rng.normal(0, 0.3, (obs_dim, hidden)).astype(np.float32),
+        bias_0=np.zeros(hidden, np.float32),
+        kernel_1=rng.normal(0, 0.3, (hidden, 2)).astype(np.float32),
+        bias_1=np.zeros(2, np.float32),
+        obs_mean=np.zeros(obs_dim, np.float32),
+        obs_var=np.ones(obs_dim, np.float32),
+        obs_clip=np.float32(5.0),
+        action_scale=np.ones(2, np.float32),
+        obs_names=np.asarray(OBS_NAMES[:obs_dim] if obs_dim <= OBS_DIM else [f"o{i}" for i in range(obs_dim)]),
+        metadata=np.asarray(json.dumps({"note": "test"})),
+    )
+    return path
+
+
+# ----- scenarios as data (no simulation) -----
+
+
+def test_paper_scenarios_match_the_paper():
+    s = sc.SCENARIOS
+    assert [x.name for x in sc.PAPER_SCENARIOS] == ["flat", "push25", "push32", "drop3", "drop4", "tilt3", "tilt4"]
+    assert (s["push25"].disturbance.push_force, s["push32"].disturbance.push_force) == (25.0, 32.0)
+    assert s["push25"].disturbance.push_duration == 0.1
+    assert (s["drop3"].disturbance.drop, s["drop4"].disturbance.drop) == (0.03, 0.04)
+    assert (s["drop3"].disturbance.drop_hop, s["drop3"].disturbance.drop_second_hop) == (3, 13)
+    assert (s["tilt3"].disturbance.tilt_deg, s["tilt4"].disturbance.tilt_deg, s["tilt3"].disturbance.tilt_hop) == (
+        3,
+        4,
+        3,
+    )
+    assert [x.paper_outcome for x in sc.PAPER_SCENARIOS] == ["survives", "survives", "falls"] + [
+        "survives",
+        "falls",
+    ] * 2
+    assert all(x.paper_outcome == "-" for x in sc.OUR_SCENARIOS)
+
+
+def test_lanes_split_across_groups_and_random_pushes_follow_the_seed():
+    plan, groups = sc.SCENARIOS["push_dirs"].lane_plan(list(range(SEED, SEED + 16)), 40.0)
+    assert groups == [i % 8 for i in range(16)]
+    assert sorted({d.push_direction_deg for d in plan}) == [45.0 * k for k in range(8)]
+    rand = sc.SCENARIOS["push_random"]
+    alone, _ = rand.lane_plan([SEED + 3], 40.0)
+    together, _ = rand.lane_plan(list(range(SEED, SEED + 8)), 40.0)
+    assert alone[0] == together[3]  # a lane replays with --seeds 1 --seed S+3
+    assert all(0.5 <= d.push_start <= 10.0 for d in together)
+    short, _ = rand.lane_plan(list(range(SEED, SEED + 8)), 3.0)
+    assert all(d.push_start <= 2.0 + 1e-9 for d in short)  # a second left after the push
+
+
+# ----- the CLI -----
+
+
+def test_controller_none_falls_in_every_seed(tmp_path, capsys):
+    code, out, _ = run_cli(
+        ["--controller", "none", "--scenario", "flat", *SMALL, "--out", str(tmp_path), "--no-figures"], capsys
+    )
+    assert code == 0
+    (result,) = json.loads((tmp_path / "results.json").read_text())
+    assert result["survival_rate"] == 0.0 and result["outcome"] == "falls"
+    assert all(result["per_lane"]["fell"])
+    assert 0.0 < result["fall_time_mean_s"] < DURATION
+    assert result["fall_time_min_s"] <= result["fall_time_mean_s"] <= result["fall_time_max_s"]
+    trace = ev.Trace.load(tmp_path / "flat_trace.npz")
+    for lane in range(LANES):  # counting stops at the first fall: no second episode sneaks in
+        end = np.nonzero(trace.alive[lane])[0][-1]
+        assert not trace.alive[lane, end + 1 :].any() and np.isnan(trace.height[lane, end + 1 :]).all()
+        assert trace.time[end] < result["per_lane"]["end_time_s"][lane] + 1e-6
+
+
+def test_short_run_writes_table_figures_and_json(tmp_path, capsys, baseline):
+    code, out, _ = run_cli(["--controller", "baseline", "--scenario", "push25", *SMALL, "--out", str(tmp_path)], capsys)
+    assert code == 0
+    assert "paper" in out and "ours" in out and "push25" in out and "survives" in out
+    for name in FIGURES:
+        path = tmp_path / f"push25_{name}.png"
+        assert path.is_file(), name
+        with Image.open(path) as image:
+            assert image.size == FIG_PX, name
+            pixels = np.asarray(image.convert("RGB"), np.float32)
+        assert pixels.std() > 0, name
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert isinstance(results, list) and len(results) == 1
+    r = results[0]
+    for key in ("scenario", "params", "seeds", "survival_rate", "hops_mean", "fall_time_mean_s", "apex_height_mean_m"):
+        assert key in r, key
+    assert r["scenario"] == "push25" and r["seeds"] == LANES and r["paper_outcome"] == "survives"
+    assert r["params"]["push_force_n"] == 25.0
+    for key in ("distance_m", "apex_height_std_m", "torque_rms_t1_nm", "saturation_t2", "saturation_t3"):
+        assert key in r and r[key] is not None and math.isfinite(r[key]), key
+    assert 0.3 < r["apex_height_mean_m"] < 0.7  # m, torso above the ground at apex
+    header = (tmp_path / "results.csv").read_text().splitlines()[0].split(",")
+    assert {"scenario", "survival_rate", "paper_outcome", "apex_height_mean_m"} <= set(header)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--policy", "{tmp}/policy.npz"], "not a readable .npz policy"),
+        (["--policy", "{tmp}/small.npz"], "maps 10 observations"),
+        (["--policy", "{tmp}/missing.npz"], "no policy file"),
+        (["--checkpoint", "{tmp}/no_such_run"], "no checkpoint directory"),
+        (["--checkpoint", "{tmp}"], "cannot load a policy from checkpoint"),
+        (["--controller", "baseline", "--scenario", "moonwalk"], "unknown scenario 'moonwalk'"),
+        (["--controller", "baseline", "--seed", "5"], "--seed must be >= 1,000,000"),
+        (["--controller", "baseline", "--scenario", "flat", "--force", "30"], "--force do not apply"),
+    ],
+)
+def test_bad_input_exits_with_one_clear_line(tmp_path, capsys, argv, message):
+    (tmp_path / "policy.npz").write_text("not a policy")
+    write_policy(tmp_path / "small.npz", obs_dim=10)
+    argv = [a.format(tmp=tmp_path) for a in argv] + ["--out", str(tmp_path / "out")]
+    code, _, err = run_cli(argv, capsys)
+    assert code == 2
+    assert message in err
+    assert err.strip().count("\n") == 0 and "Traceback" not in err
+
+
+# ----- the disturbances land where and as big as the scenario says -----
+
+
+def first_row_with_hops(trace: ev.Trace, lane: int, hops: int) -> int | None:
+    rows = np.nonzero(trace.hops[lane] == hops)[0]
+    return int(rows[0]) if rows.size else None
+
+
+def test_drop_lowers_the_ground_at_the_hop(baseline):
+    trace = baseline.run_plan(sc.drop(height_cm=3.0, at_hop=3, second_hop=5), SEED)["trace"]
+    checked = 0
+    for lane in range(LANES):
+        rows = [first_row_with_hops(trace, lane, k) for k in (2, 3, 4, 5)]
+        if None in rows:
+            continue
+        z = [trace.ground_pos[lane, r, 2] for r in rows]  # m, ground height at touchdowns 2..5
+        np.testing.assert_allclose(z, [0.0, -0.03, -0.03, -0.06], atol=1e-6)
+        toe = trace.obs_of("P_t_z")[lane, rows[1]]  # the toe really lands on the lowered ground
+        assert abs(toe - (-0.03)) < 0.03
+        checked += 1
+    assert checked >= 2
+
+
+def test_tilt_turns_the_ground_at_the_hop(baseline):
+    trace = baseline.run_plan(sc.tilt(deg=3.0, axis_deg=90.0, at_hop=3), SEED)["trace"]
+    checked = 0
+    for lane in range(LANES):
+        before, at = first_row_with_hops(trace, lane, 2), first_row_with_hops(trace, lane, 3)
+        if at is None:
+            continue
+        for row, deg in ((before, 0.0), (at, 3.0)):
+            w, x, y, z = trace.ground_quat[lane, row]
+            assert math.degrees(2 * math.acos(min(1.0, abs(w)))) == pytest.approx(deg, abs=1e-3)
+        assert abs(trace.ground_quat[lane, at, 2]) > 0.99 * math.sin(math.radians(1.5))  # about +y
+        checked += 1
+    assert checked >= 2
+
+
+def test_push_changes_the_velocity_by_impulse_over_mass(baseline, flat):
+    """Pushed in flight, the robot's CoM gains F*dt/m horizontally (gravity is vertical, nothing else acts)."""
+    dt, steps = baseline.cfg.env.control_dt, 10  # s, control steps of the 0.1 s push
+    phase = flat["trace"].phase[0]
+    start = next(
+        k for k in range(60, len(phase) - steps - 5) if (phase[k - 1 : k + steps + 5] == ctl.FLIGHT).all()
+    )  # the push covers control steps start .. start+steps-1, all in flight for lane 0
+    force = 25.0  # N
+    trace = baseline.run_plan(sc.push(force, steps * dt, direction_deg=90.0, at_time=start * dt), SEED)["trace"]
+    np.testing.assert_array_equal(trace.qpos[0, : start - 1], flat["trace"].qpos[0, : start - 1])
+    env = baseline.rollout.env
+    model, data = env.robot.mj_model, mujoco.MjData(env.robot.mj_model)
+
+    def com_velocity(row: int) -> np.ndarray:
+        data.qpos[:], data.qvel[:] = trace.qpos[0, row], trace.qvel[0, row]
+        mujoco.mj_forward(model, data)
+        mujoco.mj_subtreeVel(model, data)
+        return data.subtree_linvel[env.robot.ids.torso_body].copy()
+
+    assert (trace.phase[0, start - 1 : start + steps] == ctl.FLIGHT).all()
+    dv = com_velocity(start + steps - 1) - com_velocity(start - 1)  # m/s over the push
+    expected = force * steps * dt / env.robot.total_mass
+    assert dv[1] == pytest.approx(expected, rel=0.03)
+    assert abs(dv[0]) < 0.03 * expected
+    torso = trace.obs_of("V_b_y")[0]  # the torso alone picks up a similar change
+    assert 0.5 * expected < torso[start + steps - 1] - torso[start - 1] < 2.0 * expected
+
+
+def test_push_sweep_brackets_the_largest_survivable_push(baseline):
+    result, _ = baseline.run(sc.SCENARIOS["push_sweep"], SEED)
+    forces = [g["force_n"] for g in result["groups"]]
+    assert forces == sorted(forces) and forces[0] == 0.0
+    assert result["groups"][0]["survival_rate"] == 1.0  # no push: the baseline hops on
+    best = result["max_survivable_force_n"]
+    assert best is not None and all(g["survival_rate"] == 1.0 for g in result["groups"] if g["force_n"] <= best)
+    if result["first_failing_force_n"] is not None:
+        assert result["first_failing_force_n"] > best
+
+
+@pytest.mark.slow
+def test_policy_runs_inside_jax_like_the_numpy_policy(tmp_path, capsys):
+    """A learned policy (here random weights) drives T2, T3 in flight, exactly as NumpyPolicy computes them."""
+    path = write_policy(tmp_path / "policy.npz")
+    code, _, err = run_cli(
+        ["--policy", str(path), "--scenario", "flat", *SMALL, "--out", str(tmp_path), "--no-figures"], capsys
+    )
+    assert code == 0, err
+    trace = ev.Trace.load(tmp_path / "flat_trace.npz")
+    policy = ev.load_policy(path)
+    flight = np.nonzero((trace.phase[0, 1:] == ctl.FLIGHT) & trace.alive[0, 1:])[0] + 1
+    assert flight.size > 10
+    expected = policy(trace.obs[0, flight - 1]) * policy.action_scale  # N*m, from the obs the policy saw
+    np.testing.assert_allclose(trace.torques[0, flight, 1:], expected, atol=1e-4)

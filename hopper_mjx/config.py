@@ -223,6 +223,8 @@ class EnvConfig:
     """Episode length before truncation, s (paper's tests: 40 s)."""
     reward: str = "paper_fixed"
     """'paper' (Eq. 6 as printed) or 'paper_fixed' (-8|arm world angles|, Fn in body weights)."""
+    alive_bonus: float = 0.0
+    """Ruling: added inside the bracket of Eq. 6 each step (0 = as printed); keeps living worth more than falling."""
     policy_in_all_phases: bool = False
     """Let the policy drive the arms in stance too (default: the stance arm PD does, as in the paper)."""
     flight_controller: str = "policy"

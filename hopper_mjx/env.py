@@ -34,6 +34,7 @@ REWARD_TERMS = (
     "torque3",
     "arm1_level",
     "arm2_level",
+    "alive",
 )
 IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
 
@@ -89,7 +90,14 @@ class EnvState:
         return self.lanes.terminated | self.lanes.truncated
 
 
-def reward_terms(s: Signals, torques: jax.Array, mean_toe_force: jax.Array, body_weight: float, variant: str) -> dict:
+def reward_terms(
+    s: Signals,
+    torques: jax.Array,
+    mean_toe_force: jax.Array,
+    body_weight: float,
+    variant: str,
+    alive_bonus: float = 0.0,
+) -> dict:
     """The bracketed terms of Eq. 6, each on its own so they can be logged ('paper' or 'paper_fixed')."""
     level_sign = 8.0 if variant == "paper" else -8.0  # printed +8|.| contradicts "keep the hands horizontal"
     force = mean_toe_force if variant == "paper" else mean_toe_force / body_weight
@@ -103,6 +111,7 @@ def reward_terms(s: Signals, torques: jax.Array, mean_toe_force: jax.Array, body
         "torque3": 0.35 - 5.0 * jnp.abs(torques[2]),
         "arm1_level": level_sign * jnp.abs(s.arm_world_angles[0]),
         "arm2_level": level_sign * jnp.abs(s.arm_world_angles[1]),
+        "alive": jnp.float32(alive_bonus),
     }
 
 
@@ -298,7 +307,9 @@ class HopperEnv:
         s = read_signals(ids, data)
         finite = lane_is_finite(data)
         obs = observation(s, torques)
-        terms = reward_terms(s, torques, toe_force_sum / self.n_substeps, self.body_weight, cfg.env.reward)
+        terms = reward_terms(
+            s, torques, toe_force_sum / self.n_substeps, self.body_weight, cfg.env.reward, cfg.env.alive_bonus
+        )
         steps = lane.steps + 1
         episode_time = steps * cfg.env.control_dt  # s, the t of Eq. 6
         reward = 60.0 * episode_time * sum(terms.values()) * cfg.env.control_dt

@@ -11,7 +11,8 @@ Nothing in the iteration touches the host; the host loop (train.py) logs, checkp
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -59,8 +60,8 @@ class Trainer(NamedTuple):
     cfg: Config
     env: HopperEnv
     ddpg: DDPG
-    init: object  # (key) -> TrainState
-    iteration: object  # jitted (TrainState) -> (TrainState, metrics); the input state is donated
+    init: Callable[[jax.Array], TrainState]  # jitted
+    iteration: Callable[[TrainState], tuple[TrainState, dict[str, Any]]]  # jitted; the input state is donated
 
 
 def make_train(cfg: Config, env: HopperEnv | None = None) -> Trainer:

@@ -1,0 +1,275 @@
+"""What learning costs over collecting: training env steps/s (with updates) against env-only steps/s, same lanes.
+
+One training iteration (`trainer.iteration`, jitted, input donated) collects K = env_steps_per_iter control
+steps on every lane, inserts them into the replay, and runs U = updates_per_iter gradient steps. The env-only
+reference is built from the same Trainer pieces (trainer.env, trainer.ddpg.act and the same exploration
+noise) and runs the same K control steps per call as a jitted lax.scan, with no replay insert and no update,
+so the two differ only by what learning adds. Both are counted in control steps per second (lanes * K / s).
+`train.warmup_iters` is set to 0, so every timed iteration runs its updates (update_count proves it).
+
+Also timed, for the breakdown: the U updates alone (a jitted lax.scan of trainer.ddpg.update on samples of
+the replay the warm-up iterations filled); other_s = train - env-only - updates is what is left (replay
+insert, normalizer, stacking the transitions). Training, env-only and updates are timed alternately, so
+ratio_paired (median of per-pair ratios) cancels most of the load drift of a shared machine, ratio_best
+(min over min) is the cross-check; `ratio` is train_steps_per_s / env_only_steps_per_s from the medians.
+
+compile_s is trace + lower + XLA compile of the training iteration (a cache load when `compile_cached`);
+peak_rss_mb is the child's peak RSS after compiling and warming up training only (before the env-only and
+update programs exist; a cold compile peaks about 1 GiB above a cache load); peak_rss_mb_case is the whole case's.
+
+The goal being measured: training keeps at least 60% of env-only throughput (ratio >= 0.6) on the `quick`
+and `paper` presets.
+
+    python benchmarks/train.py --quick --json /tmp/t.json   # lanes 64: a smoke run, ~3 min cold cache
+    python benchmarks/train.py                              # quick at 128 lanes, paper at 512 (their own)
+    python benchmarks/train.py --presets paper --lanes 256 1024
+
+Each (preset, lanes) runs in a child process; one that stops making progress is killed and reported as a hang.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]  # keep this file from shadowing modules
+sys.path.insert(0, str(_HERE.parent))
+
+from benchmarks.common import (  # noqa: E402
+    CACHE_DIR,
+    enable_compilation_cache,
+    make_parser,
+    markdown_table,
+    peak_rss_mb,
+    progress,
+    report_child_result,
+    run_isolated,
+    write_results,
+)
+
+GOAL_RATIO = 0.6
+DEFAULT_PRESETS = ("quick", "paper")
+QUICK_LANES = 64
+FULL_REPS, QUICK_REPS = 10, 10  # cheap next to the compiles; the load noise here is +-15% per call
+FULL_WARMUP, QUICK_WARMUP = 2, 2  # untimed iterations (40 control steps) so lanes spread over flight and stance
+
+
+def _cache_entries(prefix: str) -> int:
+    """Persistent-cache files of one jitted function; a count that grows across a compile means a cache miss."""
+    return len(list(CACHE_DIR.glob(f"jit_{prefix}-*"))) if CACHE_DIR.is_dir() else 0
+
+
+def _compile(fn: Any, name: str, *args: Any) -> tuple[Any, float, bool]:
+    """(executable, trace + lower + compile seconds, whether it came from the persistent cache)."""
+    before = _cache_entries(name)
+    start = time.perf_counter()
+    compiled = fn.lower(*args).compile()
+    seconds = time.perf_counter() - start
+    return compiled, seconds, _cache_entries(name) == before
+
+
+def _timed(call: Any, *args: Any) -> tuple[Any, float]:
+    """Run `call(*args)` blocked until ready; (outputs, wall seconds)."""
+    import jax
+
+    start = time.perf_counter()
+    out = jax.block_until_ready(call(*args))
+    return out, time.perf_counter() - start
+
+
+def case(preset: str, lanes: int, reps: int, warmup: int, seed: int) -> dict[str, Any]:
+    """One (preset, lanes): compile training, env-only and updates-only, warm up, then `reps` alternating rounds."""
+    enable_compilation_cache()
+    import jax
+    import jax.numpy as jnp
+
+    from hopper_mjx.config import PRESETS, replace
+    from hopper_mjx.ddpg import noise_reset, noise_sample, replay_sample
+    from hopper_mjx.training import make_train
+
+    cfg = replace(PRESETS[preset], train={"lanes": lanes, "warmup_iters": 0})
+    tcfg, dcfg = cfg.train, cfg.ddpg
+    k_steps, n_updates = tcfg.env_steps_per_iter, tcfg.updates_per_iter
+    trainer = make_train(cfg)
+    env, ddpg = trainer.env, trainer.ddpg
+    copy = jax.jit(lambda tree: jax.tree.map(jnp.copy, tree))  # fresh buffers the next donation cannot take
+
+    # --- training: compile, warm up; its memory is read before anything else is built ---
+    state = trainer.init(jax.random.PRNGKey(seed))
+    train_call, compile_s, train_cached = _compile(trainer.iteration, "iteration", state)
+    progress(0, reps)
+    (state, metrics), first_call_s = _timed(train_call, state)  # the first of the `warmup` untimed iterations
+    for _ in range(warmup - 1):
+        (state, metrics), _ = _timed(train_call, state)
+        progress(0, reps)
+    train_peak_rss = peak_rss_mb()
+
+    # --- env-only: the collection scan of training.py without transitions, replay or updates ---
+    def env_only(env_state: Any, noise: Any, key: jax.Array, learner: Any) -> tuple[Any, jax.Array]:
+        def body(carry: tuple, _: None) -> tuple[tuple, jax.Array]:
+            env_state, noise, key = carry
+            key, k_noise = jax.random.split(key)
+            noise, eps = noise_sample(noise, k_noise, dcfg)
+            action = jnp.clip(ddpg.act(learner, env_state.obs) + eps, -1.0, 1.0)
+            env_state = env.step(env_state, action)
+            return (env_state, noise_reset(noise, env_state.done), key), env_state.metrics["episodes"]
+
+        carry, episodes = jax.lax.scan(body, (env_state, noise, key), None, length=k_steps)
+        return carry, jnp.sum(episodes)
+
+    # Started from the warmed-up training lanes, so both see lanes spread over flight and stance.
+    env_carry = copy((state.env, state.noise, state.key))
+    actor_state = copy(state.ddpg)  # the actor's cost does not depend on its values; kept fixed
+    env_call, env_compile_s, env_cached = _compile(
+        jax.jit(env_only, donate_argnums=(0, 1, 2)), "env_only", *env_carry, actor_state
+    )
+    (env_carry, _), _ = _timed(env_call, *env_carry, actor_state)
+    progress(0, reps)
+
+    # --- updates only: U gradient steps on samples of the filled replay, as training.py's learn ---
+    def updates_only(learner: Any, replay: Any, key: jax.Array) -> tuple[Any, jax.Array, dict]:
+        key, k_learn = jax.random.split(key)
+
+        def one(learner: Any, k: jax.Array) -> tuple[Any, dict]:
+            return ddpg.update(learner, replay_sample(replay, k, dcfg.batch_size))
+
+        learner, learn_metrics = jax.lax.scan(one, learner, jax.random.split(k_learn, n_updates))
+        return learner, key, jax.tree.map(jnp.mean, learn_metrics)  # all metrics kept, as training keeps them
+
+    replay = copy(state.replay)
+    learner, learn_key = copy(state.ddpg), jax.random.PRNGKey(seed + 1)
+    updates_call, updates_compile_s, updates_cached = _compile(
+        jax.jit(updates_only, donate_argnums=(0, 2)), "updates_only", learner, replay, learn_key
+    )
+    (learner, learn_key, _), _ = _timed(updates_call, learner, replay, learn_key)
+    progress(0, reps)
+
+    # --- timed rounds: train, env-only, updates, back to back ---
+    train_s, env_s, updates_s, episodes, train_episodes = [], [], [], 0, 0
+    for i in range(reps):
+        (state, metrics), t = _timed(train_call, state)
+        train_s.append(t)
+        train_episodes += int(metrics["episodes"])
+        (env_carry, ended), t = _timed(env_call, *env_carry, actor_state)
+        env_s.append(t)
+        episodes += int(ended)
+        (learner, learn_key, _), t = _timed(updates_call, learner, replay, learn_key)
+        updates_s.append(t)
+        progress(i + 1, reps)
+
+    steps = lanes * k_steps
+    train_med, env_med, updates_med = (statistics.median(x) for x in (train_s, env_s, updates_s))
+    train_rate, env_rate = steps / train_med, steps / env_med
+    paired = statistics.median([e / t for e, t in zip(env_s, train_s, strict=True)])
+    update_count = int(state.ddpg.update_count)
+    critic_loss = float(metrics["learn/critic_loss"])
+    return {
+        "preset": preset,
+        "lanes": lanes,
+        "env_only_steps_per_s": round(env_rate, 1),
+        "train_steps_per_s": round(train_rate, 1),
+        "ratio": round(train_rate / env_rate, 3),
+        "ratio_paired": round(paired, 3),
+        "ratio_best": round(min(env_s) / min(train_s), 3),
+        "meets_goal": train_rate / env_rate >= GOAL_RATIO,
+        "compile_s": round(compile_s, 2),
+        "compile_cached": train_cached,
+        "peak_rss_mb": train_peak_rss,
+        "peak_rss_mb_case": peak_rss_mb(),
+        "env_steps_per_iter": k_steps,
+        "updates_per_iter": n_updates,
+        "batch_size": dcfg.batch_size,
+        "replay_capacity": int(state.replay.data.reward.shape[0]),
+        "reps": reps,
+        "warmup_iters_untimed": warmup,
+        "train_median_iter_s": round(train_med, 4),
+        "env_only_median_s": round(env_med, 4),
+        "updates_median_s": round(updates_med, 4),
+        "other_median_s": round(train_med - env_med - updates_med, 4),
+        "updates_share_of_iter": round(updates_med / train_med, 3),
+        "updates_per_s": round(n_updates / updates_med, 1),
+        "train_iter_s": [round(x, 4) for x in train_s],
+        "env_only_s": [round(x, 4) for x in env_s],
+        "updates_s": [round(x, 4) for x in updates_s],
+        "first_call_s": round(first_call_s, 3),
+        "env_only_compile_s": round(env_compile_s, 2),
+        "env_only_compile_cached": env_cached,
+        "updates_compile_s": round(updates_compile_s, 2),
+        "updates_compile_cached": updates_cached,
+        "update_count": update_count,
+        "update_count_expected": (warmup + reps) * n_updates,
+        "last_critic_loss": critic_loss,
+        "train_episodes_ended_while_timed": train_episodes,  # resets cost: both should see similar counts
+        "env_only_episodes_ended_while_timed": episodes,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = make_parser(__doc__)
+    parser.add_argument("--presets", nargs="+", default=list(DEFAULT_PRESETS), help="presets (default quick paper)")
+    parser.add_argument(
+        "--lanes",
+        type=int,
+        nargs="+",
+        metavar="N",
+        help=f"lane counts (default: each preset's own; quick {QUICK_LANES})",
+    )
+    parser.add_argument("--reps", type=int, help=f"timed rounds (default {FULL_REPS}, quick {QUICK_REPS})")
+    args = parser.parse_args(argv)
+    if args.case:
+        spec = json.loads(args.case)
+        report_child_result(case(spec["preset"], spec["lanes"], spec["reps"], spec["warmup"], spec["seed"]))
+        return 0
+
+    from hopper_mjx.config import PRESETS  # light: no JAX work in the parent
+
+    unknown = sorted(set(args.presets) - set(PRESETS))
+    if unknown:
+        parser.error(f"unknown presets {unknown}; choose from {sorted(PRESETS)}")
+    reps = args.reps or (QUICK_REPS if args.quick else FULL_REPS)
+    warmup = QUICK_WARMUP if args.quick else FULL_WARMUP
+    results = []
+    for preset in args.presets:
+        lanes_list = args.lanes or [QUICK_LANES if args.quick else PRESETS[preset].train.lanes]
+        for lanes in lanes_list:
+            spec = {"preset": preset, "lanes": lanes, "reps": reps, "warmup": warmup, "seed": 0}
+            stall = 300.0 + 0.2 * lanes  # the longest gap is a cold compile (~1-2 min here); a deadlock is forever
+            first = 600.0 + 0.2 * lanes  # cold compile of the training iteration plus its first run
+            total = first + stall * (warmup + reps + 3)
+            print(f"-- preset={preset} lanes={lanes}", flush=True)
+            argv_child = [str(Path(__file__).resolve()), "--case", json.dumps(spec)]
+            label = {"preset": preset, "lanes": lanes}
+            result = run_isolated(argv_child, label, stall_s=stall, first_stall_s=first, total_s=total)
+            keys = ("env_only_steps_per_s", "train_steps_per_s", "ratio", "compile_s", "hang", "error")
+            print("   " + ", ".join(f"{k}={result[k]}" for k in keys if k in result), flush=True)
+            results.append(result)
+
+    name = "train_quick" if args.quick else "train"
+    extra = {"mode": "quick" if args.quick else "full", "goal_ratio": GOAL_RATIO}
+    path = write_results(name, results, args.json, extra)
+    columns = [
+        ("preset", "preset"),
+        ("lanes", "lanes"),
+        ("env_only_steps_per_s", "env-only steps/s"),
+        ("train_steps_per_s", "train steps/s"),
+        ("ratio", "ratio"),
+        ("ratio_paired", "ratio (paired)"),
+        ("meets_goal", f">= {GOAL_RATIO:.0%}"),
+        ("updates_share_of_iter", "updates share"),
+        ("compile_s", "compile s"),
+        ("peak_rss_mb", "peak RSS MiB"),
+        ("hang", "hang"),
+    ]
+    print()
+    print(markdown_table(results, columns))
+    print(f"\nwrote {path}" + (f" and {args.json}" if args.json else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -13,6 +13,7 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
+import mujoco
 from flax import struct
 from mujoco import mjx
 
@@ -129,8 +130,6 @@ class HopperEnv:
         self.body_weight = self.robot.total_mass * 9.81  # N
         self._template = mjx.make_data(self.robot.mjx_model)
         # Toe centre in the torso frame at the rest pose, to place the toe at the drop height.
-        import mujoco
-
         data = mujoco.MjData(model)
         data.qpos[:3] = 0.0
         mujoco.mj_kinematics(model, data)

@@ -185,7 +185,6 @@ def rhombus_height(alpha: float, link_length: float = 0.06) -> float:
     return 2.0 * link_length * math.cos(alpha)
 
 
-def loop_closure_error(model: mujoco.MjModel, data: mujoco.MjData, ids: RobotIds) -> float:
+def loop_closure_error(data: mujoco.MjData, ids: RobotIds) -> float:
     """How far the free end of link4 is from the bottom vertex B, m: zero when the four-link loop is closed."""
-    del model
     return float(np.linalg.norm(data.site_xpos[ids.link4_end_site] - data.site_xpos[ids.rhombus_bottom_site]))

@@ -72,7 +72,7 @@ def run_with_controllers(
         record["torso_z"].append(data.xpos[ids.torso_body][2])
         record["spring_d"].append(data.qpos[ids.spring_qpos])
         record["alpha"].append(data.qpos[ids.fourlink_qpos])
-        record["closure"].append(loop_closure_error(model, data, ids))
+        record["closure"].append(loop_closure_error(data, ids))
         record["phase"].append(int(phase))
         record["touch"].append(data.sensordata[ids.sensor_adr["toe_touch"]])
     return {k: np.asarray(v) for k, v in record.items()}

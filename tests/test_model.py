@@ -74,13 +74,13 @@ def test_fourlink_rests_at_alpha0_and_closes(robot):
     top = data.xpos[model.body("link1").id]
     bottom = data.site_xpos[robot.ids.rhombus_bottom_site]
     assert np.linalg.norm(top - bottom) == pytest.approx(rhombus_height(ALPHA0), abs=1e-6)  # the MJCF has 7 digits
-    assert loop_closure_error(model, data, robot.ids) < 1e-6
+    assert loop_closure_error(data, robot.ids) < 1e-6
     # Moving alpha with every coupled hinge following its equality keeps the loop closed.
     for q, coef in (("link3", -2.0), ("shank", 1.0), ("link2", -1.0), ("link4", 2.0)):
         data.qpos[model.jnt_qposadr[model.joint(q).id]] = coef * 0.1
     data.qpos[robot.ids.fourlink_qpos] = ALPHA0 + 0.1
     mujoco.mj_forward(model, data)
-    assert loop_closure_error(model, data, robot.ids) < 1e-6
+    assert loop_closure_error(data, robot.ids) < 1e-6
     assert np.linalg.norm(
         data.xpos[model.body("link1").id] - data.site_xpos[robot.ids.rhombus_bottom_site]
     ) == pytest.approx(rhombus_height(ALPHA0 + 0.1))

@@ -60,22 +60,27 @@ class Window:
     def __init__(self) -> None:
         self.sums: dict[str, float] = {}
         self.iterations = 0
+        self.timed_iterations = 0  # iterations whose wall time counts (not the one that compiled)
         self.seconds = 0.0
 
-    def add(self, metrics: dict[str, Any], seconds: float) -> None:
+    def add(self, metrics: dict[str, Any], seconds: float | None) -> None:
+        """Add one iteration's metrics; `seconds` None for an iteration that included compilation."""
         for k, v in metrics.items():
             self.sums[k] = self.sums.get(k, 0.0) + float(v)
         self.iterations += 1
-        self.seconds += seconds
+        if seconds is not None:
+            self.timed_iterations += 1
+            self.seconds += seconds
 
     def summary(self, cfg: Config) -> dict[str, float]:
         n, s = max(self.iterations, 1), self.sums
         episodes = s.get("episodes", 0.0)
         per_episode = (lambda k: s.get(k, 0.0) / episodes) if episodes else (lambda k: float("nan"))
-        steps = self.iterations * cfg.train.lanes * cfg.train.env_steps_per_iter
+        steps = self.timed_iterations * cfg.train.lanes * cfg.train.env_steps_per_iter
+        timed = self.seconds if self.timed_iterations else float("nan")
         out = {
-            "env_steps_per_s": steps / max(self.seconds, 1e-9),
-            "updates_per_s": self.iterations * cfg.train.updates_per_iter / max(self.seconds, 1e-9),
+            "env_steps_per_s": steps / timed if timed else float("nan"),
+            "updates_per_s": self.timed_iterations * cfg.train.updates_per_iter / timed if timed else float("nan"),
             "episodes": episodes,
             "mean_return": per_episode("episode_return"),
             "mean_episode_s": per_episode("episode_length") * cfg.env.control_dt,
@@ -120,7 +125,7 @@ def train(
             tick = time.time()
             state, metrics = trainer.iteration(state)
             metrics = jax.device_get(metrics)
-            window.add(metrics, time.time() - tick if it > start else 0.0)
+            window.add(metrics, time.time() - tick if it > start else None)
             done = it + 1
             if done % cfg.train.log_every == 0 or done == total:
                 row = {"iteration": done, "env_steps": int(state.env_steps), "wall_s": time.time() - started}

@@ -8,11 +8,9 @@ the env auto-resets a lane that ends, and the rollout masks everything after tha
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import functools
 import importlib
-import json
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -28,8 +26,10 @@ from hopper_mjx import disturbances as dist
 from hopper_mjx.config import Config, ConfigError, DisturbanceConfig, EnvConfig, config_from_dict, replace
 from hopper_mjx.env import ACTION_DIM, HopperEnv
 from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError, mlp_forward
+from hopper_mjx.reports import format_table, write_results  # noqa: F401  (re-exported for eval.py)
 from hopper_mjx.scenarios import FALLS, NOT_IN_PAPER, SURVIVES, Disturbance, Scenario
 from hopper_mjx.signals import OBS_DIM, OBS_NAMES
+from hopper_mjx.traces import Trace
 
 FIRST_EVAL_SEED = 1_000_000  # training seeds start at 0; evaluation seeds never overlap them
 CONTROLLERS = ("none", "baseline")  # without a policy
@@ -38,7 +38,6 @@ RECORD_LANES = 4  # lanes whose trajectories are kept for figures and video
 CHUNK_STEPS = 50  # control steps per while-loop chunk (0.5 s): the rollout can stop after any chunk
 SATURATION_TOL = 1e-4  # a torque within this fraction of its limit counts as saturated
 TORQUES = ("t1", "t2", "t3")
-OBS = {name: i for i, name in enumerate(OBS_NAMES)}
 ENV_FIELDS_FROM_POLICY = ("control_dt", "reward", "policy_in_all_phases", "max_leg_tilt", "min_torso_height")
 
 
@@ -191,69 +190,6 @@ def schedule_for(plan: Sequence[Disturbance]) -> dist.Schedule:
     index = np.asarray([unique.index(d) for d in plan]) if len(unique) > 1 else np.zeros(len(plan), int)
     stacked = jax.tree.map(lambda *x: jnp.concatenate(x), *one)
     return jax.tree.map(lambda x: x[index], stacked)
-
-
-# ----- the trajectory of the recorded lanes -----
-
-
-@dataclass(frozen=True)
-class Trace:
-    """Recorded lanes at the control rate (100 Hz), NaN after each lane's end; arrays are (lanes, steps, ...)."""
-
-    time: np.ndarray  # (T,) s, the time after each control step
-    seeds: np.ndarray  # (R,)
-    labels: tuple[str, ...]  # legend text per lane
-    qpos: np.ndarray  # (R, T, nq): free joint (x, y, z, quat), then the joints
-    qvel: np.ndarray  # (R, T, nv)
-    obs: np.ndarray  # (R, T, 24) Table 1
-    ground_pos: np.ndarray  # (R, T, 3) m
-    ground_quat: np.ndarray  # (R, T, 4)
-    phase: np.ndarray  # (R, T) controllers.FLIGHT / LANDING / TAKEOFF
-    hops: np.ndarray  # (R, T) touchdowns so far
-    height: np.ndarray  # (R, T) m, torso centre above the lane's ground plane
-    alive: np.ndarray  # (R, T) bool: still in the first episode
-    fell: np.ndarray  # (R,) bool: the first episode ended by a fall (else it reached the time limit)
-    events: tuple[dict, ...]  # per lane: that lane's Disturbance.active()
-    scenario: str = ""
-    description: str = ""
-    arm_dofs: tuple[int, int] = (0, 0)  # qvel indices of the arm joints
-    torque_limits: tuple[float, float, float] = (1.0, 1.0, 1.0)  # N*m, T1, T2, T3
-
-    def obs_of(self, name: str) -> np.ndarray:
-        """One Table 1 signal (R, T) by name, e.g. 'P_s' (spring deformation, m)."""
-        return self.obs[..., OBS[name]]
-
-    @property
-    def body_pos(self) -> np.ndarray:
-        return self.qpos[..., :3]  # m, torso centre
-
-    @property
-    def torques(self) -> np.ndarray:
-        return self.obs[..., OBS["T_1"] : OBS["T_3"] + 1]  # N*m
-
-    def touchdown_rows(self, lane: int) -> np.ndarray:
-        """Rows at which lane `lane` counted a new touchdown."""
-        hops = np.nan_to_num(self.hops[lane], nan=-1.0)
-        return np.nonzero(np.diff(hops, prepend=0.0) > 0)[0]
-
-    def save(self, path: str | Path) -> None:
-        """As an .npz (the video renderer reads it in its own process)."""
-        arrays = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("events", "labels")}
-        np.savez_compressed(
-            path, **arrays, labels=np.asarray(self.labels), events=np.asarray(json.dumps(list(self.events)))
-        )
-
-    @classmethod
-    def load(cls, path: str | Path) -> Trace:
-        with np.load(path, allow_pickle=False) as npz:
-            raw = {k: npz[k] for k in npz.files}
-        raw["labels"] = tuple(str(x) for x in raw["labels"])
-        raw["events"] = tuple(json.loads(str(raw["events"])))
-        for key in ("scenario", "description"):
-            raw[key] = str(raw[key])
-        raw["arm_dofs"] = tuple(int(x) for x in raw["arm_dofs"])
-        raw["torque_limits"] = tuple(float(x) for x in raw["torque_limits"])
-        return cls(**raw)
 
 
 # ----- the compiled rollout -----
@@ -552,60 +488,6 @@ def _measures(acc: dict, mask: np.ndarray, dt: float, brief: bool = False) -> di
         return_mean=float(acc["return"][mask].mean()),
     )
     return out
-
-
-# ----- reports -----
-
-CSV_SKIP = ("per_lane",)
-
-
-def write_results(results: list[dict], out_dir: str | Path) -> tuple[Path, Path]:
-    """results.json (a list, one entry per scenario) and results.csv (one row each, nested values as JSON)."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    json_path, csv_path = out_dir / "results.json", out_dir / "results.csv"
-    json_path.write_text(json.dumps(results, indent=1) + "\n")
-    columns = list(dict.fromkeys(k for r in results for k in r if k not in CSV_SKIP))
-    with csv_path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, columns)
-        writer.writeheader()
-        for r in results:
-            writer.writerow(
-                {k: json.dumps(v) if isinstance(v, (dict, list)) else v for k, v in r.items() if k in columns}
-            )
-    return json_path, csv_path
-
-
-def _fmt(value: float | None, spec: str) -> str:
-    return "-" if value is None else format(value, spec)
-
-
-def format_table(results: list[dict]) -> str:
-    """The paper's outcome beside ours, with the measures behind ours."""
-    w = max([len("scenario")] + [len(r["scenario"]) for r in results]) + 2
-    head = (
-        f"{'scenario':<{w}}{'paper':>9}{'ours':>9}{'survival':>9}{'hops':>7}{'fall t s':>9}{'dist m':>8}"
-        f"{'apex m':>13}{'T1 rms':>8}{'T2 rms':>8}{'T3 rms':>8}{'T2,T3 sat':>11}"
-    )
-    lines = [head, "-" * len(head)]
-    for r in results:
-        apex = (
-            "-" if r["apex_height_mean_m"] is None else f"{r['apex_height_mean_m']:.3f}+-{r['apex_height_std_m']:.3f}"
-        )
-        sat = f"{r['saturation_t2']:.2f},{r['saturation_t3']:.2f}"
-        lines.append(
-            f"{r['scenario']:<{w}}{r['paper_outcome']:>9}{r['outcome']:>9}{r['survival_rate']:>9.0%}"
-            f"{r['hops_mean']:>7.1f}{_fmt(r['fall_time_mean_s'], '.2f'):>9}{r['distance_m']:>8.2f}{apex:>13}"
-            f"{r['torque_rms_t1_nm']:>8.2f}{r['torque_rms_t2_nm']:>8.2f}{r['torque_rms_t3_nm']:>8.2f}{sat:>11}"
-        )
-        if r.get("max_survivable_force_n") is not None or r["scenario"] == "push_sweep":
-            lines.append(
-                f"{'':<{w}}largest push every seed survived: {_fmt(r.get('max_survivable_force_n'), '.1f')} N; "
-                f"first failing: {_fmt(r.get('first_failing_force_n'), '.1f')} N"
-            )
-        for g in r.get("groups", []) if r["params"]["kind"] == "directions" else []:
-            lines.append(f"{'':<{w}}direction {g['direction_deg']:>5.0f} deg: survival {g['survival_rate']:.0%}")
-    return "\n".join(lines)
 
 
 def evaluate(

@@ -22,7 +22,7 @@ matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from hopper_mjx.evaluation import Trace  # noqa: E402
+from hopper_mjx.traces import Trace  # noqa: E402
 
 FIG_INCHES = (8.0, 5.0)
 FIG_DPI = 100

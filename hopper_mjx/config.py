@@ -296,6 +296,14 @@ class DDPGConfig:
     """Smallest noise scale after decay."""
     reward_scale: float = 1.0
     """Rewards are multiplied by this before learning (the env logs the unscaled ones)."""
+    twin_critics: bool = False
+    """TD3's clipped double Q: two critics, the target takes the smaller (off = plain DDPG, as in the paper)."""
+    target_noise: float = 0.0
+    """TD3's target policy smoothing: Gaussian noise on the target action, in action units (0 = off)."""
+    target_noise_clip: float = 0.5
+    """Clip of that target noise, in action units."""
+    policy_delay: int = 1
+    """Update the actor and the targets every this many critic updates (TD3: 2; 1 = plain DDPG)."""
 
     def __post_init__(self) -> None:
         _check(0.0 <= self.gamma < 1.0, f"ddpg.gamma must be in [0, 1), got {self.gamma}")
@@ -305,6 +313,8 @@ class DDPGConfig:
             self.buffer_size >= self.batch_size, f"ddpg.buffer_size {self.buffer_size} < batch_size {self.batch_size}"
         )
         _check(self.noise in ("ou", "gaussian"), f"ddpg.noise must be 'ou' or 'gaussian', got {self.noise!r}")
+        _check(self.policy_delay >= 1, f"ddpg.policy_delay must be >= 1, got {self.policy_delay}")
+        _check(self.target_noise >= 0, f"ddpg.target_noise must be >= 0, got {self.target_noise}")
         _check(all(h >= 1 for h in self.actor_hidden + self.critic_hidden), "ddpg hidden sizes must be >= 1")
 
 

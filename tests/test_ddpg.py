@@ -333,3 +333,39 @@ def test_soft_update_moves_targets_by_tau():
     np.testing.assert_allclose(
         soft_update({"w": jnp.array([0.0, 2.0])}, {"w": jnp.array([1.0, 0.0])}, 0.25)["w"], [0.25, 1.5]
     )
+
+
+def test_td3_options_take_the_smaller_target_and_delay_the_actor():
+    cfg = DDPGConfig(
+        actor_hidden=(16,),
+        critic_hidden=(16,),
+        batch_size=8,
+        buffer_size=64,
+        gamma=0.9,
+        twin_critics=True,
+        policy_delay=2,
+    )
+    ddpg = make_ddpg(OBS_DIM, ACTION_DIM, cfg)
+    state = ddpg.init(jax.random.key(0))
+    assert isinstance(state.critic_params, tuple) and len(state.critic_params) == 2
+    update = jax.jit(ddpg.update)
+    for i in range(4):
+        state, _ = update(state, _random_batch(jax.random.key(20 + i), 8))
+    ongoing = _random_batch(jax.random.key(3), 8, terminated=0.0)
+    next_obs = normalize(state.normalizer, ongoing.next_obs)
+    next_action = ddpg.actor.apply(state.target_actor_params, next_obs)
+    q1, q2 = (ddpg.critic.apply(p, next_obs, next_action) for p in state.target_critic_params)
+    after, metrics = update(state, ongoing)  # update_count 4: an actor step
+    np.testing.assert_allclose(
+        metrics["target_q_mean"], jnp.mean(ongoing.reward + 0.9 * jnp.minimum(q1, q2)), rtol=1e-5
+    )
+    assert not np.allclose(
+        np.asarray(jax.tree.leaves(after.actor_params)[0]), np.asarray(jax.tree.leaves(state.actor_params)[0])
+    )
+    held, _ = update(after, ongoing)  # update_count 5: critics only; actor and targets wait
+    for a, b in zip(jax.tree.leaves(held.actor_params), jax.tree.leaves(after.actor_params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for a, b in zip(
+        jax.tree.leaves(held.target_critic_params), jax.tree.leaves(after.target_critic_params), strict=True
+    ):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

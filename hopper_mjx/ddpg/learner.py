@@ -96,7 +96,10 @@ def ddpg_init(key: jax.Array, obs_dim: int, action_dim: int, cfg: DDPGConfig) ->
     dummy_obs = jnp.zeros((1, obs_dim), jnp.float32)
     dummy_action = jnp.zeros((1, action_dim), jnp.float32)
     actor_params = actor.init(actor_key, dummy_obs)
-    critic_params = critic.init(critic_key, dummy_obs, dummy_action)
+    if cfg.twin_critics:  # a pair of independently initialized critics (TD3)
+        critic_params = tuple(critic.init(k, dummy_obs, dummy_action) for k in jax.random.split(critic_key))
+    else:
+        critic_params = critic.init(critic_key, dummy_obs, dummy_action)
     actor_opt, critic_opt = _optimizers(cfg)
     return DDPGState(
         actor_params=actor_params,
@@ -123,36 +126,69 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
         """Deterministic action mu(normalize(obs)); obs [obs_dim] or [B, obs_dim] -> [action_dim] or [B, action_dim]."""
         return actor.apply(state.actor_params, normalize(state.normalizer, obs))
 
+    def q_values(params: Params, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """[n_critics, B]: one row per critic (one row for plain DDPG)."""
+        if cfg.twin_critics:
+            return jnp.stack([critic.apply(p, obs, action) for p in params])
+        return critic.apply(params, obs, action)[None]
+
     def update(state: DDPGState, batch: Transition) -> tuple[DDPGState, dict[str, jax.Array]]:
-        """One critic step, then one actor step against the updated critic, then soft target updates."""
+        """One critic step, then (every `policy_delay` steps) one actor step against the updated critic and
+        soft target updates. With the TD3 options on, the target is the smaller of two critics at a smoothed
+        target action."""
         obs = normalize(state.normalizer, batch.obs)  # [B, obs_dim]
         next_obs = normalize(state.normalizer, batch.next_obs)  # [B, obs_dim]
 
         next_action = actor.apply(state.target_actor_params, next_obs)  # [B, action_dim]
-        next_q = critic.apply(state.target_critic_params, next_obs, next_action)  # [B]
+        if cfg.target_noise > 0:
+            key = jax.random.fold_in(jax.random.PRNGKey(0), state.update_count)  # deterministic per step
+            eps = jnp.clip(
+                cfg.target_noise * jax.random.normal(key, next_action.shape),
+                -cfg.target_noise_clip,
+                cfg.target_noise_clip,
+            )
+            next_action = jnp.clip(next_action + eps, -1.0, 1.0)
+        next_q = jnp.min(q_values(state.target_critic_params, next_obs, next_action), axis=0)  # [B]
         y = critic_target(batch.reward, batch.terminated, next_q, cfg.gamma, cfg.reward_scale)
         y = jax.lax.stop_gradient(y)  # [B]
 
         def critic_loss_fn(params: Params) -> tuple[jax.Array, jax.Array]:
-            q = critic.apply(params, obs, batch.action)  # [B]
-            return jnp.mean(jnp.square(q - y)), q
+            q = q_values(params, obs, batch.action)  # [n_critics, B]
+            return jnp.mean(jnp.sum(jnp.square(q - y), axis=0)), q[0]
 
         (critic_loss, q), critic_grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(state.critic_params)
         critic_updates, critic_opt_state = critic_opt.update(critic_grads, state.critic_opt_state, state.critic_params)
         critic_params = optax.apply_updates(state.critic_params, critic_updates)
 
         def actor_loss_fn(params: Params) -> jax.Array:
-            return -jnp.mean(critic.apply(critic_params, obs, actor.apply(params, obs)))
+            return -jnp.mean(q_values(critic_params, obs, actor.apply(params, obs))[0])
 
         actor_loss, actor_grads = jax.value_and_grad(actor_loss_fn)(state.actor_params)
-        actor_updates, actor_opt_state = actor_opt.update(actor_grads, state.actor_opt_state, state.actor_params)
-        actor_params = optax.apply_updates(state.actor_params, actor_updates)
+
+        def move_actor_and_targets() -> tuple:
+            actor_updates, actor_opt_state = actor_opt.update(actor_grads, state.actor_opt_state, state.actor_params)
+            actor_params = optax.apply_updates(state.actor_params, actor_updates)
+            return (
+                actor_params,
+                actor_opt_state,
+                soft_update(state.target_actor_params, actor_params, cfg.tau),
+                soft_update(state.target_critic_params, critic_params, cfg.tau),
+            )
+
+        def hold() -> tuple:
+            return state.actor_params, state.actor_opt_state, state.target_actor_params, state.target_critic_params
+
+        if cfg.policy_delay == 1:
+            moved = move_actor_and_targets()
+        else:
+            moved = jax.lax.cond(state.update_count % cfg.policy_delay == 0, move_actor_and_targets, hold)
+        actor_params, actor_opt_state, target_actor_params, target_critic_params = moved
 
         new_state = state.replace(
             actor_params=actor_params,
             critic_params=critic_params,
-            target_actor_params=soft_update(state.target_actor_params, actor_params, cfg.tau),
-            target_critic_params=soft_update(state.target_critic_params, critic_params, cfg.tau),
+            target_actor_params=target_actor_params,
+            target_critic_params=target_critic_params,
             actor_opt_state=actor_opt_state,
             critic_opt_state=critic_opt_state,
             update_count=state.update_count + 1,

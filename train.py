@@ -24,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
     from hopper_mjx import checkpoint, cli, run
-    from hopper_mjx.config import PRESETS, ConfigError
+    from hopper_mjx.config import PRESETS, ConfigError, replace
 
     parser = cli.OneLineParser(
         prog="train.py", description=__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter
@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
                     parser.prog,
                     "--resume continues the stored config; only --train.iterations, --train.checkpoint-every, --train.log-every may change",
                 )
-            cfg = cli.config_module.replace(cfg, **changes) if changes else cfg
+            cfg = replace(cfg, **changes) if changes else cfg
         else:
             changes = cli.overrides(args)
             if args.seed is not None:

@@ -275,3 +275,12 @@ def markdown_table(rows: list[dict[str, Any]], columns: list[tuple[str, str]]) -
     lines = ["| " + " | ".join(h for _, h in columns) + " |", "|" + "---|" * len(columns)]
     lines += ["| " + " | ".join(cell(row.get(k)) for k, _ in columns) + " |" for row in rows]
     return "\n".join(lines)
+
+
+def print_summary(
+    results: list[dict[str, Any]], columns: list[tuple[str, str]], path: Path, json_path: str | None
+) -> None:
+    """The markdown table of a run and where its JSON went (every benchmark script ends with this)."""
+    print()
+    print(markdown_table(results, columns))
+    print(f"\nwrote {path}" + (f" and {json_path}" if json_path else ""))

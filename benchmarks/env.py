@@ -34,7 +34,7 @@ import numpy as np  # noqa: E402
 from benchmarks.common import (  # noqa: E402
     enable_compilation_cache,
     make_parser,
-    markdown_table,
+    print_summary,
     progress,
     report_child_result,
     run_isolated,
@@ -193,9 +193,7 @@ def main(argv: list[str] | None = None) -> int:
         ("peak_rss_mb", "peak RSS MiB"),
         ("hang", "hang"),
     ]
-    print()
-    print(markdown_table(results, columns))
-    print(f"\nwrote {path}" + (f" and {args.json}" if args.json else ""))
+    print_summary(results, columns, path, args.json)
     return 0
 
 

@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 from benchmarks.common import (  # noqa: E402
     enable_compilation_cache,
     make_parser,
-    markdown_table,
+    print_summary,
     progress,
     report_child_result,
     run_isolated,
@@ -495,9 +495,7 @@ def main(argv: list[str] | None = None) -> int:
         "torque_bounds_nm": {"T1": T1_MAX, "T2": ARM_MAX, "T3": ARM_MAX},
     }
     path = write_results(name, results, args.json, extra)
-    print()
-    print(markdown_table(results, columns))
-    print(f"\nwrote {path}" + (f" and {args.json}" if args.json else ""))
+    print_summary(results, columns, path, args.json)
     return 0
 
 

@@ -44,8 +44,8 @@ from benchmarks.common import (  # noqa: E402
     CACHE_DIR,
     enable_compilation_cache,
     make_parser,
-    markdown_table,
     peak_rss_mb,
+    print_summary,
     progress,
     report_child_result,
     run_isolated,
@@ -265,9 +265,7 @@ def main(argv: list[str] | None = None) -> int:
         ("peak_rss_mb", "peak RSS MiB"),
         ("hang", "hang"),
     ]
-    print()
-    print(markdown_table(results, columns))
-    print(f"\nwrote {path}" + (f" and {args.json}" if args.json else ""))
+    print_summary(results, columns, path, args.json)
     return 0
 
 

@@ -144,16 +144,21 @@ def export_policy(
     return path
 
 
+def restore_run(run_dir: str | Path, step: int | None = None) -> tuple[Config, Any, int]:
+    """A run's stored config and its newest (or given) TrainState: what export, eval and resume checks need."""
+    from hopper_mjx.training import make_train  # the training module imports this one's users, not this module
+
+    cfg = load_config(run_dir)
+    abstract = jax.eval_shape(make_train(cfg).init, jax.random.PRNGKey(0))
+    state, step = restore(run_dir, abstract, step)
+    return cfg, state, step
+
+
 def load_policy_from_checkpoint(run_dir: str | Path, step: int | None = None) -> NumpyPolicy:
     """The policy of a run's newest (or given) checkpoint, as a NumpyPolicy (exported to a temp file)."""
     import tempfile
 
-    from hopper_mjx.training import make_train
-
-    cfg = load_config(run_dir)
-    trainer = make_train(cfg)
-    abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
-    state, step = restore(run_dir, abstract, step)
+    cfg, state, step = restore_run(run_dir, step)
     with tempfile.TemporaryDirectory() as tmp:
         path = export_policy(
             state.ddpg.actor_params,

@@ -157,10 +157,7 @@ def train(
 
 def export_from_checkpoint(run_dir: str | Path, out: str | Path | None, command: str) -> Path:
     """`train.py --export RUN_DIR`: write the newest checkpoint's policy to policy.npz."""
-    cfg = checkpoint.load_config(run_dir)
-    trainer = make_train(cfg)
-    abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
-    state, step = checkpoint.restore(run_dir, abstract)
+    cfg, state, step = checkpoint.restore_run(run_dir)
     out = Path(out) if out else Path(run_dir) / POLICY_FILE
     return checkpoint.export_policy(
         state.ddpg.actor_params,

@@ -72,9 +72,8 @@ def straight_run(tmp_path_factory):
 
 
 def restored(run_dir: Path, step: int | None = None):
-    cfg = checkpoint.load_config(run_dir)
-    abstract = jax.eval_shape(make_train(cfg).init, jax.random.PRNGKey(0))
-    return checkpoint.restore(run_dir, abstract, step)
+    _, state, step = checkpoint.restore_run(run_dir, step)
+    return state, step
 
 
 def test_train_cli_writes_checkpoints_logs_and_policy(straight_run):

@@ -5,6 +5,8 @@ python train.py --preset paper --run-dir runs/paper
 python train.py --preset robust --train.lanes 1024 --ddpg.actor-lr 1e-4
 python train.py --resume --run-dir runs/paper
 python train.py --export runs/paper      # newest checkpoint -> runs/paper/policy.npz
+XLA_FLAGS=--xla_force_host_platform_device_count=2 python train.py --devices 2   # lanes split over 2 CPU devices
+python train.py --distributed --coordinator host0:1234 --num-processes 2 --process-id 0   # one per host
 """
 
 from __future__ import annotations
@@ -43,9 +45,28 @@ def main(argv: list[str] | None = None) -> int:
         "--export", metavar="RUN_DIR", default=None, help="export RUN_DIR's newest checkpoint to policy.npz and exit"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
+    parser.add_argument(
+        "--devices", type=int, default=None, help="split the lanes over this many devices [default: all JAX sees]"
+    )
+    parser.add_argument(
+        "--distributed",
+        action="store_true",
+        help="join a multi-process run (jax.distributed); without the three flags below JAX reads "
+        "JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID or detects Slurm",
+    )
+    parser.add_argument("--coordinator", default=None, help="HOST:PORT of process 0 (with --distributed)")
+    parser.add_argument("--num-processes", type=int, default=None, help="processes in the run (with --distributed)")
+    parser.add_argument("--process-id", type=int, default=None, help="this process's rank (with --distributed)")
     cli.add_config_flags(parser)
     args = parser.parse_args(argv)
     command = "python train.py " + shlex.join(argv)
+    if args.devices is not None and args.devices < 1:
+        cli.fail(parser.prog, f"--devices must be >= 1, got {args.devices}")
+
+    from hopper_mjx import parallel
+
+    if args.distributed:
+        parallel.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
 
     try:
         if args.export:
@@ -76,9 +97,15 @@ def main(argv: list[str] | None = None) -> int:
                     parser.prog,
                     f"{run_dir} already holds a run; pass --resume to continue it or choose another --run-dir",
                 )
-        print(f"preset {args.preset}: {cfg.train.lanes} lanes x {cfg.train.iterations} iterations -> {run_dir}")
-        run.train(cfg, run_dir, command, resume=args.resume, show_progress=not args.no_progress)
-    except (ConfigError, checkpoint.CheckpointError) as error:
+        devices = args.devices or jax.device_count()
+        mesh = parallel.lane_mesh(devices) if devices > 1 else None
+        where = f" on {devices} devices" if mesh is not None else ""
+        if parallel.is_main_process():
+            print(
+                f"preset {args.preset}: {cfg.train.lanes} lanes x {cfg.train.iterations} iterations{where} -> {run_dir}"
+            )
+        run.train(cfg, run_dir, command, resume=args.resume, show_progress=not args.no_progress, mesh=mesh)
+    except (ConfigError, checkpoint.CheckpointError, ValueError) as error:
         cli.fail(parser.prog, str(error))
     return 0
 

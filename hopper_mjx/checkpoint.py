@@ -67,8 +67,16 @@ def _unpack(abstract: Any, packed: dict[str, Any]) -> Any:
     """Inverse of `_pack` into the structure of `abstract`: empty leaves come back as empty arrays."""
     leaves, treedef = jax.tree.flatten(abstract)
     restored = [packed.get(f"leaf_{i:05d}", None) for i in range(len(leaves))]
-    restored = [jax.numpy.zeros(a.shape, a.dtype) if r is None else r for r, a in zip(restored, leaves, strict=True)]
+    restored = [_empty_like(a) if r is None else r for r, a in zip(restored, leaves, strict=True)]
     return jax.tree.unflatten(treedef, restored)
+
+
+def _empty_like(abstract: Any) -> jax.Array:
+    """An empty leaf, placed like the abstract one says (split over a mesh, also across processes)."""
+    sharding = getattr(abstract, "sharding", None)
+    if sharding is None:
+        return jax.numpy.zeros(abstract.shape, abstract.dtype)
+    return jax.device_put(np.zeros(abstract.shape, abstract.dtype), sharding)
 
 
 def save(mngr: ocp.CheckpointManager, step: int, state: Any) -> None:

@@ -221,8 +221,9 @@ class EnvConfig:
     """Control period of the learned flight torques, s (paper: 100 Hz)."""
     episode_s: float = 10.0
     """Episode length before truncation, s (paper's tests: 40 s)."""
-    reward: str = "paper_fixed"
-    """'paper' (Eq. 6 as printed) or 'paper_fixed' (-8|arm world angles|, Fn in body weights)."""
+    reward: str = "balance"
+    """'paper' (Eq. 6 as printed), 'paper_fixed' (-8|arm world angles|, Fn in body weights) or 'balance'
+    (ruling: every living step worth 0.2-1, no time factor; see README 'Reward')."""
     alive_bonus: float = 0.0
     """Ruling: added inside the bracket of Eq. 6 each step (0 = as printed); keeps living worth more than falling."""
     policy_in_all_phases: bool = False
@@ -252,7 +253,8 @@ class EnvConfig:
         _check(self.episode_s > 0, f"env.episode_s must be > 0, got {self.episode_s}")
         _check(self.action_scale > 0, f"env.action_scale must be > 0, got {self.action_scale}")
         _check(
-            self.reward in ("paper", "paper_fixed"), f"env.reward must be 'paper' or 'paper_fixed', got {self.reward!r}"
+            self.reward in ("paper", "paper_fixed", "balance"),
+            f"env.reward must be 'paper', 'paper_fixed' or 'balance', got {self.reward!r}",
         )
         _check(
             self.flight_controller in ("policy", "residual", "baseline", "none"),

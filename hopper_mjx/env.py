@@ -98,8 +98,29 @@ def reward_terms(
     body_weight: float,
     variant: str,
     alive_bonus: float = 0.0,
+    max_leg_tilt: float = 0.6,
+    torque_limit: float = 1.0,
 ) -> dict:
-    """The bracketed terms of Eq. 6, each on its own so they can be logged ('paper' or 'paper_fixed')."""
+    """The bracketed terms of Eq. 6 ('paper', 'paper_fixed'), or the bounded 'balance' terms, each on its own.
+
+    'balance' keeps every living step worth between 0.2 and 1 (alive 1, leg tilt up to -0.2 per axis,
+    arm joint angle and arm torque up to -0.1 each), so surviving always beats falling; the paper's terms
+    can turn a living step negative once the arms swing, which teaches a learner to fall early.
+    """
+    if variant == "balance":
+        zero = jnp.float32(0.0)
+        return {
+            "leg_x": -0.2 * jnp.minimum(jnp.abs(s.leg_angles[0]) / max_leg_tilt, 1.0),
+            "leg_y": -0.2 * jnp.minimum(jnp.abs(s.leg_angles[1]) / max_leg_tilt, 1.0),
+            "arm1_joint": -0.1 * jnp.minimum(jnp.abs(s.arm_joint_angles[0]) / (jnp.pi / 2), 1.0),
+            "arm2_joint": -0.1 * jnp.minimum(jnp.abs(s.arm_joint_angles[1]) / (jnp.pi / 2), 1.0),
+            "toe_force": zero,
+            "torque2": -0.1 * jnp.minimum(jnp.abs(torques[1]) / torque_limit, 1.0),
+            "torque3": -0.1 * jnp.minimum(jnp.abs(torques[2]) / torque_limit, 1.0),
+            "arm1_level": zero,
+            "arm2_level": zero,
+            "alive": jnp.float32(1.0 + alive_bonus),
+        }
     level_sign = 8.0 if variant == "paper" else -8.0  # printed +8|.| contradicts "keep the hands horizontal"
     force = mean_toe_force if variant == "paper" else mean_toe_force / body_weight
     return {
@@ -128,7 +149,9 @@ class HopperEnv:
         self.action_dim = ACTION_DIM
         model = self.robot.mj_model
         self.body_weight = self.robot.total_mass * 9.81  # N
-        self._template = mjx.make_data(self.robot.mjx_model)
+        # Made on this process's own device (mjx's default, jax.devices()[0], belongs to process 0).
+        device = jax.local_devices()[0] if self.cfg.robot.impl == "jax" else None
+        self._template = mjx.make_data(self.robot.mjx_model, device=device)
         # Toe centre in the torso frame at the rest pose, to place the toe at the drop height.
         data = mujoco.MjData(model)
         data.qpos[:3] = 0.0
@@ -307,11 +330,21 @@ class HopperEnv:
         finite = lane_is_finite(data)
         obs = observation(s, torques)
         terms = reward_terms(
-            s, torques, toe_force_sum / self.n_substeps, self.body_weight, cfg.env.reward, cfg.env.alive_bonus
+            s,
+            torques,
+            toe_force_sum / self.n_substeps,
+            self.body_weight,
+            cfg.env.reward,
+            cfg.env.alive_bonus,
+            cfg.env.max_leg_tilt,
+            ccfg.arm_torque_limit,
         )
         steps = lane.steps + 1
         episode_time = steps * cfg.env.control_dt  # s, the t of Eq. 6
-        reward = 60.0 * episode_time * sum(terms.values()) * cfg.env.control_dt
+        if cfg.env.reward == "balance":  # stationary: the same state is worth the same at any time
+            reward = sum(terms.values())
+        else:  # Eq. 6: r = 60 t [terms] Ts, t the time into the episode (unobserved by the policy)
+            reward = 60.0 * episode_time * sum(terms.values()) * cfg.env.control_dt
         torso_height = dist.height_above_ground(s.body_position, ground_pos, ground_quat)
         fell = (jnp.max(jnp.abs(s.leg_angles)) > cfg.env.max_leg_tilt) | (torso_height < cfg.env.min_torso_height)
         # A non-finite lane ends as terminated with a zeroed observation and reward: never learned from.

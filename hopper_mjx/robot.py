@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import jax
 import mujoco
 import numpy as np
 from mujoco import mjx
@@ -170,6 +171,8 @@ def put_mjx_model(model: mujoco.MjModel, impl: str) -> mjx.Model:
             import warp  # noqa: F401
         except ImportError:
             raise ConfigError("robot.impl='warp' needs the warp extra: pip install -e '.[warp]'") from None
+    if impl == "jax":  # this process's own device: mjx's default, jax.devices()[0], is process 0's
+        return mjx.put_model(model, impl=impl, device=jax.local_devices()[0])
     return mjx.put_model(model, impl=impl)
 
 

@@ -10,8 +10,9 @@ from typing import Any
 
 import jax
 import numpy as np
+from jax.sharding import Mesh
 
-from hopper_mjx import checkpoint
+from hopper_mjx import checkpoint, parallel
 from hopper_mjx.config import Config
 from hopper_mjx.training import TrainState, make_train
 
@@ -99,23 +100,33 @@ def train(
     run_dir: str | Path,
     command: str,
     resume: bool = False,
-    is_writer: bool = True,
     show_progress: bool = True,
+    mesh: Mesh | None = None,
 ) -> tuple[TrainState, Path | None]:
-    """Run (or resume) training; checkpoints every `checkpoint_every` iterations; returns the state and the policy path."""
+    """Run (or resume) training; checkpoints every `checkpoint_every` iterations; returns the state and the policy path.
+
+    With a `mesh` the lanes are split over its devices (hopper_mjx.parallel). With several processes,
+    every process saves its own shards into the one orbax checkpoint; only process 0 writes the config,
+    the logs and the exported policy, and shows progress.
+    """
     run_dir = Path(run_dir)
-    trainer = make_train(cfg)
+    is_writer = parallel.is_main_process()
+    trainer = make_train(cfg, mesh=mesh)
     if resume:
         abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(cfg.train.seed))
+        if trainer.shardings is not None:
+            abstract = parallel.with_shardings(abstract, trainer.shardings)
         state, step = checkpoint.restore(run_dir, abstract)
-        print(f"resumed {run_dir} at iteration {step}")
+        if is_writer:
+            print(f"resumed {run_dir} at iteration {step}")
     else:
         state = trainer.init(jax.random.PRNGKey(cfg.train.seed))
         if is_writer:
             checkpoint.save_config(run_dir, cfg, command)
     start = int(state.iteration)
-    mngr = checkpoint.manager(run_dir, cfg.train.keep_checkpoints) if is_writer else None
+    mngr = checkpoint.manager(run_dir, cfg.train.keep_checkpoints)
     log = MetricsLog(run_dir, enabled=is_writer)
+    iteration = parallel.compile_in_step(trainer.iteration, state)
     total = cfg.train.iterations
     window, started, last = Window(), time.time(), None
     progress = _progress(show_progress and is_writer)
@@ -123,7 +134,7 @@ def train(
         task = progress.add_task("compiling", total=total, completed=start, stats="first iteration compiles the step")
         for it in range(start, total):
             tick = time.time()
-            state, metrics = trainer.iteration(state)
+            state, metrics = iteration(state)
             metrics = jax.device_get(metrics)
             window.add(metrics, time.time() - tick if it > start else None)
             done = it + 1
@@ -136,10 +147,10 @@ def train(
                 window = Window()
             else:
                 progress.update(task, completed=done)
-            if mngr is not None and (done % cfg.train.checkpoint_every == 0 or done == total):
+            if done % cfg.train.checkpoint_every == 0 or done == total:
                 checkpoint.save(mngr, done, state)
     log.close()
-    if last is not None:
+    if last is not None and is_writer:
         print("last log:", _stats(last))
     policy = None
     if is_writer:

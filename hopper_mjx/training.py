@@ -17,7 +17,9 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 from flax import struct
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from hopper_mjx import parallel
 from hopper_mjx.config import Config
 from hopper_mjx.ddpg import (
     DDPG,
@@ -62,15 +64,25 @@ class Trainer(NamedTuple):
     ddpg: DDPG
     init: Callable[[jax.Array], TrainState]  # jitted
     iteration: Callable[[TrainState], tuple[TrainState, dict[str, Any]]]  # jitted; the input state is donated
+    shardings: Any = None  # TrainState-shaped NamedShardings when built on a mesh, else None
 
 
-def make_train(cfg: Config, env: HopperEnv | None = None) -> Trainer:
-    """Build the environment, the learner and the jitted training iteration for `cfg`."""
+def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = None) -> Trainer:
+    """Build the environment, the learner and the jitted training iteration for `cfg`.
+
+    With a `mesh` (see hopper_mjx.parallel), lanes, noise and replay slots are split over its devices and
+    each minibatch is split too, so the gradient is the all-reduced mean of per-device gradients.
+    """
     env = env or HopperEnv(cfg)
     ddpg = make_ddpg(env.obs_dim, env.action_dim, cfg.ddpg)
     tcfg, dcfg = cfg.train, cfg.ddpg
     lanes = tcfg.lanes
     capacity = max(dcfg.buffer_size, lanes * tcfg.env_steps_per_iter)
+    if mesh is not None:
+        capacity = -(-capacity // mesh.size) * mesh.size  # round up to a multiple of the devices
+        parallel.check_divisible(lanes, capacity, mesh)
+        if dcfg.batch_size % mesh.size:
+            raise ValueError(f"ddpg.batch_size {dcfg.batch_size} must be a multiple of the {mesh.size} devices")
 
     def init(key: jax.Array) -> TrainState:
         k_ddpg, k_env, k_run = jax.random.split(key, 3)
@@ -110,7 +122,10 @@ def make_train(cfg: Config, env: HopperEnv | None = None) -> Trainer:
 
     def learn(learner: DDPGState, replay: ReplayBuffer, key: jax.Array) -> tuple[DDPGState, dict]:
         def one_update(learner: DDPGState, k: jax.Array) -> tuple[DDPGState, dict]:
-            return ddpg.update(learner, replay_sample(replay, k, dcfg.batch_size))
+            batch = replay_sample(replay, k, dcfg.batch_size)
+            if mesh is not None:  # data-parallel learner: each device takes its share of the minibatch
+                batch = jax.lax.with_sharding_constraint(batch, NamedSharding(mesh, PartitionSpec(parallel.LANES)))
+            return ddpg.update(learner, batch)
 
         return jax.lax.scan(one_update, learner, jax.random.split(key, tcfg.updates_per_iter))
 
@@ -149,4 +164,17 @@ def make_train(cfg: Config, env: HopperEnv | None = None) -> Trainer:
         )
         return new_state, metrics
 
-    return Trainer(cfg=cfg, env=env, ddpg=ddpg, init=jax.jit(init), iteration=jax.jit(iteration, donate_argnums=0))
+    if mesh is None:
+        return Trainer(cfg, env, ddpg, init=jax.jit(init), iteration=jax.jit(iteration, donate_argnums=0))
+    shardings = parallel.state_shardings(jax.eval_shape(init, jax.random.PRNGKey(0)), mesh)
+    replicated = NamedSharding(mesh, PartitionSpec())
+    return Trainer(
+        cfg,
+        env,
+        ddpg,
+        init=jax.jit(init, out_shardings=shardings),
+        iteration=jax.jit(
+            iteration, in_shardings=(shardings,), out_shardings=(shardings, replicated), donate_argnums=0
+        ),
+        shardings=shardings,
+    )

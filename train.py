@@ -105,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"preset {args.preset}: {cfg.train.lanes} lanes x {cfg.train.iterations} iterations{where} -> {run_dir}"
             )
         run.train(cfg, run_dir, command, resume=args.resume, show_progress=not args.no_progress, mesh=mesh)
-    except (ConfigError, checkpoint.CheckpointError, ValueError) as error:
+    except (ConfigError, checkpoint.CheckpointError) as error:
         cli.fail(parser.prog, str(error))
     return 0
 

@@ -223,7 +223,7 @@ class EnvConfig:
     """Episode length before truncation, s (paper's tests: 40 s)."""
     reward: str = "balance"
     """'paper' (Eq. 6 as printed), 'paper_fixed' (-8|arm world angles|, Fn in body weights) or 'balance'
-    (ruling: every living step worth 0.2-1, no time factor; see README 'Reward')."""
+    (ruling: every living step worth 0.2-1, no time factor; README 'What training does today' says why)."""
     alive_bonus: float = 0.0
     """Ruling: added inside the bracket of Eq. 6 each step (0 = as printed); keeps living worth more than falling."""
     policy_in_all_phases: bool = False
@@ -272,14 +272,16 @@ class DDPGConfig:
     """Actor MLP hidden sizes (paper: not given)."""
     critic_hidden: tuple[int, ...] = (128, 128)
     """Critic MLP hidden sizes (paper: not given)."""
-    actor_lr: float = 3e-4
-    """Actor Adam learning rate."""
+    actor_lr: float = 1e-4
+    """Actor Adam learning rate (3e-4 turned the body before the first landing in quick runs)."""
     critic_lr: float = 1e-3
     """Critic Adam learning rate."""
     gamma: float = 0.99
     """Discount per control step (paper: 0.99)."""
-    tau: float = 5e-3
-    """Soft target update rate (paper: 1e-3; 5e-3 learns faster here)."""
+    tau: float = 0.05
+    """Soft target update rate (paper: 1e-3). Ruling: 0.05, because the critic must bootstrap ~100 steps
+    deep (gamma 0.99) and each round takes ~1/tau updates; at 5e-3 the quick run's Q stayed at a tenth of
+    the returns and the actor followed it into falling sooner."""
     batch_size: int = 256
     """Minibatch size per gradient step."""
     buffer_size: int = 200_000
@@ -328,8 +330,8 @@ class TrainConfig:
     """Parallel environment lanes."""
     env_steps_per_iter: int = 20
     """Control steps per lane collected in one jitted iteration (K)."""
-    updates_per_iter: int = 20
-    """Gradient steps per iteration (U)."""
+    updates_per_iter: int = 40
+    """Gradient steps per iteration (U): with K = 20 and 128 lanes, 4 sampled transitions per collected one."""
     iterations: int = 300
     """Training iterations."""
     warmup_iters: int = 5
@@ -403,7 +405,7 @@ ROBUST_DISTURBANCES = DisturbanceConfig(
 
 PRESETS: dict[str, Config] = {
     # Proves learning on a 2-core CPU within minutes; leaves a checkpoint and an exported policy.
-    "quick": Config(train=TrainConfig(lanes=128, iterations=60, checkpoint_every=20, log_every=5)),
+    "quick": Config(train=TrainConfig(lanes=128, iterations=300, checkpoint_every=50, log_every=10)),
     # The paper's setting: no disturbances while training, long episodes.
     "paper": Config(
         env=EnvConfig(episode_s=20.0),

@@ -21,6 +21,8 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from hopper_mjx.config import ConfigError
+
 LANES = "lanes"
 """Name of the mesh axis that lanes, noise and replay slots are split along."""
 
@@ -33,7 +35,7 @@ def lane_mesh(devices: int | None = None) -> Mesh:
     available = jax.devices()
     n = len(available) if devices is None else devices
     if not 1 <= n <= len(available):
-        raise ValueError(f"asked for {n} devices, but JAX sees {len(available)}: {available}")
+        raise ConfigError(f"asked for {n} devices, but JAX sees {len(available)}: {available}")
     return Mesh(np.asarray(available[:n]), (LANES,))
 
 
@@ -41,9 +43,9 @@ def check_divisible(lanes: int, capacity: int, mesh: Mesh) -> None:
     """Lanes and replay slots are split evenly: both must be multiples of the number of devices."""
     n = mesh.size
     if lanes % n:
-        raise ValueError(f"train.lanes {lanes} must be a multiple of the {n} devices it is split over")
+        raise ConfigError(f"train.lanes {lanes} must be a multiple of the {n} devices it is split over")
     if capacity % n:
-        raise ValueError(f"replay capacity {capacity} must be a multiple of the {n} devices it is split over")
+        raise ConfigError(f"replay capacity {capacity} must be a multiple of the {n} devices it is split over")
 
 
 def _path_name(path: tuple) -> str:

@@ -20,7 +20,7 @@ from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from hopper_mjx import parallel
-from hopper_mjx.config import Config
+from hopper_mjx.config import Config, ConfigError
 from hopper_mjx.ddpg import (
     DDPG,
     DDPGState,
@@ -82,7 +82,7 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
         capacity = -(-capacity // mesh.size) * mesh.size  # round up to a multiple of the devices
         parallel.check_divisible(lanes, capacity, mesh)
         if dcfg.batch_size % mesh.size:
-            raise ValueError(f"ddpg.batch_size {dcfg.batch_size} must be a multiple of the {mesh.size} devices")
+            raise ConfigError(f"ddpg.batch_size {dcfg.batch_size} must be a multiple of the {mesh.size} devices")
 
     def init(key: jax.Array) -> TrainState:
         k_ddpg, k_env, k_run = jax.random.split(key, 3)

@@ -94,7 +94,22 @@ def distributed(out: Path, port: int, process_id: int) -> None:
     for _ in range(2):
         state, metrics = iteration(state)
     actor = [np.asarray(x).tolist() for x in jax.tree.leaves(jax.device_get(state.ddpg.actor_params))]
+
+    # One orbax checkpoint written by both processes (each its own shards), restored split again by both.
+    run_dir = out / "run"
+    if parallel.is_main_process():
+        checkpoint.save_config(run_dir, CFG, "parallel_worker distributed")
+    checkpoint.save(checkpoint.manager(run_dir), 2, state)
+    abstract = parallel.with_shardings(jax.eval_shape(trainer.init, jax.random.PRNGKey(3)), trainer.shardings)
+    restored, step = checkpoint.restore(run_dir, abstract)
+    restored_local = [s.data for s in restored.replay.data.obs.addressable_shards]
+    saved_local = [s.data for s in state.replay.data.obs.addressable_shards]
     report = {
+        "restored_step": step,
+        "restored_matches": bool(
+            all(np.array_equal(a, b) for a, b in zip(restored_local, saved_local, strict=True))
+            and _max_diff(restored.ddpg.actor_params, state.ddpg.actor_params) == 0.0
+        ),
         "process_index": jax.process_index(),
         "process_count": jax.process_count(),
         "global_devices": jax.device_count(),

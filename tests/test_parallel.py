@@ -55,7 +55,8 @@ def test_two_devices_match_one_and_resume(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_two_processes_train_together(tmp_path: Path) -> None:
-    """jax.distributed with gloo CPU collectives: two processes, one device each, agree after 2 iterations."""
+    """jax.distributed with gloo CPU collectives: two processes, one device each, agree after 2 iterations,
+    write one checkpoint together and both restore it."""
     port = _free_port()
     procs = [
         subprocess.Popen(
@@ -79,5 +80,6 @@ def test_two_processes_train_together(tmp_path: Path) -> None:
         assert report["process_index"] == i and report["process_count"] == 2 and report["global_devices"] == 2
         assert report["local_lanes"] == 2 and report["iteration"] == 2
         assert np.isfinite(report["critic_loss"])
+        assert report["restored_step"] == 2 and report["restored_matches"]  # one checkpoint, both resume
     for a, b in zip(reports[0]["actor"], reports[1]["actor"], strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

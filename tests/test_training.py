@@ -110,6 +110,8 @@ def test_bad_command_lines_fail_in_one_line(tmp_path):
         (["--train.lanes", "0"], "train.lanes must be >= 1"),
         (["--env.reward", "nice"], "env.reward must be"),
         (["--resume", "--run-dir", str(tmp_path / "nothing")], "not a hopper_mjx run directory"),
+        (["--devices", "0"], "--devices must be >= 1"),
+        (["--devices", "3", "--run-dir", str(tmp_path / "three")], "asked for 3 devices, but JAX sees 1"),
     ):
         result = train_cli(*args, timeout=120)
         assert result.returncode == 2, (args, result.stderr)

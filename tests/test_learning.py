@@ -1,0 +1,56 @@
+"""The quick preset learns on the hopper: its policy stays up longer than the untrained actor it started from.
+
+Both policies are evaluated deterministically (no exploration noise) with eval.py on 32 seeds that
+training never uses (>= 1,000,000), flat ground, 10 s. Measured on this 2-core CPU: the untrained actor
+falls after 0.93-1.0 s (like zero flight torque); after 150 iterations (384 k control steps) the mean
+fall time was 1.55 s (seed 0).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+ITERATIONS = 150
+
+
+def _run(*argv: str) -> None:
+    run = subprocess.run([sys.executable, *argv], cwd=REPO, capture_output=True, text=True, timeout=1800)
+    assert run.returncode == 0, run.stderr[-3000:]
+
+
+def _time_up(policy: Path, out: Path) -> float:
+    """Mean over the seeds of the time to the first fall (10 s for a seed that never falls)."""
+    _run(
+        "eval.py",
+        "--policy",
+        str(policy),
+        "--scenario",
+        "flat",
+        "--seeds",
+        "32",
+        "--duration-s",
+        "10",
+        "--no-figures",
+        "--out",
+        str(out),
+    )
+    (result,) = json.loads((out / "results.json").read_text())
+    end_times = result["per_lane"]["end_time_s"]
+    return sum(end_times) / len(end_times)
+
+
+@pytest.mark.slow
+def test_quick_preset_stays_up_longer_than_its_untrained_actor(tmp_path: Path) -> None:
+    untrained, trained = tmp_path / "untrained", tmp_path / "trained"
+    _run("train.py", "--no-progress", "--run-dir", str(untrained), "--train.iterations", "1")  # warm-up only
+    _run("train.py", "--no-progress", "--run-dir", str(trained), "--train.iterations", str(ITERATIONS))
+    before = _time_up(untrained / "policy.npz", tmp_path / "eval_untrained")
+    after = _time_up(trained / "policy.npz", tmp_path / "eval_trained")
+    print(f"mean time up on flat ground: untrained {before:.2f} s, after {ITERATIONS} iterations {after:.2f} s")
+    assert after > 1.4 * before, f"no learning: mean time up {before:.2f} s -> {after:.2f} s"

@@ -65,12 +65,17 @@ def case(lanes: int, reps: int) -> dict[str, Any]:
             zero = jnp.zeros((lanes, env.action_dim))
             return jax.lax.scan(lambda s, _: (env.step(s, zero), None), env_state, None, length=k)[0]
 
-        sharding = None if mesh is None else trainer.shardings.env
-        env_fn = jax.jit(env_only, in_shardings=sharding, out_shardings=sharding, donate_argnums=0)
+        if mesh is None:
+            env_fn = jax.jit(env_only, donate_argnums=0)
+        else:
+            sharding = trainer.shardings.env
+            env_fn = jax.jit(env_only, in_shardings=(sharding,), out_shardings=sharding, donate_argnums=0)
         start = time.perf_counter()
         state, _ = jax.block_until_ready(trainer.iteration(state))
         train_compile = time.perf_counter() - start
-        env_state = jax.tree.map(jnp.copy, state.env)
+        env_state = jax.tree.map(jnp.copy, state.env)  # own buffers: env_fn donates them
+        if mesh is not None:
+            env_state = jax.device_put(env_state, trainer.shardings.env)
         start = time.perf_counter()
         env_state = jax.block_until_ready(env_fn(env_state))
         env_compile = time.perf_counter() - start

@@ -300,6 +300,9 @@ class DDPGConfig:
     """Smallest noise scale after decay."""
     reward_scale: float = 1.0
     """Rewards are multiplied by this before learning (the env logs the unscaled ones)."""
+    action_l2: float = 0.0
+    """Weight of mean(action^2) added to the actor loss, in Q units (0 = plain DDPG; OpenAI's HER DDPG uses 1):
+    keeps the tanh off its rails where the critic's action gradient is noise."""
     twin_critics: bool = False
     """TD3's clipped double Q: two critics, the target takes the smaller (off = plain DDPG, as in the paper)."""
     target_noise: float = 0.0
@@ -319,6 +322,7 @@ class DDPGConfig:
         _check(self.noise in ("ou", "gaussian"), f"ddpg.noise must be 'ou' or 'gaussian', got {self.noise!r}")
         _check(self.policy_delay >= 1, f"ddpg.policy_delay must be >= 1, got {self.policy_delay}")
         _check(self.target_noise >= 0, f"ddpg.target_noise must be >= 0, got {self.target_noise}")
+        _check(self.action_l2 >= 0, f"ddpg.action_l2 must be >= 0, got {self.action_l2}")
         _check(all(h >= 1 for h in self.actor_hidden + self.critic_hidden), "ddpg hidden sizes must be >= 1")
 
 

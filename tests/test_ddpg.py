@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -369,3 +371,23 @@ def test_td3_options_take_the_smaller_target_and_delay_the_actor():
         jax.tree.leaves(held.target_critic_params), jax.tree.leaves(after.target_critic_params), strict=True
     ):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_action_l2_adds_the_mean_squared_action_to_the_actor_loss():
+    # Hand computation: actor loss = -mean Q(s, mu(s)) [with the updated critic] + action_l2 * mean |mu(s)|^2.
+    plain = dataclasses.replace(SMALL_CFG, action_l2=0.0)
+    weighted = dataclasses.replace(SMALL_CFG, action_l2=3.0)
+    ddpg_plain, ddpg_weighted = make_ddpg(OBS_DIM, ACTION_DIM, plain), make_ddpg(OBS_DIM, ACTION_DIM, weighted)
+    state = ddpg_plain.init(jax.random.key(0))
+    # Large final-layer weights so the actions are far from 0 and the penalty is visible.
+    params = state.actor_params["params"]
+    last = sorted(params, key=lambda n: int(n.rsplit("_", 1)[1]))[-1]
+    big = jax.tree.map(lambda w: 50.0 * w, params[last])
+    state = state.replace(actor_params={"params": {**params, last: big}})
+    batch = _random_batch(jax.random.key(1), 8)
+    _, m_plain = ddpg_plain.update(state, batch)
+    _, m_weighted = ddpg_weighted.update(state, batch)
+    actions = ddpg_plain.actor.apply(state.actor_params, normalize(state.normalizer, batch.obs))
+    penalty = float(jnp.mean(jnp.sum(jnp.square(actions), axis=-1)))
+    assert penalty > 1e-3
+    np.testing.assert_allclose(float(m_weighted["actor_loss"]) - float(m_plain["actor_loss"]), 3.0 * penalty, rtol=1e-4)

@@ -1,9 +1,10 @@
 """The quick preset learns on the hopper: its policy stays up longer than the untrained actor it started from.
 
-Both policies are evaluated deterministically (no exploration noise) with eval.py on 32 seeds that
-training never uses (>= 1,000,000), flat ground, 10 s. Measured on this 2-core CPU: the untrained actor
-falls after 0.93-1.0 s (like zero flight torque); after 150 iterations (384 k control steps) the mean
-fall time was 1.55 s (seed 0).
+`python train.py` exactly as the quick start runs it (300 iterations, ~3 minutes here), then both policies
+evaluated deterministically (no exploration noise) with eval.py on 32 seeds that training never uses
+(>= 1,000,000), flat ground, 10 s. Measured on this 2-core CPU (seed 0): the untrained actor stays up
+~0.95 s (like zero flight torque); after 150 iterations 1.55 s; after the full 300, survives 40 s in 56%
+of 32 seeds.
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
-ITERATIONS = 150
 
 
 def _run(*argv: str) -> None:
@@ -49,8 +49,8 @@ def _time_up(policy: Path, out: Path) -> float:
 def test_quick_preset_stays_up_longer_than_its_untrained_actor(tmp_path: Path) -> None:
     untrained, trained = tmp_path / "untrained", tmp_path / "trained"
     _run("train.py", "--no-progress", "--run-dir", str(untrained), "--train.iterations", "1")  # warm-up only
-    _run("train.py", "--no-progress", "--run-dir", str(trained), "--train.iterations", str(ITERATIONS))
+    _run("train.py", "--no-progress", "--run-dir", str(trained))  # the quick preset as it ships
     before = _time_up(untrained / "policy.npz", tmp_path / "eval_untrained")
     after = _time_up(trained / "policy.npz", tmp_path / "eval_trained")
-    print(f"mean time up on flat ground: untrained {before:.2f} s, after {ITERATIONS} iterations {after:.2f} s")
-    assert after > 1.4 * before, f"no learning: mean time up {before:.2f} s -> {after:.2f} s"
+    print(f"mean time up on flat ground (10 s): untrained {before:.2f} s, quick preset {after:.2f} s")
+    assert after > 3.0 * before, f"no learning: mean time up {before:.2f} s -> {after:.2f} s"

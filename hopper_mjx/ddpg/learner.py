@@ -161,7 +161,11 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
         critic_params = optax.apply_updates(state.critic_params, critic_updates)
 
         def actor_loss_fn(params: Params) -> jax.Array:
-            return -jnp.mean(q_values(critic_params, obs, actor.apply(params, obs))[0])
+            action = actor.apply(params, obs)
+            loss = -jnp.mean(q_values(critic_params, obs, action)[0])
+            if cfg.action_l2 > 0:  # static choice
+                loss = loss + cfg.action_l2 * jnp.mean(jnp.sum(jnp.square(action), axis=-1))
+            return loss
 
         actor_loss, actor_grads = jax.value_and_grad(actor_loss_fn)(state.actor_params)
 

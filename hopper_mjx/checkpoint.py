@@ -71,6 +71,15 @@ def _unpack(abstract: Any, packed: dict[str, Any]) -> Any:
     return jax.tree.unflatten(treedef, restored)
 
 
+def _placed(abstract: Any) -> Any:
+    """The abstract leaf with a sharding: its own, else this process's first device. Orbax then reshards, so a
+    checkpoint written split over several devices restores onto one (export, eval) and the other way round."""
+    if getattr(abstract, "sharding", None) is not None:
+        return abstract
+    device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    return jax.ShapeDtypeStruct(abstract.shape, abstract.dtype, sharding=device)
+
+
 def _empty_like(abstract: Any) -> jax.Array:
     """An empty leaf, placed like the abstract one says (split over a mesh, also across processes)."""
     sharding = getattr(abstract, "sharding", None)
@@ -94,6 +103,7 @@ def restore(run_dir: str | Path, abstract_state: Any, step: int | None = None) -
     step = mngr.latest_step() if step is None else step
     if step is None:
         raise CheckpointError(f"no complete checkpoint in {str(folder)!r}")
+    abstract_state = jax.tree.map(_placed, abstract_state)
     try:
         packed = mngr.restore(step, args=ocp.args.StandardRestore(_pack(abstract_state)))
         state = _unpack(abstract_state, packed)

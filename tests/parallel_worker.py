@@ -65,6 +65,11 @@ def devices(out: Path) -> None:
     abstract = parallel.with_shardings(jax.eval_shape(split.init, key), split.shardings)
     restored, step = checkpoint.restore(run_dir, abstract)
     restored_devices = len(restored.env.lanes.obs.sharding.device_set)
+    _, on_one, _ = checkpoint.restore_run(run_dir)  # what export and eval do: everything onto one device
+    one_device_restore = {
+        "devices": len(on_one.env.lanes.obs.sharding.device_set),
+        "diff": _max_diff(_learned(on_one), _learned(two)),
+    }
     continued, _ = split.iteration(restored)
     straight, _ = split.iteration(two)
 
@@ -78,6 +83,7 @@ def devices(out: Path) -> None:
         "params_moved": _max_diff(single.init(key).ddpg.actor_params, one.ddpg.actor_params),
         "restored_step": step,
         "restored_devices": restored_devices,
+        "one_device_restore": one_device_restore,
         "resume_diff": _max_diff(_learned(continued), _learned(straight)),
     }
     (out / "devices.json").write_text(json.dumps(report))

@@ -50,6 +50,7 @@ def test_two_devices_match_one_and_resume(tmp_path: Path) -> None:
     # between the two summation orders, so parameters agree to a fraction of lr * updates (2e-3), not 1e-7.
     assert gap["actor"] < 1e-4 and gap["critic"] < 1e-3
     assert report["restored_step"] == 1 and report["restored_devices"] == 2
+    assert report["one_device_restore"] == {"devices": 1, "diff": 0.0}  # export / eval of a split run
     assert report["resume_diff"] == 0.0
 
 

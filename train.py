@@ -80,11 +80,13 @@ def main(argv: list[str] | None = None) -> int:
             if set(changes) - {"train"} or set(changes.get("train", {})) - {
                 "iterations",
                 "checkpoint_every",
+                "keep_checkpoints",
                 "log_every",
             }:
                 cli.fail(
                     parser.prog,
-                    "--resume continues the stored config; only --train.iterations, --train.checkpoint-every, --train.log-every may change",
+                    "--resume continues the stored config; only --train.iterations, --train.checkpoint-every, "
+                    "--train.keep-checkpoints, --train.log-every may change",
                 )
             cfg = replace(cfg, **changes) if changes else cfg
         else:

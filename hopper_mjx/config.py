@@ -348,6 +348,9 @@ class TrainConfig:
     """Keep the last this many checkpoints."""
     log_every: int = 5
     """Log metrics every this many iterations."""
+    init_from: str = ""
+    """Start the learner (networks, targets, optimizers, normalizer) from this run directory's newest
+    checkpoint, or from RUN_DIR@STEP, instead of fresh weights: a curriculum (e.g. robust from paper)."""
 
     def __post_init__(self) -> None:
         for name in ("lanes", "env_steps_per_iter", "iterations", "checkpoint_every", "keep_checkpoints", "log_every"):
@@ -410,16 +413,17 @@ ROBUST_DISTURBANCES = DisturbanceConfig(
 PRESETS: dict[str, Config] = {
     # Proves learning on a 2-core CPU within minutes; leaves a checkpoint and an exported policy.
     "quick": Config(train=TrainConfig(lanes=128, iterations=300, checkpoint_every=50, log_every=10)),
-    # The paper's setting: no disturbances while training, long episodes.
+    # The paper's setting (no disturbances while training): the quick preset run to 400 iterations, which
+    # is how policies/paper.npz was trained (its checkpoint 400 was the best of 350-500 on validation seeds).
     "paper": Config(
-        env=EnvConfig(episode_s=20.0),
-        train=TrainConfig(lanes=512, iterations=3000, checkpoint_every=200, log_every=20),
+        train=TrainConfig(lanes=128, iterations=400, checkpoint_every=50, keep_checkpoints=10, log_every=10)
     ),
-    # Beyond the paper: pushes, ground drops and tilts randomized per lane.
+    # Beyond the paper: pushes, ground drops and tilts randomized per lane, starting from a paper run's
+    # learner (--train.init-from RUN_DIR[@STEP]), as policies/robust.npz was trained.
     "robust": Config(
         env=EnvConfig(episode_s=20.0, init_tilt_deg=2.0, init_speed=0.3),
         disturbances=ROBUST_DISTURBANCES,
-        train=TrainConfig(lanes=512, iterations=4000, checkpoint_every=200, log_every=20),
+        train=TrainConfig(lanes=128, iterations=300, checkpoint_every=50, keep_checkpoints=10, log_every=10),
     ),
 }
 

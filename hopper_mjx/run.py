@@ -13,7 +13,7 @@ import numpy as np
 from jax.sharding import Mesh
 
 from hopper_mjx import checkpoint, parallel
-from hopper_mjx.config import Config
+from hopper_mjx.config import Config, ConfigError
 from hopper_mjx.training import TrainState, make_train
 
 POLICY_FILE = "policy.npz"
@@ -121,6 +121,10 @@ def train(
             print(f"resumed {run_dir} at iteration {step}")
     else:
         state = trainer.init(jax.random.PRNGKey(cfg.train.seed))
+        if cfg.train.init_from:
+            state = state.replace(ddpg=_learner_from(cfg, cfg.train.init_from, state.ddpg))
+            if is_writer:
+                print(f"learner initialized from {cfg.train.init_from}")
         if is_writer:
             checkpoint.save_config(run_dir, cfg, command)
     start = int(state.iteration)
@@ -164,6 +168,23 @@ def train(
         )
         print(f"checkpoints: {run_dir / checkpoint.CHECKPOINT_DIR}  policy: {policy}")
     return state, policy
+
+
+def _learner_from(cfg: Config, source: str, fresh: Any) -> Any:
+    """The learner state of another run's checkpoint (RUN_DIR or RUN_DIR@STEP), placed like `fresh`."""
+    run_dir, _, step = source.partition("@")
+    if step and not step.isdigit():
+        raise ConfigError(f"train.init_from {source!r}: the step after '@' must be an integer")
+    other, state, _ = checkpoint.restore_run(run_dir, int(step) if step else None)
+    if (other.ddpg.actor_hidden, other.ddpg.critic_hidden, other.ddpg.twin_critics) != (
+        cfg.ddpg.actor_hidden,
+        cfg.ddpg.critic_hidden,
+        cfg.ddpg.twin_critics,
+    ):
+        raise ConfigError(f"train.init_from {source!r}: its networks differ from this config's ddpg sizes")
+    learner = state.ddpg.replace(update_count=fresh.update_count)
+    shardings = jax.tree.map(lambda x: x.sharding, fresh)
+    return jax.device_put(learner, shardings)
 
 
 def export_from_checkpoint(run_dir: str | Path, out: str | Path | None, command: str) -> Path:

@@ -222,3 +222,25 @@ def test_truncation_bootstraps_and_termination_does_not():
     assert np.all(data.terminated[last] == 0.0)
     assert not np.allclose(data.next_obs[last], np.asarray(state.env.obs))  # next_obs is the end, not the reset
     assert np.allclose(data.next_obs[last][:, 12], np.asarray(data.obs[last][:, 12]), atol=0.2)
+
+
+def test_init_from_starts_the_learner_from_another_run(straight_run, tmp_path):
+    """--train.init-from RUN@STEP: networks and targets come from that checkpoint (warm-up: no update yet)."""
+    run_dir = tmp_path / "curriculum"
+    result = train_cli(
+        "--run-dir", str(run_dir), "--train.iterations", "1", *TINY, "--train.init-from", f"{straight_run}@3"
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "learner initialized from" in result.stdout
+    source, _ = restored(straight_run, 3)
+    started, _ = restored(run_dir, 1)
+    for name in ("actor_params", "critic_params", "target_actor_params", "target_critic_params"):
+        jax.tree.map(np.testing.assert_array_equal, getattr(started.ddpg, name), getattr(source.ddpg, name))
+    fresh, _ = restored(straight_run, 1)  # a fresh start with the same seed differs
+    assert not np.array_equal(jax.tree.leaves(fresh.ddpg.actor_params)[0], jax.tree.leaves(source.ddpg.actor_params)[0])
+    for bad, message in ((f"{straight_run}@x", "must be an integer"), (str(tmp_path / "none"), "not a hopper_mjx run")):
+        result = train_cli(
+            "--run-dir", str(tmp_path / "bad"), "--train.iterations", "1", *TINY, "--train.init-from", bad
+        )
+        lines = [line for line in result.stderr.splitlines() if line.strip()]
+        assert result.returncode == 2 and len(lines) == 1 and message in lines[0], result.stderr

@@ -16,7 +16,7 @@ import jax
 import numpy as np
 
 from hopper_mjx import checkpoint, parallel
-from hopper_mjx.config import PRESETS, replace
+from hopper_mjx.config import PRESETS, ConfigError, replace
 from hopper_mjx.training import make_train
 
 CFG = replace(
@@ -73,7 +73,14 @@ def devices(out: Path) -> None:
     continued, _ = split.iteration(restored)
     straight, _ = split.iteration(two)
 
+    errors = []
+    for bad in ({"train": {"lanes": 3}}, {"ddpg": {"batch_size": 7}}):  # not splittable over 2 devices
+        try:
+            make_train(replace(CFG, **bad), env=single.env, mesh=parallel.lane_mesh(2))
+        except ConfigError as error:
+            errors.append(str(error))
     report = {
+        "divisibility_errors": errors,
         "obs_devices": len(obs_sharding.device_set),
         "obs_shard_shapes": shard_shapes,
         "replay_shard_shapes": replay_shards,

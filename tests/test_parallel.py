@@ -40,6 +40,10 @@ def test_two_devices_match_one_and_resume(tmp_path: Path) -> None:
     assert run.returncode == 0, run.stderr[-3000:]
     report = json.loads((tmp_path / "devices.json").read_text())
     assert report["obs_devices"] == 2 and report["obs_shard_shapes"] == [[2, 24]]  # 4 lanes: 2 per device
+    assert report["divisibility_errors"] == [
+        "train.lanes 3 must be a multiple of the 2 devices it is split over",
+        "ddpg.batch_size 7 must be a multiple of the 2 devices",
+    ]
     assert report["replay_shard_shapes"] == [[32, 24]]  # 64 slots: 32 per device
     assert report["actor_devices"] == 2  # replicated on both
     assert report["params_moved"] > 1e-6  # the iteration did learn something

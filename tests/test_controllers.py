@@ -5,10 +5,13 @@ from __future__ import annotations
 import math
 
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from hopper_mjx import controllers as ctl
 from hopper_mjx.config import ConfigError, ControllerConfig
+from hopper_mjx.env import reward_terms
+from hopper_mjx.signals import Signals
 
 CFG = ControllerConfig()
 
@@ -85,3 +88,54 @@ def test_bad_controller_config():
         ControllerConfig(contact_on_force=0.1, contact_off_force=0.5)
     with pytest.raises(ConfigError, match="arm_torque_limit"):
         ControllerConfig(arm_torque_limit=0.0)
+
+
+def _signals(leg=(0.06, -0.3), arm_joints=(0.5, -3.0), arm_world=(0.1, -0.2)) -> Signals:
+    z3, z = jnp.zeros(3), jnp.float32(0.0)
+    return Signals(
+        body_velocity=z3,
+        toe_velocity=z3,
+        toe_position=z3,
+        body_position=z3,
+        yaw_rate=z,
+        leg_angles=jnp.asarray(leg, jnp.float32),
+        leg_rates=jnp.zeros(2),
+        alpha=z,
+        alpha_rate=z,
+        arm_world_angles=jnp.asarray(arm_world, jnp.float32),
+        arm_world_rates=jnp.zeros(2),
+        arm_joint_angles=jnp.asarray(arm_joints, jnp.float32),
+        toe_force=z,
+        spring_d=z,
+        spring_rate=z,
+    )
+
+
+def test_reward_terms_by_hand():
+    torques = jnp.asarray([2.0, 0.5, -3.0])  # T1, T2, T3 in N*m; |T3| beyond the 1 N*m limit saturates its term
+    balance = reward_terms(_signals(), torques, 10.0, 16.0, "balance", 0.0, 0.6, 1.0)
+    expected = {
+        "leg_x": -0.2 * 0.06 / 0.6,
+        "leg_y": -0.2 * 0.3 / 0.6,
+        "arm1_joint": -0.1 * 0.5 / (np.pi / 2),
+        "arm2_joint": -0.1,  # |3.0| > pi/2: clipped at the bound
+        "toe_force": 0.0,
+        "torque2": -0.1 * 0.5,
+        "torque3": -0.1,
+        "arm1_level": 0.0,
+        "arm2_level": 0.0,
+        "alive": 1.0,
+    }
+    for name, value in expected.items():
+        np.testing.assert_allclose(float(balance[name]), value, rtol=1e-5, atol=1e-7, err_msg=name)
+    worst = reward_terms(_signals(leg=(0.6, 0.6), arm_joints=(2, 2)), jnp.asarray([0, 1, 1.0]), 0, 16, "balance")
+    np.testing.assert_allclose(float(sum(worst.values())), 0.2, rtol=1e-6)  # a living step is never worth less
+
+    fixed = reward_terms(_signals(), torques, 10.0, 16.0, "paper_fixed")
+    paper = reward_terms(_signals(), torques, 10.0, 16.0, "paper")
+    np.testing.assert_allclose(float(fixed["toe_force"]), 0.3 * 10.0 / 16.0, rtol=1e-6)  # Fn in body weights
+    np.testing.assert_allclose(float(paper["toe_force"]), 0.3 * 10.0, rtol=1e-6)  # Fn in N, as printed
+    np.testing.assert_allclose(float(fixed["arm1_level"]), -8 * 0.1, rtol=1e-6)
+    np.testing.assert_allclose(float(paper["arm2_level"]), 8 * 0.2, rtol=1e-6)
+    np.testing.assert_allclose(float(paper["torque3"]), 0.35 - 5 * 3.0, rtol=1e-6)
+    np.testing.assert_allclose(float(paper["leg_y"]), 0.6 - 0.3, rtol=1e-6)

@@ -225,7 +225,7 @@ class EnvConfig:
     """'paper' (Eq. 6 as printed), 'paper_fixed' (-8|arm world angles|, Fn in body weights) or 'balance'
     (ruling: every living step worth 0.2-1, no time factor; README 'What training does today' says why)."""
     alive_bonus: float = 0.0
-    """Ruling: added inside the bracket of Eq. 6 each step (0 = as printed); keeps living worth more than falling."""
+    """Ruling: added to every living step (inside Eq. 6's bracket, or to balance's alive term; 0 = as defined)."""
     policy_in_all_phases: bool = False
     """Let the policy drive the arms in stance too (default: the stance arm PD does, as in the paper)."""
     flight_controller: str = "policy"

@@ -233,7 +233,7 @@ def get_rollout(cfg: Config, lanes: int, record: int = RECORD_LANES) -> Rollout:
             ranges=jax.tree.map(lambda x: x[0], one.ranges),
             metrics=jax.tree.map(lambda x: x[0], one.metrics),
         )
-        pos = state.lanes.data.xpos[:, ids.torso_body]
+        pos = ids.sensor(state.lanes.data.sensordata, "torso_pos", 3)
         h = height(pos, state.lanes.ground_pos, state.lanes.ground_quat)
         zeros, zeros3 = jnp.zeros(lanes), jnp.zeros((lanes, 3))
         acc = {
@@ -262,7 +262,7 @@ def get_rollout(cfg: Config, lanes: int, record: int = RECORD_LANES) -> Rollout:
         lane = new.lanes
         done, was = new.done, acc["alive"]
         ending, live = was & done, was & ~done  # after `done` the lane holds a fresh episode: mask it
-        pos = lane.data.xpos[:, ids.torso_body]
+        pos = ids.sensor(lane.data.sensordata, "torso_pos", 3)
         h = height(pos, lane.ground_pos, lane.ground_quat)
         apex = live & (acc["phase1"] == ctl.FLIGHT) & (acc["h1"] > acc["h2"]) & (acc["h1"] >= h)
         livef = live.astype(jnp.float32)

@@ -19,7 +19,18 @@ ARM_GEOMS = {
     "arm1": ("arm1_rod", "arm1_weight_pos", "arm1_weight_neg"),
     "arm2": ("arm2_rod", "arm2_weight_pos", "arm2_weight_neg"),
 }
-SENSORS = ("toe_touch", "torso_linvel", "torso_angvel", "toe_linvel", "toe_pos", "leg_angvel")
+SENSORS = (
+    "toe_touch",
+    "torso_linvel",
+    "torso_angvel",
+    "toe_linvel",
+    "toe_pos",
+    "leg_angvel",
+    "torso_pos",
+    "leg_zaxis",
+    "arm1_xaxis",
+    "arm2_yaxis",
+)
 
 
 @dataclass(frozen=True)

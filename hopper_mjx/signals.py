@@ -63,11 +63,14 @@ class Signals:
 
 
 def read_signals(ids: RobotIds, data: mjx.Data) -> Signals:
-    """Signals of one lane. Joint values are the current qpos/qvel; frame values come from the last step's kinematics."""
+    """Signals of one lane from qpos/qvel and sensordata only, the two things every physics backend returns.
+
+    Joint values are the current qpos/qvel; frame values are sensors of the last step's kinematics.
+    """
     sensordata = data.sensordata
-    leg_up = data.site_xmat[ids.leg_site][:, 2]  # shank z axis: from the toe toward the hip
-    arm1_rod = data.site_xmat[ids.arm1_site][:, 0]  # arm 1 rod lies along its local x
-    arm2_rod = data.site_xmat[ids.arm2_site][:, 1]  # arm 2 rod lies along its local y
+    leg_up = ids.sensor(sensordata, "leg_zaxis", 3)  # shank z axis: from the toe toward the hip
+    arm1_rod = ids.sensor(sensordata, "arm1_xaxis", 3)  # arm 1 rod lies along its local x
+    arm2_rod = ids.sensor(sensordata, "arm2_yaxis", 3)  # arm 2 rod lies along its local y
     torso_angvel = ids.sensor(sensordata, "torso_angvel", 3)
     leg_angvel = ids.sensor(sensordata, "leg_angvel", 3)
     arm_joint_rates = jnp.stack([data.qvel[ids.arm1_dof], data.qvel[ids.arm2_dof]])
@@ -75,7 +78,7 @@ def read_signals(ids: RobotIds, data: mjx.Data) -> Signals:
         body_velocity=ids.sensor(sensordata, "torso_linvel", 3),
         toe_velocity=ids.sensor(sensordata, "toe_linvel", 3),
         toe_position=ids.sensor(sensordata, "toe_pos", 3),
-        body_position=data.xpos[ids.torso_body],
+        body_position=ids.sensor(sensordata, "torso_pos", 3),
         yaw_rate=torso_angvel[2],
         # A rotation by a about +x takes z to (0, -sin a, cos a); by b about +y takes z to (sin b, 0, cos b).
         leg_angles=jnp.stack([jnp.arctan2(-leg_up[1], leg_up[2]), jnp.arctan2(leg_up[0], leg_up[2])]),

@@ -140,5 +140,11 @@
     <framelinvel name="toe_linvel" objtype="site" objname="toe"/>
     <framepos name="toe_pos" objtype="site" objname="toe"/>
     <frameangvel name="leg_angvel" objtype="site" objname="leg"/>
+    <!-- Frame signals as sensors too, so every backend (MJX, or MuJoCo's C engine via rollout) hands back
+         all the controllers read in sensordata and qpos/qvel. -->
+    <framepos name="torso_pos" objtype="xbody" objname="torso"/>
+    <framezaxis name="leg_zaxis" objtype="site" objname="leg"/>
+    <framexaxis name="arm1_xaxis" objtype="site" objname="arm1"/>
+    <frameyaxis name="arm2_yaxis" objtype="site" objname="arm2"/>
   </sensor>
 </mujoco>

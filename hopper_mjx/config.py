@@ -28,6 +28,9 @@ def _check_range(name: str, lo: float, hi: float) -> None:
     _check(lo <= hi, f"{name}: min {lo} > max {hi}")
 
 
+PHYSICS_BACKENDS = ("mjx", "mujoco-c")
+
+
 @dataclass(frozen=True)
 class RobotConfig:
     """Mechanical parameters applied to models/hopper.xml when it is loaded (robot.md rulings)."""
@@ -58,8 +61,13 @@ class RobotConfig:
     """CG solver iterations (MuJoCo default 100; see README 'physics options')."""
     ls_iterations: int = 6
     """CG line-search iterations (MuJoCo default 50)."""
+    physics: str = "mjx"
+    """Physics backend: 'mjx' (MJX under jit/vmap; any device) or 'mujoco-c' (MuJoCo's C engine for all lanes
+    per step via mujoco.rollout, called from the jitted step; CPU, one JAX device; fastest on a CPU)."""
     impl: str = "jax"
-    """MJX implementation: 'jax' (default) or 'warp' (needs the `warp` extra)."""
+    """MJX implementation when physics='mjx': 'jax' (default) or 'warp' (needs the `warp` extra)."""
+    c_threads: int = 0
+    """Threads of MuJoCo's C engine when physics='mujoco-c'; 0 = one per CPU core."""
 
     def __post_init__(self) -> None:
         for name in ("torso_mass", "arm_mass", "link_mass", "toe_mass", "timestep"):
@@ -69,6 +77,11 @@ class RobotConfig:
         _check(self.solver_iterations >= 1, f"robot.solver_iterations must be >= 1, got {self.solver_iterations}")
         _check(self.ls_iterations >= 1, f"robot.ls_iterations must be >= 1, got {self.ls_iterations}")
         _check(self.impl in ("jax", "warp"), f"robot.impl must be 'jax' or 'warp', got {self.impl!r}")
+        _check(
+            self.physics in PHYSICS_BACKENDS, f"robot.physics must be one of {PHYSICS_BACKENDS}, got {self.physics!r}"
+        )
+        _check(self.physics == "mjx" or self.impl == "jax", "robot.impl='warp' needs robot.physics='mjx'")
+        _check(self.c_threads >= 0, f"robot.c_threads must be >= 0 (0 = one per core), got {self.c_threads}")
 
 
 @dataclass(frozen=True)

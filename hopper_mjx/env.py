@@ -20,7 +20,7 @@ from mujoco import mjx
 from hopper_mjx import controllers as ctl
 from hopper_mjx import disturbances as dist
 from hopper_mjx.config import Config
-from hopper_mjx.physics import apply_inputs, check_lanes, lane_is_finite
+from hopper_mjx.physics import apply_inputs, check_lanes, lane_is_finite, lane_step
 from hopper_mjx.robot import Robot, load_robot
 from hopper_mjx.signals import OBS_DIM, Signals, observation, read_signals
 
@@ -152,6 +152,7 @@ class HopperEnv:
         # Made on this process's own device (mjx's default, jax.devices()[0], belongs to process 0).
         device = jax.local_devices()[0] if self.cfg.robot.impl == "jax" else None
         self._template = mjx.make_data(self.robot.mjx_model, device=device)
+        self._physics_step = lane_step(self.robot)  # mjx.step or MuJoCo's C engine, per robot.physics
         # Toe centre in the torso frame at the rest pose, to place the toe at the drop height.
         data = mujoco.MjData(model)
         data.qpos[:3] = 0.0
@@ -319,7 +320,7 @@ class HopperEnv:
             )
             push = dist.push_at(lane.schedule, start_time + i * dt)
             data = apply_inputs(self.robot, data, ctrl, push, ground_pos, ground_quat)
-            data = mjx.step(model, data)
+            data = self._physics_step(data)
             return (data, new_phase, hops, ground_pos, ground_quat, torques, toe_force_sum + s.toe_force), None
 
         carry = (lane.data, lane.phase, lane.hops, lane.ground_pos, lane.ground_quat, lane.torques, jnp.float32(0.0))

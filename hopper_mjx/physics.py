@@ -1,8 +1,9 @@
-"""The batched physics step: `n_substeps` of mjx.step in a lax.scan, vmapped over lanes, under one jit."""
+"""The batched physics step: `n_substeps` physics steps (MJX or MuJoCo C) in a lax.scan, vmapped over lanes, under one jit."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -28,6 +29,15 @@ def apply_inputs(
     )
 
 
+def lane_step(robot: Robot) -> Callable[[mjx.Data], mjx.Data]:
+    """One physics step of one lane (vmappable) on the configured backend: mjx.step, or MuJoCo's C engine."""
+    if robot.cfg.physics == "mujoco-c":
+        from hopper_mjx.c_physics import c_step
+
+        return c_step(robot.mj_model, robot.cfg.c_threads)
+    return partial(mjx.step, robot.mjx_model)
+
+
 def make_physics_step(robot: Robot, n_substeps: int) -> PhysicsStep:
     """A jitted step(data[N], ctrl[N, nu], push[N, 3], ground_pos[N, 3], ground_quat[N, 4]) -> data[N].
 
@@ -36,13 +46,13 @@ def make_physics_step(robot: Robot, n_substeps: int) -> PhysicsStep:
     """
     if not isinstance(n_substeps, int) or n_substeps < 1:
         raise ConfigError(f"n_substeps must be a positive integer, got {n_substeps!r}")
-    model = robot.mjx_model
+    step = lane_step(robot)
 
     def lane(
         data: mjx.Data, ctrl: jax.Array, push: jax.Array, ground_pos: jax.Array, ground_quat: jax.Array
     ) -> mjx.Data:
         data = apply_inputs(robot, data, ctrl, push, ground_pos, ground_quat)
-        data, _ = jax.lax.scan(lambda d, _: (mjx.step(model, d), None), data, None, length=n_substeps)
+        data, _ = jax.lax.scan(lambda d, _: (step(d), None), data, None, length=n_substeps)
         return data
 
     return jax.jit(jax.vmap(lane))

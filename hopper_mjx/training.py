@@ -73,6 +73,11 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
     With a `mesh` (see hopper_mjx.parallel), lanes, noise and replay slots are split over its devices and
     each minibatch is split too, so the gradient is the all-reduced mean of per-device gradients.
     """
+    if mesh is not None and mesh.size > 1 and cfg.robot.physics == "mujoco-c":
+        raise ConfigError(
+            "robot.physics='mujoco-c' steps every lane on the host's C threads (robot.c_threads, all cores by default): "
+            "train it on one device (--devices 1)"
+        )
     env = env or HopperEnv(cfg)
     ddpg = make_ddpg(env.obs_dim, env.action_dim, cfg.ddpg)
     tcfg, dcfg = cfg.train, cfg.ddpg

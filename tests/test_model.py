@@ -15,8 +15,8 @@ import pytest
 from c_reference import apexes, place_toe, run_with_controllers, touchdowns, upright_model
 from mujoco import mjx
 
-from hopper_mjx.config import ConfigError, ControllerConfig, RobotConfig
-from hopper_mjx.physics import make_physics_step
+from hopper_mjx.config import PHYSICS_BACKENDS, ConfigError, ControllerConfig, RobotConfig
+from hopper_mjx.physics import lane_step, make_physics_step
 from hopper_mjx.robot import ALPHA0, build_mj_model, load_robot, lookup_ids, loop_closure_error, rhombus_height
 
 OBJECTS = {
@@ -153,13 +153,13 @@ def test_passive_drop_bounces_then_falls(robot, record_property):
     assert bounces >= 2, "it must bounce before it falls"
 
 
-def _mjx_rollout(model: mujoco.MjModel, steps: int):
-    mx = mjx.put_model(model)
+def _jax_rollout(step):
+    """Lanes of (data, controls) -> their qpos, qvel at every step, with `step` one lane's physics step."""
 
     @jax.jit
     def rollout(data, ctrls):
         def body(d, ctrl):
-            d = mjx.step(mx, d.replace(ctrl=ctrl))
+            d = step(d.replace(ctrl=ctrl))
             return d, (d.qpos, d.qvel)
 
         return jax.lax.scan(body, data, ctrls)[1]
@@ -167,13 +167,17 @@ def _mjx_rollout(model: mujoco.MjModel, steps: int):
     return jax.vmap(rollout)
 
 
-def test_mjx_agrees_with_mujoco_c(robot):
-    """Same states, same torques: MJX (float32, CG) and mj_step (float64) over 0.5 s.
+@pytest.mark.parametrize("physics", PHYSICS_BACKENDS)
+def test_backends_agree_with_mujoco_c(robot, physics):
+    """Same states, same torques: each backend (MJX: float32, CG; MuJoCo C through the jitted step: float32
+    state between steps) and mj_step (float64) over 0.5 s.
 
     Before the first contact only gravity, springs and the loop equalities act: the two must agree to
     float32 round-off accumulated over 0.2 s (< 0.1 mm). Impacts are sensitive to the state at touchdown,
-    so after contact we bound the error: torso within 1 cm and leg joints within 0.05 rad after 0.5 s,
-    small against the ~10 cm hop and the 0.6 rad fall limit. The arms, slammed into their stiff 90 deg
+    so after contact we bound the error: torso within 1.5 cm and leg joints within 0.05 rad after 0.5 s,
+    small against the ~10 cm hop and the 0.6 rad fall limit. (The torso bound was 1 cm for MJX alone; the
+    chaotic lane 1 moves 9.5 mm from float64 mj_step when only its state is rounded to float32 between C
+    steps, and 10.5 mm on the C backend, so float32 state alone reaches ~1 cm.) The arms, slammed into their stiff 90 deg
     limits by random 1 N*m torques, rebound chaotically: within 0.15 rad (seen: up to 0.07).
     """
     model = robot.mj_model
@@ -204,7 +208,8 @@ def test_mjx_agrees_with_mujoco_c(robot):
             trajectory.append(copy.qpos.copy())
         c_qpos.append(np.asarray(trajectory))
     batch = jax.tree.map(lambda *x: jnp.stack(x), *[mjx.put_data(model, d) for d in starts])
-    mjx_qpos, _ = _mjx_rollout(model, steps)(batch, jnp.asarray(np.stack(controls), jnp.float32))
+    backend = robot if physics == "mjx" else load_robot(RobotConfig(physics=physics))
+    mjx_qpos, _ = _jax_rollout(lane_step(backend))(batch, jnp.asarray(np.stack(controls), jnp.float32))
     mjx_qpos = np.asarray(mjx_qpos)
     for lane in range(4):
         k = first_contact[lane]
@@ -214,7 +219,7 @@ def test_mjx_agrees_with_mujoco_c(robot):
         errors = np.abs(mjx_qpos[lane, -1] - c_qpos[lane][-1])
         arms = errors[[robot.ids.arm1_qpos, robot.ids.arm2_qpos]]
         leg = np.delete(errors, [0, 1, 2, 3, 4, 5, 6, robot.ids.arm1_qpos, robot.ids.arm2_qpos])
-        assert after_pos < 0.01, f"lane {lane}: torso differs by {after_pos} m after 0.5 s"
+        assert after_pos < 0.015, f"lane {lane}: torso differs by {after_pos} m after 0.5 s"
         assert leg.max() < 0.05, f"lane {lane}: leg joints differ by {leg} after 0.5 s"
         assert arms.max() < 0.15, f"lane {lane}: arm joints differ by {arms} rad after 0.5 s"
 
@@ -266,7 +271,7 @@ def test_4096_lanes_do_not_hang():
         import hopper_mjx
         from mujoco import mjx
         from hopper_mjx.robot import load_robot
-        from hopper_mjx.physics import make_physics_step
+        from hopper_mjx.physics import lane_step, make_physics_step
         robot = load_robot()
         n = 4096
         data = jax.vmap(lambda _: mjx.make_data(robot.mjx_model))(jnp.arange(n))

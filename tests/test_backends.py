@@ -1,0 +1,178 @@
+"""Physics backends: MuJoCo's C engine behind the jitted step equals mj_step, agrees with MJX, and trains."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from c_reference import place_toe
+from conftest import ENV_LANES
+from mujoco import mjx
+
+from hopper_mjx import checkpoint
+from hopper_mjx.config import ConfigError, RobotConfig, replace
+from hopper_mjx.env import HopperEnv
+from hopper_mjx.physics import lane_step, make_physics_step
+from hopper_mjx.robot import load_robot
+from hopper_mjx.training import make_train
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def c_robot():
+    return load_robot(RobotConfig(physics="mujoco-c"))
+
+
+def _in_contact(model: mujoco.MjModel) -> mujoco.MjData:
+    """A C state mid-stance, tilted and moving, with controls, a push and a moved, tilted ground set."""
+    data = mujoco.MjData(model)
+    place_toe(model, data, 0.02, tilt_deg=3.0, axis_deg=40.0)
+    data.qvel[:3] = [0.2, -0.1, 0.0]
+    for _ in range(60):  # fall 2 cm and land
+        mujoco.mj_step(model, data)
+    assert data.ncon > 0, "the toe must touch the ground"
+    data.ctrl[:] = [1.5, -0.3, 0.4]
+    data.xfrc_applied[1, :3] = [20.0, -5.0, 0.0]  # N on the torso
+    data.mocap_pos[0] = [0.0, 0.0, 0.001]  # ground 1 mm up: still in contact
+    data.mocap_quat[0] = [np.cos(0.01), np.sin(0.01), 0.0, 0.0]
+    # Round the state to float32, as it is held in JAX, so both sides start from the same numbers.
+    data.qpos[:] = data.qpos.astype(np.float32)
+    data.qvel[:] = data.qvel.astype(np.float32)
+    data.qacc_warmstart[:] = data.qacc_warmstart.astype(np.float32)
+    data.time = np.float32(data.time)
+    return data
+
+
+def test_c_step_is_mj_step(c_robot):
+    """One step of the C backend from JAX equals mj_step in float64 from the same state (to float32 output):
+    controls, applied forces, the mocap ground and the warm start all reach MuJoCo, in the right slots."""
+    model, ids = c_robot.mj_model, c_robot.ids
+    data = _in_contact(model)
+    jax_data = mjx.put_data(model, data)
+    expected = mujoco.MjData(model)
+    for name in ("qpos", "qvel", "ctrl", "xfrc_applied", "mocap_pos", "mocap_quat", "qacc_warmstart"):
+        getattr(expected, name)[:] = getattr(data, name)
+    expected.time = data.time
+    mujoco.mj_step(model, expected)
+    step = jax.jit(lane_step(c_robot))
+    out = step(jax_data)
+    assert np.allclose(out.qpos, expected.qpos, rtol=1e-6, atol=1e-6)
+    assert np.allclose(out.qvel, expected.qvel, rtol=1e-5, atol=1e-5)
+    assert np.allclose(out.sensordata, expected.sensordata, rtol=1e-5, atol=1e-4)
+    assert float(out.time) == pytest.approx(expected.time, abs=1e-6)
+    assert ids.sensor(np.asarray(out.sensordata), "toe_touch", 1)[0] > 1.0, "the step must be in contact"
+    # The pushed, controlled step differs from an unforced one: the inputs are not dropped.
+    bare = step(jax_data.replace(xfrc_applied=jnp.zeros_like(jax_data.xfrc_applied), ctrl=jnp.zeros(model.nu)))
+    assert np.abs(np.asarray(bare.qvel) - np.asarray(out.qvel)).max() > 1e-3
+    # Vmapped: each lane of a batch is stepped as if alone (a batch is one callback, one rollout).
+    batch = jax.tree.map(lambda x: jnp.stack([x, x]), jax_data)
+    batch = batch.replace(ctrl=batch.ctrl.at[1].set(0.0), xfrc_applied=batch.xfrc_applied.at[1].set(0.0))
+    both = jax.jit(jax.vmap(lane_step(c_robot)))(batch)
+    assert np.array_equal(both.qpos[0], out.qpos) and np.array_equal(both.qpos[1], bare.qpos)
+
+
+def test_c_warm_start_is_the_steps_mean_acceleration(c_robot):
+    model = c_robot.mj_model
+    data = _in_contact(model)
+    out = jax.jit(lane_step(c_robot))(mjx.put_data(model, data))
+    expected = (np.asarray(out.qvel) - data.qvel) / model.opt.timestep
+    assert np.allclose(out.qacc_warmstart, expected, rtol=1e-4, atol=1e-2)
+
+
+def test_env_backends_agree(baseline_env, baseline_step, c_robot):
+    """The same env (baseline controllers) on MJX and on the C engine from the same reset: equal observations
+    before the first touchdown (float32 round-off), then both hop on, touchdown for touchdown."""
+    c_env = HopperEnv(replace(baseline_env.cfg, robot={"physics": "mujoco-c"}), c_robot)
+    c_step = jax.jit(c_env.step)
+    key = jax.random.PRNGKey(3)
+    a, b = baseline_env.reset(key, ENV_LANES), c_env.reset(key, ENV_LANES)
+    action = jnp.zeros((ENV_LANES, 2))
+    first_errors, hops = [], []
+    for _ in range(300):  # 3 s
+        a, b = baseline_step(a, action), c_step(b, action)
+        if int(jnp.max(a.lanes.hops)) == 0:
+            first_errors.append(float(jnp.max(jnp.abs(a.obs - b.obs))))
+        hops.append((np.asarray(a.lanes.hops), np.asarray(b.lanes.hops)))
+    assert len(first_errors) >= 5, "the lanes must fly for some steps before touching down"
+    assert max(first_errors) < 1e-3, first_errors
+    mjx_hops, c_hops = hops[-1]
+    assert np.all(mjx_hops >= 5) and np.all(np.abs(mjx_hops - c_hops) <= 1), (mjx_hops, c_hops)
+    assert not bool(jnp.any(b.lanes.steps < 300)), "no lane may fall or reset on the C engine either"
+
+
+def test_c_physics_step_runs_lanes_like_mjx(c_robot):
+    """make_physics_step (the benchmarked bare physics) on both backends: 5 substeps of falling agree."""
+    mjx_robot = load_robot()
+    n = 3
+    data = jax.vmap(lambda _: mjx.make_data(mjx_robot.mjx_model))(jnp.arange(n))
+    data = data.replace(qpos=data.qpos.at[:, 2].add(jnp.array([0.05, 0.1, 0.15])))
+    inputs = (jnp.zeros((n, 3)), jnp.zeros((n, 3)), jnp.zeros((n, 3)), jnp.tile(jnp.array([1.0, 0, 0, 0]), (n, 1)))
+    a = make_physics_step(mjx_robot, 5)(data, *inputs)
+    b = make_physics_step(c_robot, 5)(data, *inputs)
+    assert np.allclose(a.qpos, b.qpos, atol=1e-5) and np.allclose(a.qvel, b.qvel, atol=1e-3)
+
+
+def test_training_on_the_c_engine_resumes_exactly(tmp_path):
+    """The jitted training iteration with physics='mujoco-c': 3 iterations straight equal 2, a checkpoint
+    round trip, and 1 more (the C step is a pure function of the state it is given)."""
+    from test_training import tiny_config
+
+    cfg = replace(tiny_config(), robot={"physics": "mujoco-c"})
+    trainer = make_train(cfg)
+    state = trainer.init(jax.random.PRNGKey(0))
+    for _ in range(2):
+        state, metrics = trainer.iteration(state)
+    checkpoint.save(checkpoint.manager(tmp_path), 2, state)
+    straight, _ = trainer.iteration(state)
+    restored, step = checkpoint.restore(tmp_path, jax.eval_shape(trainer.init, jax.random.PRNGKey(0)))
+    resumed, _ = trainer.iteration(restored)
+    assert step == 2
+    for (path, x), (_, y) in zip(
+        jax.tree_util.tree_flatten_with_path(straight)[0], jax.tree_util.tree_flatten_with_path(resumed)[0], strict=True
+    ):
+        assert np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True), jax.tree_util.keystr(path)
+    assert int(straight.replay.size) == 3 * 8 * 5
+    obs = np.asarray(straight.replay.data.obs[: int(straight.replay.size)])
+    assert np.all(np.isfinite(obs)) and np.abs(obs).max() > 0.1, "real transitions from the C engine"
+    assert np.isfinite(float(metrics["learn/critic_loss"]))
+
+
+def test_bad_backend_inputs(tmp_path):
+    with pytest.raises(ConfigError, match="robot.physics must be one of"):
+        RobotConfig(physics="bullet")
+    with pytest.raises(ConfigError, match="needs robot.physics='mjx'"):
+        RobotConfig(physics="mujoco-c", impl="warp")
+    with pytest.raises(ConfigError, match="c_threads"):
+        RobotConfig(c_threads=-1)
+    # Two devices: the C engine runs on the host's threads, so the CLI refuses in one line.
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    result = subprocess.run(
+        [
+            sys.executable,
+            str(REPO / "train.py"),
+            "--no-progress",
+            "--devices",
+            "2",
+            "--robot.physics",
+            "mujoco-c",
+            "--run-dir",
+            str(tmp_path / "run"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        env=env,
+        timeout=300,
+    )
+    assert result.returncode == 2, result.stderr[-2000:]
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--devices 1" in lines[0], result.stderr[-2000:]
+    assert not (tmp_path / "run").exists(), "a refused run writes nothing"

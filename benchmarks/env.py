@@ -1,4 +1,5 @@
-"""What the environment costs over bare physics: HopperEnv.step against make_physics_step, same substeps.
+"""What the environment costs over bare physics: HopperEnv.step against make_physics_step, same substeps,
+on each physics backend (--physics mjx mujoco-c).
 
 Both run a jitted lax.scan of 10 control steps over N lanes and are counted in physics steps per second
 (lanes * n_substeps * 10 / s). The environment gets zero actions (the jump controller and the stance arm PD
@@ -53,17 +54,17 @@ def _toe_contacts(robot: Any, sensordata: Any) -> int:
     return int(np.sum(np.asarray(robot.ids.sensor(sensordata, "toe_touch", 1))[..., 0] > 0.0))
 
 
-def case(lanes: int, reps: int, warmup_scans: int, seed: int) -> dict[str, Any]:
+def case(lanes: int, reps: int, warmup_scans: int, seed: int, physics: str = "mjx") -> dict[str, Any]:
     """One lane count: compile both scans, warm up, then `reps` alternating timed scans of each."""
     enable_compilation_cache()
     import jax
     import jax.numpy as jnp
 
-    from hopper_mjx.config import Config
+    from hopper_mjx.config import Config, replace
     from hopper_mjx.env import HopperEnv
     from hopper_mjx.physics import lane_is_finite, make_physics_step
 
-    env = HopperEnv(Config())
+    env = HopperEnv(replace(Config(), robot={"physics": physics}))
     robot, n_sub = env.robot, env.n_substeps
     device = jax.devices()[0]
 
@@ -131,6 +132,7 @@ def case(lanes: int, reps: int, warmup_scans: int, seed: int) -> dict[str, Any]:
     overhead = 100.0 * (statistics.median([e / p for e, p in zip(env_s, physics_s, strict=True)]) - 1.0)
     overhead_best = 100.0 * (min(env_s) / min(physics_s) - 1.0)
     return {
+        "physics": physics,
         "physics_steps_per_s": round(steps / physics_med, 1),
         "env_steps_per_s": round(steps / env_med, 1),
         "overhead_pct": round(overhead, 1),
@@ -158,31 +160,43 @@ def main(argv: list[str] | None = None) -> int:
     parser = make_parser(__doc__)
     parser.add_argument("--lanes", type=int, nargs="+", metavar="N", help="lane counts (default 1024 4096; quick 256)")
     parser.add_argument("--reps", type=int, help=f"timed scans of each kind (default {FULL_REPS}, quick {QUICK_REPS})")
+    parser.add_argument(
+        "--physics", nargs="+", default=["mjx", "mujoco-c"], help="backends (robot.physics; default mjx mujoco-c)"
+    )
     args = parser.parse_args(argv)
     if args.case:
         spec = json.loads(args.case)
-        report_child_result(case(spec["lanes"], spec["reps"], spec["warmup_scans"], spec["seed"]))
+        report_child_result(case(spec["lanes"], spec["reps"], spec["warmup_scans"], spec["seed"], spec["physics"]))
         return 0
+    from hopper_mjx.config import PHYSICS_BACKENDS  # light: no JAX work in the parent
+
+    if set(args.physics) - set(PHYSICS_BACKENDS):
+        parser.error(
+            f"unknown --physics {sorted(set(args.physics) - set(PHYSICS_BACKENDS))}; choose from {PHYSICS_BACKENDS}"
+        )
 
     lanes_list = args.lanes or (QUICK_LANES if args.quick else FULL_LANES)
     reps = args.reps or (QUICK_REPS if args.quick else FULL_REPS)
     results = []
     for lanes in lanes_list:
-        spec = {"lanes": lanes, "reps": reps, "warmup_scans": WARMUP_SCANS, "seed": 0}
-        stall = 180.0 + 0.15 * lanes  # one scan at 4096 lanes is ~1 min here; a deadlock is forever
-        first = 400.0 + 0.15 * lanes  # cold compile of the env scan (~1 min) plus the first run
-        total = first + stall * (WARMUP_SCANS + 2 * reps + 2)
-        print(f"-- lanes={lanes}", flush=True)
-        argv_child = [str(Path(__file__).resolve()), "--case", json.dumps(spec)]
-        result = run_isolated(argv_child, {"lanes": lanes}, stall_s=stall, first_stall_s=first, total_s=total)
-        keys = ("physics_steps_per_s", "env_steps_per_s", "overhead_pct", "hang", "error")
-        print("   " + ", ".join(f"{k}={result[k]}" for k in keys if k in result), flush=True)
-        results.append(result)
+        for physics in args.physics:
+            spec = {"lanes": lanes, "reps": reps, "warmup_scans": WARMUP_SCANS, "seed": 0, "physics": physics}
+            stall = 180.0 + 0.15 * lanes  # one scan at 4096 lanes is ~1 min here; a deadlock is forever
+            first = 400.0 + 0.15 * lanes  # cold compile of the env scan (~1 min) plus the first run
+            total = first + stall * (WARMUP_SCANS + 2 * reps + 2)
+            print(f"-- physics={physics} lanes={lanes}", flush=True)
+            argv_child = [str(Path(__file__).resolve()), "--case", json.dumps(spec)]
+            label = {"physics": physics, "lanes": lanes}
+            result = run_isolated(argv_child, label, stall_s=stall, first_stall_s=first, total_s=total)
+            keys = ("physics_steps_per_s", "env_steps_per_s", "overhead_pct", "hang", "error")
+            print("   " + ", ".join(f"{k}={result[k]}" for k in keys if k in result), flush=True)
+            results.append(result)
 
     name = "env_quick" if args.quick else "env"
     extra = {"mode": "quick" if args.quick else "full", "goal_overhead_pct": GOAL_PCT}
     path = write_results(name, results, args.json, extra)
     columns = [
+        ("physics", "backend"),
         ("lanes", "lanes"),
         ("physics_steps_per_s", "physics steps/s"),
         ("env_steps_per_s", "env (physics steps/s)"),

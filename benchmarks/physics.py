@@ -1,4 +1,5 @@
-"""Physics throughput of the hopper: MJX (jax, warp) against MuJoCo's own C stepping on the same MjModel.
+"""Physics throughput of the hopper: MJX (jax, warp) and physics='mujoco-c' (MuJoCo C called from the jitted
+step, "jax+mujoco-c") against MuJoCo's own C stepping (mujoco.batch, 2 threads) on the same MjModel.
 
 Every backend steps the same lanes (the robot's rest pose lifted 0.2 m, small random tilt, speed and arm
 angles) under the same bounded random torques (|T1| <= 3 N*m, |T2|, |T3| <= 1 N*m, new each call), one
@@ -147,7 +148,7 @@ def case_mjx(case: dict[str, Any]) -> dict[str, Any]:
     from hopper_mjx.robot import load_robot
 
     lanes, calls, impl, warmup = case["lanes"], case["calls"], case["impl"], case.get("warmup", 0)
-    overrides = {k: case[k] for k in ("solver_iterations", "ls_iterations") if k in case}
+    overrides = {k: case[k] for k in ("solver_iterations", "ls_iterations", "physics") if k in case}
     robot = load_robot(RobotConfig(impl=impl, **overrides))
     model = robot.mj_model
     step = make_physics_step(robot, n_substeps=N_SUBSTEPS)
@@ -379,6 +380,8 @@ def throughput(quick: bool, warmup: int, lanes_list: list[int] | None = None) ->
         else:
             label = {"backend": "mjx-warp", "lanes": lanes}
             results.append(run_case({"kind": "mjx", "impl": "warp", **base}, label))
+        label = {"backend": "jax+mujoco-c", "lanes": lanes}  # physics='mujoco-c': C steps inside the jitted step
+        results.append(run_case({"kind": "mjx", "impl": "jax", "physics": "mujoco-c", **base}, label))
         label = {"backend": "mujoco-c", "lanes": lanes}
         results.append(run_case({"kind": "c_batch", "nthread": 2, **base}, label))
     single = SINGLE_CALLS_QUICK if quick else SINGLE_CALLS_FULL

@@ -17,8 +17,10 @@ compile_s is trace + lower + XLA compile of the training iteration (a cache load
 peak_rss_mb is the child's peak RSS after compiling and warming up training only (before the env-only and
 update programs exist; a cold compile peaks about 1 GiB above a cache load); peak_rss_mb_case is the whole case's.
 
-The goal being measured: training keeps at least 60% of env-only throughput (ratio >= 0.6) on the `quick`
-and `paper` presets.
+The goals being measured: training keeps at least 60% of env-only throughput (ratio >= 0.6) on the `quick`
+and `paper` presets; and (issue 6) training on the fastest backend reaches at least 50% of MuJoCo's own C
+batch stepping (mujoco.batch, 2 threads, same MJCF and lanes, timed in the same run: ratio_to_c >= 0.5).
+Every case runs on each --physics backend (default mjx and mujoco-c).
 
     python benchmarks/train.py --quick --json /tmp/t.json   # lanes 64: a smoke run, ~3 min cold cache
     python benchmarks/train.py                              # quick at 128 lanes, paper at 512 (their own)
@@ -53,6 +55,19 @@ from benchmarks.common import (  # noqa: E402
 )
 
 GOAL_RATIO = 0.6
+GOAL_RATIO_TO_C = 0.5  # issue 6: training >= 50% of MuJoCo's C batch stepping (2 threads), same lanes
+C_CALLS, C_WARMUP = 60, 30  # control periods timed / untimed (the lanes land after ~21)
+
+
+def c_reference(lanes: int) -> float | None:
+    """MuJoCo's own C batch stepping (mujoco.batch, 2 threads) at `lanes`, in control steps/s (benchmarks/physics.py)."""
+    from benchmarks.physics import N_SUBSTEPS, run_case
+
+    spec = {"kind": "c_batch", "nthread": 2, "lanes": lanes, "calls": C_CALLS, "seed": 0, "warmup": C_WARMUP}
+    result = run_case(spec, {"backend": "mujoco-c", "lanes": lanes})
+    return round(result["steps_per_s"] / N_SUBSTEPS, 1) if "steps_per_s" in result else None
+
+
 DEFAULT_PRESETS = ("quick", "paper")
 QUICK_LANES = 64
 FULL_REPS, QUICK_REPS = 10, 10  # cheap next to the compiles; the load noise here is +-15% per call
@@ -82,7 +97,7 @@ def _timed(call: Any, *args: Any) -> tuple[Any, float]:
     return out, time.perf_counter() - start
 
 
-def case(preset: str, lanes: int, reps: int, warmup: int, seed: int) -> dict[str, Any]:
+def case(preset: str, lanes: int, reps: int, warmup: int, seed: int, physics: str = "mjx") -> dict[str, Any]:
     """One (preset, lanes): compile training, env-only and updates-only, warm up, then `reps` alternating rounds."""
     enable_compilation_cache()
     import jax
@@ -92,7 +107,7 @@ def case(preset: str, lanes: int, reps: int, warmup: int, seed: int) -> dict[str
     from hopper_mjx.ddpg import noise_reset, noise_sample, replay_sample
     from hopper_mjx.training import make_train
 
-    cfg = replace(PRESETS[preset], train={"lanes": lanes, "warmup_iters": 0})
+    cfg = replace(PRESETS[preset], train={"lanes": lanes, "warmup_iters": 0}, robot={"physics": physics})
     tcfg, dcfg = cfg.train, cfg.ddpg
     k_steps, n_updates = tcfg.env_steps_per_iter, tcfg.updates_per_iter
     trainer = make_train(cfg)
@@ -170,6 +185,7 @@ def case(preset: str, lanes: int, reps: int, warmup: int, seed: int) -> dict[str
     critic_loss = float(metrics["learn/critic_loss"])
     return {
         "preset": preset,
+        "physics": physics,
         "lanes": lanes,
         "env_only_steps_per_s": round(env_rate, 1),
         "train_steps_per_s": round(train_rate, 1),
@@ -220,46 +236,74 @@ def main(argv: list[str] | None = None) -> int:
         help=f"lane counts (default: each preset's own; quick {QUICK_LANES})",
     )
     parser.add_argument("--reps", type=int, help=f"timed rounds (default {FULL_REPS}, quick {QUICK_REPS})")
+    parser.add_argument(
+        "--physics", nargs="+", default=["mjx", "mujoco-c"], help="backends (robot.physics; default mjx mujoco-c)"
+    )
+    parser.add_argument(
+        "--no-c-reference", action="store_true", help="skip timing MuJoCo's own C batch stepping at each lane count"
+    )
     args = parser.parse_args(argv)
     if args.case:
         spec = json.loads(args.case)
-        report_child_result(case(spec["preset"], spec["lanes"], spec["reps"], spec["warmup"], spec["seed"]))
+        result = case(spec["preset"], spec["lanes"], spec["reps"], spec["warmup"], spec["seed"], spec["physics"])
+        report_child_result(result)
         return 0
 
-    from hopper_mjx.config import PRESETS  # light: no JAX work in the parent
+    from hopper_mjx.config import PHYSICS_BACKENDS, PRESETS  # light: no JAX work in the parent
 
     unknown = sorted(set(args.presets) - set(PRESETS))
     if unknown:
         parser.error(f"unknown presets {unknown}; choose from {sorted(PRESETS)}")
+    if set(args.physics) - set(PHYSICS_BACKENDS):
+        parser.error(
+            f"unknown --physics {sorted(set(args.physics) - set(PHYSICS_BACKENDS))}; choose from {PHYSICS_BACKENDS}"
+        )
     reps = args.reps or (QUICK_REPS if args.quick else FULL_REPS)
     warmup = QUICK_WARMUP if args.quick else FULL_WARMUP
     results = []
     for preset in args.presets:
         lanes_list = args.lanes or [QUICK_LANES if args.quick else PRESETS[preset].train.lanes]
         for lanes in lanes_list:
-            spec = {"preset": preset, "lanes": lanes, "reps": reps, "warmup": warmup, "seed": 0}
-            stall = 300.0 + 0.2 * lanes  # the longest gap is a cold compile (~1-2 min here); a deadlock is forever
-            first = 600.0 + 0.2 * lanes  # cold compile of the training iteration plus its first run
-            total = first + stall * (warmup + reps + 3)
-            print(f"-- preset={preset} lanes={lanes}", flush=True)
-            argv_child = [str(Path(__file__).resolve()), "--case", json.dumps(spec)]
-            label = {"preset": preset, "lanes": lanes}
-            result = run_isolated(argv_child, label, stall_s=stall, first_stall_s=first, total_s=total)
-            keys = ("env_only_steps_per_s", "train_steps_per_s", "ratio", "compile_s", "hang", "error")
-            print("   " + ", ".join(f"{k}={result[k]}" for k in keys if k in result), flush=True)
-            results.append(result)
+            c_rate = None if args.no_c_reference else c_reference(lanes)
+            for physics in args.physics:
+                spec = {"preset": preset, "lanes": lanes, "reps": reps, "warmup": warmup, "seed": 0, "physics": physics}
+                stall = 300.0 + 0.2 * lanes  # the longest gap is a cold compile (~1-2 min here); a deadlock is forever
+                first = 600.0 + 0.2 * lanes  # cold compile of the training iteration plus its first run
+                total = first + stall * (warmup + reps + 3)
+                print(f"-- preset={preset} physics={physics} lanes={lanes}", flush=True)
+                argv_child = [str(Path(__file__).resolve()), "--case", json.dumps(spec)]
+                label = {"preset": preset, "physics": physics, "lanes": lanes}
+                result = run_isolated(argv_child, label, stall_s=stall, first_stall_s=first, total_s=total)
+                if c_rate and "train_steps_per_s" in result:
+                    result["c_batch_control_steps_per_s"] = c_rate
+                    result["ratio_to_c"] = round(result["train_steps_per_s"] / c_rate, 3)
+                    result["meets_c_goal"] = result["ratio_to_c"] >= GOAL_RATIO_TO_C
+                keys = (
+                    "env_only_steps_per_s",
+                    "train_steps_per_s",
+                    "ratio",
+                    "ratio_to_c",
+                    "compile_s",
+                    "hang",
+                    "error",
+                )
+                print("   " + ", ".join(f"{k}={result[k]}" for k in keys if k in result), flush=True)
+                results.append(result)
 
     name = "train_quick" if args.quick else "train"
-    extra = {"mode": "quick" if args.quick else "full", "goal_ratio": GOAL_RATIO}
+    extra = {"mode": "quick" if args.quick else "full", "goal_ratio": GOAL_RATIO, "goal_ratio_to_c": GOAL_RATIO_TO_C}
     path = write_results(name, results, args.json, extra)
     columns = [
         ("preset", "preset"),
+        ("physics", "backend"),
         ("lanes", "lanes"),
         ("env_only_steps_per_s", "env-only steps/s"),
         ("train_steps_per_s", "train steps/s"),
         ("ratio", "ratio"),
         ("ratio_paired", "ratio (paired)"),
         ("meets_goal", f">= {GOAL_RATIO:.0%}"),
+        ("c_batch_control_steps_per_s", "C batch steps/s"),
+        ("ratio_to_c", "train / C"),
         ("updates_share_of_iter", "updates share"),
         ("compile_s", "compile s"),
         ("peak_rss_mb", "peak RSS MiB"),

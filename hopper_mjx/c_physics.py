@@ -2,116 +2,89 @@
 
 `CStep(model, threads)(data)` takes one lane's mjx.Data (or a vmapped batch of them) and returns it one
 physics step later, like `mjx.step`. The lanes cross to the host in one `jax.pure_callback` per physics
-step (vmapped with `broadcast_all`, so a batch of lanes is one call), and `mujoco.rollout` steps them
-on a persistent pool of C threads. Everything else (controllers, disturbances, reward, learner) stays
-in JAX, and the state stays in the JAX pytree, so jit, vmap, scan, checkpoints and resets work as with
-MJX.
+step (vmapped with `broadcast_all`, so a batch of lanes is one call), and `mujoco.batch.Batch` steps them
+on a pool of C threads. Everything else (controllers, disturbances, reward, learner) stays in JAX, and
+the whole state stays in the JAX pytree, so jit, vmap, scan, checkpoints and resets work as with MJX.
 
-What comes back: time, qpos, qvel, act and sensordata (all the env reads: signals.read_signals uses
-qpos/qvel and sensors only). The other mjx.Data fields (xpos, contacts, ...) are not updated.
-`mujoco.rollout` takes the solver warm start but does not return it; the next step's warm start is the
-step's mean acceleration (qvel' - qvel) / dt, a deterministic guess close to MuJoCo's own (its qacc),
-so a lane's result never depends on which thread or batch stepped it.
+What crosses: time, qpos, qvel, act and the solver warm start in; the inputs (ctrl, xfrc_applied,
+mocap poses) held in the data; the new state and sensordata out (all the env reads: signals.read_signals
+uses qpos/qvel and sensors only). The other mjx.Data fields (xpos, contacts, ...) are not updated. With
+the warm start carried, a step equals mj_step from the same float64 numbers; the state is float32 in JAX
+between steps, as in MJX.
+
+A lane that MuJoCo rejects (an error, or its instability check resetting it) comes back as NaN, so the
+env's non-finite check resets and counts it instead of silently keeping MuJoCo's reset state.
 """
 
 from __future__ import annotations
 
 import os
 import threading
-import weakref
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx, rollout
+from mujoco import mjx
+from mujoco.batch import Batch, SimulationError
 
 from hopper_mjx.config import ConfigError
 
-STATE_SPEC = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)  # time, qpos, qvel, act (+ history, plugin: empty here)
-INPUT_SPEC = int(
-    mujoco.mjtState.mjSTATE_CTRL
-    | mujoco.mjtState.mjSTATE_XFRC_APPLIED
-    | mujoco.mjtState.mjSTATE_MOCAP_POS
-    | mujoco.mjtState.mjSTATE_MOCAP_QUAT
-)
+STATE_FIELDS = ("time", "qpos", "qvel", "act", "qacc_warmstart")  # carried in the JAX pytree, float32
+INPUT_FIELDS = ("ctrl", "xfrc_applied", "mocap_pos", "mocap_quat")  # held in mjx.Data by physics.apply_inputs
+OUTPUT_FIELDS = ("time", "qpos", "qvel", "act", "qacc_warmstart", "sensordata")
 
 
 class CStep:
-    """Step lanes in MuJoCo's C engine from JAX. Thread-safe; one thread pool per instance."""
+    """Step lanes in MuJoCo's C engine from JAX. One non-persistent Batch (thread pool) per lane count."""
 
     def __init__(self, model: mujoco.MjModel, threads: int = 0) -> None:
         if threads < 0:
             raise ConfigError(f"robot.c_threads must be >= 0 (0 = one per core), got {threads}")
-        size = lambda spec: mujoco.mj_stateSize(model, int(spec))  # noqa: E731
-        extra = size(mujoco.mjtState.mjSTATE_HISTORY) + size(mujoco.mjtState.mjSTATE_PLUGIN)
+        extra = sum(
+            mujoco.mj_stateSize(model, int(s))
+            for s in (mujoco.mjtState.mjSTATE_HISTORY, mujoco.mjtState.mjSTATE_PLUGIN)
+        )
         if extra:
             raise ConfigError("physics='mujoco-c' supports models without history buffers or plugin state")
         self.model = model
         self.threads = threads or os.cpu_count() or 1
-        self.state_size = size(STATE_SPEC)  # 1 + nq + nv + na
-        self.input_size = size(INPUT_SPEC)  # nu + 6 nbody + 3 nmocap + 4 nmocap
-        self._pool = rollout.Rollout(nthread=self.threads)
-        self._datas = [mujoco.MjData(model) for _ in range(self.threads)]
-        self._models: list[mujoco.MjModel] = []  # [model] * lanes, grown on demand (rollout takes one per lane)
-        self._lock = threading.Lock()
-        weakref.finalize(self, self._pool.close)
+        self._batches: dict[int, tuple[Batch, dict[str, np.ndarray]]] = {}
+        self._lock = threading.Lock()  # a Batch must not be used from two threads at once
 
     def __call__(self, data: mjx.Data) -> mjx.Data:
         """One physics step with the controls, applied forces and mocap poses held in `data`."""
-        f32 = lambda x: jax.ShapeDtypeStruct(x.shape, jnp.float32)  # noqa: E731
-        outputs = (f32(data.time), f32(data.qpos), f32(data.qvel), f32(data.act), f32(data.sensordata))
-        inputs = (data.time, data.qpos, data.qvel, data.act, data.qacc_warmstart, data.ctrl)
-        inputs += (data.xfrc_applied, data.mocap_pos, data.mocap_quat)
-        time, qpos, qvel, act, sensordata = jax.pure_callback(
-            self.host_step, outputs, *inputs, vmap_method="broadcast_all"
-        )
-        warmstart = (qvel - data.qvel) / self.model.opt.timestep  # m/s^2 (rad/s^2): this step's mean qacc
-        return data.replace(time=time, qpos=qpos, qvel=qvel, act=act, sensordata=sensordata, qacc_warmstart=warmstart)
+        outputs = tuple(jax.ShapeDtypeStruct(getattr(data, f).shape, jnp.float32) for f in OUTPUT_FIELDS)
+        inputs = tuple(getattr(data, f) for f in STATE_FIELDS + INPUT_FIELDS)
+        stepped = jax.pure_callback(self.host_step, outputs, *inputs, vmap_method="broadcast_all")
+        return data.replace(**dict(zip(OUTPUT_FIELDS, stepped, strict=True)))
 
-    def host_step(
-        self,
-        time: np.ndarray,
-        qpos: np.ndarray,
-        qvel: np.ndarray,
-        act: np.ndarray,
-        warmstart: np.ndarray,
-        ctrl: np.ndarray,
-        xfrc_applied: np.ndarray,
-        mocap_pos: np.ndarray,
-        mocap_quat: np.ndarray,
-    ) -> tuple[np.ndarray, ...]:
-        """NumPy in, NumPy out: any leading batch shape (none for a single lane)."""
-        batch = qpos.shape[:-1]
-        n = int(np.prod(batch))
-        flat = lambda x: np.asarray(x, np.float64).reshape(n, -1)  # noqa: E731
-        state = np.concatenate([flat(time), flat(qpos), flat(qvel), flat(act)], axis=1)
-        inputs = np.concatenate([flat(ctrl), flat(xfrc_applied), flat(mocap_pos), flat(mocap_quat)], axis=1)
+    def _batch(self, n: int) -> tuple[Batch, dict[str, np.ndarray]]:
+        if n not in self._batches:
+            batch = Batch(self.model, nsim=n, nthread=self.threads)
+            fields = {f: batch.bind(f) for f in set(STATE_FIELDS + INPUT_FIELDS + OUTPUT_FIELDS)}
+            self._batches[n] = (batch, fields)
+        return self._batches[n]
+
+    def host_step(self, *arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+        """NumPy in (STATE_FIELDS + INPUT_FIELDS, any leading batch shape), NumPy out (OUTPUT_FIELDS)."""
+        batch_shape = arrays[1].shape[:-1]  # qpos is (..., nq)
+        n = int(np.prod(batch_shape))
         with self._lock:
-            if len(self._models) < n:
-                self._models = [self.model] * n
-            next_state, sensordata = self._pool.rollout(
-                self._models[:n],
-                self._datas,
-                state,
-                inputs[:, None, :],
-                control_spec=INPUT_SPEC,
-                nstep=1,
-                initial_warmstart=np.ascontiguousarray(flat(warmstart)),
-                skip_checks=False,
-            )
-        m = self.model
-        next_state = next_state[:, 0].astype(np.float32)
-        split = np.cumsum([1, m.nq, m.nv])
-        time, qpos, qvel, act = np.split(next_state, split, axis=1)
-        shaped = lambda x, *tail: x.reshape(batch + tail)  # noqa: E731
-        return (
-            shaped(time[:, 0]),
-            shaped(qpos, m.nq),
-            shaped(qvel, m.nv),
-            shaped(act, m.na),
-            shaped(sensordata[:, 0].astype(np.float32), m.nsensordata),
-        )
+            batch, fields = self._batch(n)
+            for name, value in zip(STATE_FIELDS + INPUT_FIELDS, arrays, strict=True):
+                fields[name][...] = np.reshape(value, fields[name].shape)
+            time_before = fields["time"].copy()
+            try:
+                batch.step(nstep=1)
+                failed = np.zeros(n, bool)
+            except SimulationError as error:  # those lanes kept their old state
+                failed = np.isin(np.arange(n), np.asarray(error.ids, int))
+            failed |= fields["time"] <= time_before  # mj_step's instability check reset the lane to qpos0
+            out = [fields[name].astype(np.float32) for name in OUTPUT_FIELDS]
+        for value in out[1:]:
+            value[failed] = np.nan
+        return tuple(value.reshape(batch_shape + value.shape[1:]) for value in out)
 
 
 _STEPPERS: dict[tuple[int, int], CStep] = {}

@@ -79,12 +79,22 @@ def test_c_step_is_mj_step(c_robot):
     assert np.array_equal(both.qpos[0], out.qpos) and np.array_equal(both.qpos[1], bare.qpos)
 
 
-def test_c_warm_start_is_the_steps_mean_acceleration(c_robot):
+def test_c_step_carries_the_warm_start_and_flags_diverging_lanes(c_robot):
+    """The solver warm start comes back from C (so stepping on equals mj_step stepping on), and a lane that
+    MuJoCo resets (its instability check) or rejects comes back NaN for the env to reset and count."""
     model = c_robot.mj_model
     data = _in_contact(model)
-    out = jax.jit(lane_step(c_robot))(mjx.put_data(model, data))
-    expected = (np.asarray(out.qvel) - data.qvel) / model.opt.timestep
-    assert np.allclose(out.qacc_warmstart, expected, rtol=1e-4, atol=1e-2)
+    expected = mujoco.MjData(model)
+    expected.qpos[:], expected.qvel[:], expected.qacc_warmstart[:] = data.qpos, data.qvel, data.qacc_warmstart
+    expected.ctrl[:], expected.xfrc_applied[:] = data.ctrl, data.xfrc_applied
+    expected.mocap_pos[:], expected.mocap_quat[:] = data.mocap_pos, data.mocap_quat
+    mujoco.mj_step(model, expected)
+    step = jax.jit(jax.vmap(lane_step(c_robot)))
+    batch = jax.tree.map(lambda x: jnp.stack([x, x]), mjx.put_data(model, data))
+    batch = batch.replace(qvel=batch.qvel.at[1].set(1e30))  # lane 1 blows up
+    out = step(batch)
+    assert np.allclose(out.qacc_warmstart[0], expected.qacc_warmstart, rtol=1e-4, atol=1e-3)
+    assert np.all(np.isfinite(out.qpos[0])) and np.all(np.isnan(out.qpos[1])) and np.all(np.isnan(out.qvel[1]))
 
 
 def test_env_backends_agree(baseline_env, baseline_step, c_robot):

@@ -174,10 +174,9 @@ def test_backends_agree_with_mujoco_c(robot, physics):
 
     Before the first contact only gravity, springs and the loop equalities act: the two must agree to
     float32 round-off accumulated over 0.2 s (< 0.1 mm). Impacts are sensitive to the state at touchdown,
-    so after contact we bound the error: torso within 1.5 cm and leg joints within 0.05 rad after 0.5 s,
-    small against the ~10 cm hop and the 0.6 rad fall limit. (The torso bound was 1 cm for MJX alone; the
-    chaotic lane 1 moves 9.5 mm from float64 mj_step when only its state is rounded to float32 between C
-    steps, and 10.5 mm on the C backend, so float32 state alone reaches ~1 cm.) The arms, slammed into their stiff 90 deg
+    so after contact we bound the error: torso within 1 cm and leg joints within 0.05 rad after 0.5 s,
+    small against the ~10 cm hop and the 0.6 rad fall limit. (On the C backend the only difference is the
+    float32 state between steps: it alone moves the chaotic lane 1 by 9.5 mm.) The arms, slammed into their stiff 90 deg
     limits by random 1 N*m torques, rebound chaotically: within 0.15 rad (seen: up to 0.07).
     """
     model = robot.mj_model
@@ -219,7 +218,7 @@ def test_backends_agree_with_mujoco_c(robot, physics):
         errors = np.abs(mjx_qpos[lane, -1] - c_qpos[lane][-1])
         arms = errors[[robot.ids.arm1_qpos, robot.ids.arm2_qpos]]
         leg = np.delete(errors, [0, 1, 2, 3, 4, 5, 6, robot.ids.arm1_qpos, robot.ids.arm2_qpos])
-        assert after_pos < 0.015, f"lane {lane}: torso differs by {after_pos} m after 0.5 s"
+        assert after_pos < 0.01, f"lane {lane}: torso differs by {after_pos} m after 0.5 s"
         assert leg.max() < 0.05, f"lane {lane}: leg joints differ by {leg} after 0.5 s"
         assert arms.max() < 0.15, f"lane {lane}: arm joints differ by {arms} rad after 0.5 s"
 

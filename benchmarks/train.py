@@ -7,10 +7,12 @@ noise) and runs the same K control steps per call as a jitted lax.scan, with no 
 so the two differ only by what learning adds. Both are counted in control steps per second (lanes * K / s).
 `train.warmup_iters` is set to 0, so every timed iteration runs its updates (update_count proves it).
 
-Also timed, for the breakdown: the U updates alone (a jitted lax.scan of trainer.ddpg.update on samples of
-the replay the warm-up iterations filled); other_s = train - env-only - updates is what is left (replay
-insert, normalizer, stacking the transitions). Training, env-only and updates are timed alternately, so
-ratio_paired (median of per-pair ratios) cancels most of the load drift of a shared machine, ratio_best
+Also timed, for the breakdown: the backend's bare physics for the same K control periods (from the same
+lanes, zero torques, no controllers or resets: share_physics), and the U updates alone (a jitted lax.scan
+of trainer.ddpg.update on samples of the replay the warm-up iterations filled); share_env_beyond_physics
+(controllers, actor, noise, resets) = env-only - physics, share_other = train - env-only - updates (replay
+insert, normalizer, stacking the transitions). Training, env-only, updates and physics are timed in turn,
+so ratio_paired (median of per-pair ratios) cancels most of the load drift of a shared machine, ratio_best
 (min over min) is the cross-check; `ratio` is train_steps_per_s / env_only_steps_per_s from the medians.
 
 compile_s is trace + lower + XLA compile of the training iteration (a cache load when `compile_cached`);
@@ -164,8 +166,24 @@ def case(preset: str, lanes: int, reps: int, warmup: int, seed: int, physics: st
     (learner, learn_key, _), _ = _timed(updates_call, learner, replay, learn_key)
     progress(0, reps)
 
-    # --- timed rounds: train, env-only, updates, back to back ---
-    train_s, env_s, updates_s, episodes, train_episodes = [], [], [], 0, 0
+    # --- bare physics: the same K control periods of the backend's physics step, no controllers or resets ---
+    from hopper_mjx.physics import make_physics_step
+
+    physics_step = make_physics_step(env.robot, env.n_substeps)
+
+    def physics_only(data: Any, ground_pos: jax.Array, ground_quat: jax.Array) -> Any:
+        zeros = jnp.zeros((lanes, 3))
+        ctrl = jnp.zeros((lanes, env.robot.mj_model.nu))
+        body = lambda d, _: (physics_step(d, ctrl, zeros, ground_pos, ground_quat), None)  # noqa: E731
+        return jax.lax.scan(body, data, None, length=k_steps)[0]
+
+    lanes_now = state.env.lanes
+    physics_args = copy((lanes_now.data, lanes_now.ground_pos, lanes_now.ground_quat))
+    physics_call, _, _ = _compile(jax.jit(physics_only), "physics_only", *physics_args)
+    _timed(physics_call, *physics_args)
+
+    # --- timed rounds: train, env-only, updates, bare physics, back to back ---
+    train_s, env_s, updates_s, physics_s, episodes, train_episodes = [], [], [], [], 0, 0
     for i in range(reps):
         (state, metrics), t = _timed(train_call, state)
         train_s.append(t)
@@ -175,10 +193,14 @@ def case(preset: str, lanes: int, reps: int, warmup: int, seed: int, physics: st
         episodes += int(ended)
         (learner, learn_key, _), t = _timed(updates_call, learner, replay, learn_key)
         updates_s.append(t)
+        _, t = _timed(physics_call, *physics_args)  # always from the same states: same contacts each round
+        physics_s.append(t)
         progress(i + 1, reps)
 
     steps = lanes * k_steps
-    train_med, env_med, updates_med = (statistics.median(x) for x in (train_s, env_s, updates_s))
+    train_med, env_med, updates_med, physics_med = (
+        statistics.median(x) for x in (train_s, env_s, updates_s, physics_s)
+    )
     train_rate, env_rate = steps / train_med, steps / env_med
     paired = statistics.median([e / t for e, t in zip(env_s, train_s, strict=True)])
     update_count = int(state.ddpg.update_count)
@@ -207,6 +229,13 @@ def case(preset: str, lanes: int, reps: int, warmup: int, seed: int, physics: st
         "env_only_median_s": round(env_med, 4),
         "updates_median_s": round(updates_med, 4),
         "other_median_s": round(train_med - env_med - updates_med, 4),
+        "physics_only_steps_per_s": round(steps / physics_med, 1),
+        "physics_median_s": round(physics_med, 4),
+        # Where an iteration's time goes (shares of the median training iteration):
+        "share_physics": round(physics_med / train_med, 3),
+        "share_env_beyond_physics": round((env_med - physics_med) / train_med, 3),  # controllers, actor, noise, resets
+        "share_updates": round(updates_med / train_med, 3),
+        "share_other": round((train_med - env_med - updates_med) / train_med, 3),  # replay insert, normalizer
         "updates_share_of_iter": round(updates_med / train_med, 3),
         "updates_per_s": round(n_updates / updates_med, 1),
         "train_iter_s": [round(x, 4) for x in train_s],
@@ -304,6 +333,8 @@ def main(argv: list[str] | None = None) -> int:
         ("meets_goal", f">= {GOAL_RATIO:.0%}"),
         ("c_batch_control_steps_per_s", "C batch steps/s"),
         ("ratio_to_c", "train / C"),
+        ("share_physics", "physics share"),
+        ("share_env_beyond_physics", "env+actor share"),
         ("updates_share_of_iter", "updates share"),
         ("compile_s", "compile s"),
         ("peak_rss_mb", "peak RSS MiB"),

@@ -186,3 +186,33 @@ def test_bad_backend_inputs(tmp_path):
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "--devices 1" in lines[0], result.stderr[-2000:]
     assert not (tmp_path / "run").exists(), "a refused run writes nothing"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("physics", ["mjx", "mujoco-c"])
+def test_4096_lanes_50_iterations_do_not_hang_or_leak(physics):
+    """50 training iterations at 4096 lanes on each backend, in a fresh process with a time limit: it
+    finishes, every loss is finite, and resident memory after iteration 10 grows by < 100 MiB to iteration 50."""
+    script = f"""
+import jax, psutil, math
+from hopper_mjx.config import PRESETS, replace
+from hopper_mjx.training import make_train
+cfg = replace(PRESETS["quick"], robot={{"physics": "{physics}"}},
+              train={{"lanes": 4096, "env_steps_per_iter": 2, "updates_per_iter": 2, "warmup_iters": 0}})
+trainer = make_train(cfg)
+state = trainer.init(jax.random.PRNGKey(0))
+rss, losses, nonfinite = {{}}, [], 0.0
+for i in range(1, 51):
+    state, metrics = trainer.iteration(state)
+    losses.append(float(metrics["learn/critic_loss"]))
+    nonfinite += float(metrics["nonfinite"])
+    if i in (10, 50):
+        rss[i] = psutil.Process().memory_info().rss / 2**20
+print("result", rss[10], rss[50], all(math.isfinite(x) for x in losses), nonfinite)
+"""
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=1200, cwd=REPO)
+    assert result.returncode == 0, result.stderr[-3000:]
+    rss10, rss50, finite, nonfinite = result.stdout.split("result")[-1].split()
+    print(f"{physics}: RSS {rss10} -> {rss50} MiB, non-finite lanes {nonfinite}")
+    assert float(rss50) - float(rss10) < 100, (rss10, rss50)
+    assert finite == "True"

@@ -58,6 +58,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration-s", type=float, default=40.0, help="episode length, s (paper: 40)")
     p.add_argument("--out", type=Path, default=REPO / "out" / "eval", help="output directory")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument(
+        "--physics",
+        choices=("mjx", "mujoco-c"),
+        help="physics backend (default: the policy's own, else mjx); mujoco-c is the faster one on a CPU",
+    )
     p.add_argument("--video", action="store_true", help="render the first scenario's first seed (needs OpenGL)")
     p.add_argument("--video-s", type=float, default=10.0, help="seconds of episode in the video")
     g = p.add_argument_group("parametric scenarios (--scenario push | drop | tilt)")
@@ -102,6 +107,10 @@ def run(args: argparse.Namespace) -> int:
         policy, tags = ev.load_checkpoint_policy(args.checkpoint), {"checkpoint": str(args.checkpoint)}
     base = ev.config_from_policy(policy) if policy is not None else None
     cfg = ev.eval_config(ev.learned_controller(base) if policy is not None else args.controller, args.duration_s, base)
+    if args.physics:
+        from hopper_mjx.config import replace
+
+        cfg = replace(cfg, robot={"physics": args.physics})
     evaluator = ev.Evaluator(cfg, args.seeds, policy)
     results, _ = ev.evaluate(chosen, evaluator, args.seed, args.out, figures=not args.no_figures, tags=tags)
     print()

@@ -221,7 +221,8 @@ class HopperEnv:
         data = mjx.com_vel(model, data)
         return mjx.sensor_vel(model, data)
 
-    def _reset_lane(self, lane_key: jax.Array, ranges: dist.DisturbanceRanges) -> LaneState:
+    def reset_lane(self, lane_key: jax.Array, ranges: dist.DisturbanceRanges) -> LaneState:
+        """One fresh lane from its own key (what `reset` and the auto-reset do per lane; vmappable)."""
         next_key, sample_key, schedule_key = jax.random.split(lane_key, 3)
         schedule = dist.sample_schedule(schedule_key, ranges, self.robot.cfg.timestep)
         return self.initial_state(sample_key, schedule).replace(key=next_key)
@@ -240,7 +241,7 @@ class HopperEnv:
     ) -> EnvState:
         keys = jax.random.split(key, lanes)
         if schedule is None:
-            lane_states = jax.vmap(self._reset_lane, in_axes=(0, None))(keys, ranges)
+            lane_states = jax.vmap(self.reset_lane, in_axes=(0, None))(keys, ranges)
         else:
             lane_states = jax.vmap(self.initial_state)(keys, schedule)
             lane_states = lane_states.replace(key=jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys))
@@ -284,7 +285,12 @@ class HopperEnv:
         stance = ctl.arm_torque(s.arm_world_angles, s.arm_world_rates, s.leg_angles[::-1], ccfg)
         return jnp.where(phase == ctl.FLIGHT, flight, stance)
 
-    def _lane_step(self, lane: LaneState, action: jax.Array) -> tuple[LaneState, dict]:
+    def step_lane(self, lane: LaneState, action: jax.Array) -> tuple[LaneState, dict]:
+        """One control step of one lane, no reset (vmappable; `step` is this vmapped plus the auto-reset).
+
+        `terminated` is a fall or non-finite physics, `truncated` the cfg.episode_steps limit; the info dict
+        holds each reward term and `fell`. Nothing here looks at other lanes.
+        """
         cfg, ids, model = self.cfg, self.robot.ids, self.robot.mjx_model
         ccfg = cfg.controller
         dt = self.robot.cfg.timestep
@@ -380,7 +386,7 @@ class HopperEnv:
             raise ValueError(
                 f"action must have shape ({lanes}, {ACTION_DIM}) = (lanes, [T2, T3]), got {tuple(action.shape)}"
             )
-        stepped, info = jax.vmap(self._lane_step)(state.lanes, action)
+        stepped, info = jax.vmap(self.step_lane)(state.lanes, action)
         done = stepped.terminated | stepped.truncated
         lanes_after = jax.lax.cond(
             jnp.any(done),
@@ -402,7 +408,7 @@ class HopperEnv:
         return state.replace(lanes=lanes_after, metrics=metrics)
 
     def _reset_done(self, stepped: LaneState, done: jax.Array, ranges: dist.DisturbanceRanges) -> LaneState:
-        fresh = jax.vmap(self._reset_lane, in_axes=(0, None))(stepped.key, ranges)
+        fresh = jax.vmap(self.reset_lane, in_axes=(0, None))(stepped.key, ranges)
         fresh = fresh.replace(
             final_obs=stepped.final_obs,
             reward=stepped.reward,

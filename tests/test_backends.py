@@ -118,16 +118,25 @@ def test_env_backends_agree(baseline_env, baseline_step, c_robot):
     assert not bool(jnp.any(b.lanes.steps < 300)), "no lane may fall or reset on the C engine either"
 
 
-def test_c_physics_step_runs_lanes_like_mjx(c_robot):
-    """make_physics_step (the benchmarked bare physics) on both backends: 5 substeps of falling agree."""
-    mjx_robot = load_robot()
-    n = 3
-    data = jax.vmap(lambda _: mjx.make_data(mjx_robot.mjx_model))(jnp.arange(n))
-    data = data.replace(qpos=data.qpos.at[:, 2].add(jnp.array([0.05, 0.1, 0.15])))
-    inputs = (jnp.zeros((n, 3)), jnp.zeros((n, 3)), jnp.zeros((n, 3)), jnp.tile(jnp.array([1.0, 0, 0, 0]), (n, 1)))
-    a = make_physics_step(mjx_robot, 5)(data, *inputs)
-    b = make_physics_step(c_robot, 5)(data, *inputs)
-    assert np.allclose(a.qpos, b.qpos, atol=1e-5) and np.allclose(a.qvel, b.qvel, atol=1e-3)
+def test_c_physics_step_is_n_substeps_of_mj_step(c_robot):
+    """make_physics_step (the benchmarked bare physics) on the C backend: 5 substeps of 3 falling lanes with
+    held torques equal 5 mj_steps of each lane in C (float32 state between substeps)."""
+    model = c_robot.mj_model
+    lanes = [mujoco.MjData(model) for _ in range(3)]
+    for i, d in enumerate(lanes):
+        place_toe(model, d, 0.01 + 0.01 * i)
+        d.qpos[:], d.qvel[:] = d.qpos.astype(np.float32), d.qvel.astype(np.float32)
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *[mjx.put_data(model, d) for d in lanes])
+    ctrl = jnp.array([[1.0, 0.2, -0.2], [0.0, 0.0, 0.0], [-1.0, 0.5, 0.5]])
+    zeros, quat = jnp.zeros((3, 3)), jnp.tile(jnp.array([1.0, 0, 0, 0]), (3, 1))
+    out = make_physics_step(c_robot, 5)(batch, ctrl, zeros, zeros, quat)
+    for i, d in enumerate(lanes):
+        d.ctrl[:] = np.asarray(ctrl[i])
+        for _ in range(5):
+            mujoco.mj_step(model, d)
+            d.qpos[:], d.qvel[:] = d.qpos.astype(np.float32), d.qvel.astype(np.float32)
+            d.qacc_warmstart[:] = d.qacc_warmstart.astype(np.float32)
+        assert np.allclose(out.qpos[i], d.qpos, atol=1e-6) and np.allclose(out.qvel[i], d.qvel, atol=1e-4)
 
 
 def test_training_on_the_c_engine_resumes_exactly(tmp_path):

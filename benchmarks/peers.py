@@ -238,6 +238,14 @@ def _steady_brax(chunks: list[tuple[int, float]]) -> tuple[int, float] | None:
 # ----- the three agents (each in its own child process) -----
 
 
+def _child_start(spec: dict[str, Any]) -> tuple[float, CompileClock]:
+    """Every agent's child: its start time, the persistent cache unless --cold, and the compile clock."""
+    started = time.perf_counter()
+    if not spec["cold"]:
+        enable_compilation_cache()
+    return started, CompileClock()
+
+
 def _config(spec: dict[str, Any]) -> Any:
     from hopper_mjx.config import PRESETS, replace
 
@@ -252,10 +260,7 @@ def _config(spec: dict[str, Any]) -> Any:
 
 def case_ddpg(spec: dict[str, Any]) -> dict[str, Any]:
     """Our DDPG: make_train's jitted iteration, blocked per iteration, evaluated between chunks."""
-    started = time.perf_counter()
-    if not spec["cold"]:
-        enable_compilation_cache()
-    clock = CompileClock()
+    started, clock = _child_start(spec)
     import jax
     import numpy as np
     from brax.training import acting
@@ -321,10 +326,7 @@ def case_ddpg(spec: dict[str, Any]) -> dict[str, Any]:
 
 def case_sac(spec: dict[str, Any]) -> dict[str, Any]:
     """Brax SAC with our lanes, our updates per env step, batch size, discount, tau, replay and network sizes."""
-    started = time.perf_counter()
-    if not spec["cold"]:
-        enable_compilation_cache()
-    clock = CompileClock()
+    started, clock = _child_start(spec)
     from brax.training.agents.sac import train as sac
 
     from hopper_mjx.brax_env import BraxHopperEnv
@@ -375,10 +377,7 @@ def case_sac(spec: dict[str, Any]) -> dict[str, Any]:
 
 def case_ppo(spec: dict[str, Any]) -> dict[str, Any]:
     """Brax PPO with our lanes, unroll = our K, our network sizes; one rollout of every lane per training step."""
-    started = time.perf_counter()
-    if not spec["cold"]:
-        enable_compilation_cache()
-    clock = CompileClock()
+    started, clock = _child_start(spec)
     from brax.training.agents.ppo import train as ppo
 
     from hopper_mjx.brax_env import BraxHopperEnv

@@ -33,26 +33,36 @@ PHYSICS_BACKENDS = ("mjx", "mujoco-c")
 
 @dataclass(frozen=True)
 class RobotConfig:
-    """Mechanical parameters applied to models/hopper.xml when it is loaded (robot.md rulings)."""
+    """Mechanical parameters applied to models/hopper.xml when it is loaded (robot.md rulings).
+
+    The defaults are robot.md's starting set (a 1.63 kg robot) x 12 in every mass, armature, joint stiffness
+    and damping, like every force or torque gain of ControllerConfig; geometry and time constants are not
+    scaled. The motion is the same (the same hop, apex and period) with 12x the forces, except where a fixed
+    force or torque meets it: a push in N, and the paper's 1 N*m arm torques. The factor comes from the
+    paper's push results (README, "The robot": the scales tried and what the classical baseline held).
+    models/hopper.xml holds the x12 values of what this config does not override (shank mass, armatures).
+    """
 
     xml_path: str = str(MODEL_PATH)
     """MJCF file of the robot."""
-    torso_mass: float = 1.0
-    """Upper body mass, kg (ruling: mass concentrated in the upper body)."""
-    arm_mass: float = 0.2
-    """Mass of each arm, rod plus both counterweights, kg (paper: ~20x the toe)."""
-    link_mass: float = 0.05
-    """Mass of each of the four rhombus links, kg (ruling)."""
-    toe_mass: float = 0.01
-    """Toe sphere mass, kg (ruling)."""
-    spring_stiffness: float = 700.0
-    """Leg spring stiffness, N/m (ruling: ~700 gives a 0.18 s stance)."""
-    spring_damping: float = 0.8
-    """Leg spring damping, N*s/m (robot.md started at 3, zeta ~0.05; 0.8, zeta ~0.012, lets the four-link sustain the hop)."""
-    fourlink_stiffness: float = 60.0
-    """Passive stiffness of the actuated rhombus hinge about alpha0, N*m/rad (paper: stiffness in every joint)."""
-    arm_damping: float = 0.01
-    """Arm joint damping, N*m*s/rad (ruling)."""
+    torso_mass: float = 12.0
+    """Upper body mass, kg (ruling: mass concentrated in the upper body; robot.md's 1.0 kg x 12)."""
+    arm_mass: float = 2.4
+    """Mass of each arm, rod plus both counterweights, kg (paper: ~20x the toe; robot.md's 0.2 kg x 12)."""
+    link_mass: float = 0.6
+    """Mass of each of the four rhombus links, kg (ruling: 0.05 kg x 12)."""
+    toe_mass: float = 0.12
+    """Toe sphere mass, kg (ruling: 0.01 kg x 12)."""
+    spring_stiffness: float = 8400.0
+    """Leg spring stiffness, N/m (ruling: 700 x 12 gives the 0.18 s stance of robot.md)."""
+    spring_damping: float = 9.6
+    """Leg spring damping, N*s/m (zeta ~0.012: robot.md's 3 (zeta 0.05) cut to 0.8 so that the four-link sustains
+    the hop, x 12)."""
+    fourlink_stiffness: float = 720.0
+    """Passive stiffness of the actuated rhombus hinge about alpha0, N*m/rad (paper: stiffness in every joint;
+    60 x 12)."""
+    arm_damping: float = 0.12
+    """Arm joint damping, N*m*s/rad (ruling: 0.01 x 12)."""
     friction: float = 0.8
     """Toe-ground sliding friction coefficient (ruling)."""
     timestep: float = 0.002
@@ -63,7 +73,7 @@ class RobotConfig:
     """CG line-search iterations (MuJoCo default 50)."""
     physics: str = "mjx"
     """Physics backend: 'mjx' (MJX under jit/vmap; any device) or 'mujoco-c' (MuJoCo's C engine for all lanes
-    per step via mujoco.rollout, called from the jitted step; CPU, one JAX device; fastest on a CPU)."""
+    per step via mujoco.batch, called from the jitted step; CPU, one JAX device; fastest on a CPU)."""
     impl: str = "jax"
     """MJX implementation when physics='mjx': 'jax' (default) or 'warp' (needs the `warp` extra)."""
     c_threads: int = 0
@@ -92,44 +102,44 @@ class ControllerConfig:
     """L0 of Eq. 1-2, m: the leg's free length (ruling, robot.md)."""
     k2: float = 1.0 / 0.30
     """k2 of Eq. 1, 1/m; k1 = 4 k2 L0 / pi follows from Eq. 2."""
-    landing_kp: float = 5.0
-    """Jump PD proportional gain while landing (spring compressing), N*m per unit e1."""
-    landing_kd: float = 0.5
-    """Jump PD derivative gain while landing, N*m*s per unit e1."""
-    takeoff_kp: float = 80.0
-    """Jump PD proportional gain after maximum compression (spring extending), N*m per unit e1."""
-    takeoff_kd: float = 0.5
-    """Jump PD derivative gain after maximum compression, N*m*s per unit e1."""
+    landing_kp: float = 60.0
+    """Jump PD proportional gain while landing (spring compressing), N*m per unit e1 (5 x 12)."""
+    landing_kd: float = 6.0
+    """Jump PD derivative gain while landing, N*m*s per unit e1 (0.5 x 12)."""
+    takeoff_kp: float = 960.0
+    """Jump PD proportional gain after maximum compression (spring extending), N*m per unit e1 (80 x 12)."""
+    takeoff_kd: float = 6.0
+    """Jump PD derivative gain after maximum compression, N*m*s per unit e1 (0.5 x 12)."""
     takeoff_alpha_offset: float = 0.0
     """Ruling: shift of the take-off target angle, rad (0 = Eq. 1 as printed)."""
     flight_return_kp: float = 0.0
     """Ruling: optional weak PD returning alpha to pi/4 in flight, N*m/rad (0 = off, as in the paper)."""
     flight_return_kd: float = 0.0
     """Derivative gain of that flight return PD, N*m*s/rad."""
-    arm_safe_kp: float = 0.5
-    """Stance arm PD, safe gain set (Eq. 4-5), N*m/rad."""
-    arm_safe_kd: float = 0.1
-    """Stance arm PD, safe gain set, N*m*s/rad."""
-    arm_risky_kp: float = 0.125
-    """Stance arm PD, risky (reduced) gain set, N*m/rad."""
-    arm_risky_kd: float = 0.05
-    """Stance arm PD, risky gain set, N*m*s/rad."""
+    arm_safe_kp: float = 6.0
+    """Stance arm PD, safe gain set (Eq. 4-5), N*m/rad (0.5 x 12)."""
+    arm_safe_kd: float = 1.2
+    """Stance arm PD, safe gain set, N*m*s/rad (0.1 x 12)."""
+    arm_risky_kp: float = 1.5
+    """Stance arm PD, risky (reduced) gain set, N*m/rad (0.125 x 12)."""
+    arm_risky_kd: float = 0.6
+    """Stance arm PD, risky gain set, N*m*s/rad (0.05 x 12)."""
     risky_leg_angle: float = math.radians(1.0)
     """Leg tilt beyond which a landing counts as risky when the arm correction would tilt it further, rad."""
-    contact_on_force: float = 1.0
-    """Phase detector: toe force that starts contact, N (hysteresis: above the off threshold)."""
-    contact_off_force: float = 0.2
-    """Phase detector: toe force below which contact ends, N."""
+    contact_on_force: float = 12.0
+    """Phase detector: toe force that starts contact, N (hysteresis: above the off threshold; 1 x 12)."""
+    contact_off_force: float = 2.4
+    """Phase detector: toe force below which contact ends, N (0.2 x 12)."""
     extending_rate: float = 0.01
     """Phase detector: spring rate above which the stance switches to take-off, m/s."""
-    fourlink_torque_limit: float = 6.0
-    """Saturation of actuator 1 (four-link), N*m (ruling: sets the sustained apex, ~0.40 m)."""
+    fourlink_torque_limit: float = 72.0
+    """Saturation of actuator 1 (four-link), N*m (ruling: sets the sustained apex, ~0.40 m; 6 x 12)."""
     arm_torque_limit: float = 1.0
     """Saturation of actuators 2 and 3 (arms), N*m (paper: the actor outputs [-1, 1] N*m)."""
-    baseline_kp: float = 2.0
-    """Classical flight baseline: arm torque per rad of leg-angle error, N*m/rad."""
-    baseline_kd: float = 0.1
-    """Classical flight baseline: arm torque per rad/s of leg rate, N*m*s/rad."""
+    baseline_kp: float = 24.0
+    """Classical flight baseline: arm torque per rad of leg-angle error, N*m/rad (2 x 12)."""
+    baseline_kd: float = 1.2
+    """Classical flight baseline: arm torque per rad/s of leg rate, N*m*s/rad (0.1 x 12)."""
     baseline_kv: float = 0.25
     """Classical flight baseline (Raibert): leg angle per m/s of horizontal speed, rad*s/m."""
 
@@ -243,7 +253,8 @@ class EnvConfig:
     """Let the policy drive the arms in stance too (default: the stance arm PD does, as in the paper)."""
     flight_controller: str = "policy"
     """Who sets T2, T3 in flight: 'policy' (the action, as in the paper), 'residual' (baseline + action),
-    'baseline' (the classical PD alone), or 'none' (zero torque)."""
+    'baseline' (the classical PD alone), or 'none' (zero torque). Under 'residual' the reward's torque terms
+    charge the action (what the policy adds), not the baseline's torque."""
     actuators_off: bool = False
     """T1 = T2 = T3 = 0 throughout: the passive robot of the paper's drop test (Fig. 8)."""
     action_scale: float = 1.0
@@ -406,11 +417,11 @@ def replace(cfg: Config, **sections: dict) -> Config:
 
 
 ROBUST_DISTURBANCES = DisturbanceConfig(
-    push_prob=0.5,
-    push_force_min=10.0,
-    push_force_max=36.0,
+    push_prob=0.7,
+    push_force_min=15.0,
+    push_force_max=40.0,
     push_time_min=0.5,
-    push_time_max=6.0,
+    push_time_max=15.0,
     drop_prob=0.3,
     drop_min=-0.02,
     drop_max=0.045,
@@ -423,20 +434,31 @@ ROBUST_DISTURBANCES = DisturbanceConfig(
     tilt_hop_max=12,
 )
 
+# The committed policies: DDPG learns a correction on top of the classical flight controller (README, "The
+# learned policies", says why), on MuJoCo's C engine (the fastest backend on a CPU; --robot.physics mjx works).
+RESIDUAL_ENV = EnvConfig(flight_controller="residual", action_scale=0.3)
+RESIDUAL_DDPG = DDPGConfig(action_l2=10.0)
+C_ROBOT = RobotConfig(physics="mujoco-c")
+
 PRESETS: dict[str, Config] = {
-    # Proves learning on a 2-core CPU within minutes; leaves a checkpoint and an exported policy.
+    # Proves learning on a 2-core CPU within minutes; leaves a checkpoint and an exported policy. The policy
+    # alone sets the flight torques, as in the paper.
     "quick": Config(train=TrainConfig(lanes=128, iterations=300, checkpoint_every=50, log_every=10)),
-    # The paper's setting (no disturbances while training): the quick preset run to 400 iterations, which
-    # is how policies/paper.npz was trained (its checkpoint 400 was the best of 350-500 on validation seeds).
+    # The paper's setting (no disturbances while training), as policies/paper.npz was trained.
     "paper": Config(
-        train=TrainConfig(lanes=128, iterations=400, checkpoint_every=50, keep_checkpoints=10, log_every=10)
+        robot=C_ROBOT,
+        env=RESIDUAL_ENV,
+        ddpg=RESIDUAL_DDPG,
+        train=TrainConfig(lanes=128, iterations=200, checkpoint_every=50, keep_checkpoints=10, log_every=10),
     ),
     # Beyond the paper: pushes, ground drops and tilts randomized per lane, starting from a paper run's
     # learner (--train.init-from RUN_DIR[@STEP]), as policies/robust.npz was trained.
     "robust": Config(
-        env=EnvConfig(episode_s=20.0, init_tilt_deg=2.0, init_speed=0.3),
+        robot=C_ROBOT,
+        env=dataclasses.replace(RESIDUAL_ENV, episode_s=20.0),
+        ddpg=RESIDUAL_DDPG,
         disturbances=ROBUST_DISTURBANCES,
-        train=TrainConfig(lanes=128, iterations=300, checkpoint_every=50, keep_checkpoints=10, log_every=10),
+        train=TrainConfig(lanes=128, iterations=600, checkpoint_every=50, keep_checkpoints=12, log_every=10),
     ),
 }
 

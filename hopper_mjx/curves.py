@@ -45,8 +45,9 @@ def learning_curves(run_dirs: list[str | Path], out_dir: str | Path) -> list[Pat
         fig = Figure(figsize=FIG_INCHES, dpi=FIG_DPI, layout="constrained")
         axes = fig.subplots(len(PANELS), 1, sharex=True)
         for ax, (y_key, y_label) in zip(axes, PANELS, strict=True):
-            for name, columns in runs.items():
-                ax.plot(columns[x_key], columns[y_key], label=name)
+            for name, columns in runs.items():  # windows where no episode ended have no value: skip, do not break
+                points = [(x, y) for x, y in zip(columns[x_key], columns[y_key], strict=True) if math.isfinite(y)]
+                ax.plot([x for x, _ in points], [y for _, y in points], marker=".", markersize=3, label=name)
             ax.set_ylabel(y_label)
             ax.grid(alpha=0.3)
         axes[0].legend()

@@ -272,7 +272,7 @@ class HopperEnv:
     def _arm_torques(self, s: Signals, action: jax.Array, phase: jax.Array) -> jax.Array:
         """(T2, T3): the flight controller's in flight, the stance PD's in contact (N*m)."""
         ccfg, ecfg = self.cfg.controller, self.cfg.env
-        baseline = ctl.baseline_flight_torques(s.leg_angles, s.leg_rates, s.body_velocity, ccfg)
+        baseline = ctl.baseline_flight_torques(s.leg_angles, s.leg_rates, s.body_velocity, ccfg, s.yaw)
         flight = {
             "policy": action,
             "baseline": baseline,
@@ -336,9 +336,12 @@ class HopperEnv:
         s = read_signals(ids, data)
         finite = lane_is_finite(data)
         obs = observation(s, torques)
+        charged = torques  # the torque terms charge the learner for the torque it chose
+        if cfg.env.flight_controller == "residual":  # ... which, on top of the baseline, is only its addition
+            charged = torques.at[1:].set(jnp.where(phase == ctl.FLIGHT, action, 0.0))
         terms = reward_terms(
             s,
-            torques,
+            charged,
             toe_force_sum / self.n_substeps,
             self.body_weight,
             cfg.env.reward,

@@ -226,6 +226,12 @@ OUR_SCENARIOS: tuple[Scenario, ...] = (
         kind="directions",
     ),
     Scenario(
+        "push32_dirs",
+        "32 N for 0.1 s at 0.8 s from 8 horizontal directions (lanes split across them)",
+        disturbance=_paper_push(32.0),
+        kind="directions",
+    ),
+    Scenario(
         "push_random",
         "25 N for 0.1 s at a random time (0.5-10 s) and heading per seed",
         disturbance=Disturbance(push_force=25.0, push_duration=0.1),

@@ -50,6 +50,7 @@ class Signals:
     toe_position: jax.Array  # (3,) m
     body_position: jax.Array  # (3,) m
     yaw_rate: jax.Array  # rad/s
+    yaw: jax.Array  # rad: the torso's heading about world z (not in Table 1; the classical baseline uses it)
     leg_angles: jax.Array  # (2,) rad, (about x, about y)
     leg_rates: jax.Array  # (2,) rad/s
     alpha: jax.Array  # rad
@@ -60,6 +61,12 @@ class Signals:
     toe_force: jax.Array  # N
     spring_d: jax.Array  # m
     spring_rate: jax.Array  # m/s
+
+
+def _heading(quat: jax.Array) -> jax.Array:
+    """Yaw of a (w, x, y, z) quaternion, rad: where its x axis points in the horizontal plane."""
+    w, x, y, z = quat
+    return jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def read_signals(ids: RobotIds, data: mjx.Data) -> Signals:
@@ -80,6 +87,7 @@ def read_signals(ids: RobotIds, data: mjx.Data) -> Signals:
         toe_position=ids.sensor(sensordata, "toe_pos", 3),
         body_position=ids.sensor(sensordata, "torso_pos", 3),
         yaw_rate=torso_angvel[2],
+        yaw=_heading(data.qpos[3:7]),  # the free joint `root` comes first: qpos 0-2 position, 3-6 quaternion
         # A rotation by a about +x takes z to (0, -sin a, cos a); by b about +y takes z to (sin b, 0, cos b).
         leg_angles=jnp.stack([jnp.arctan2(-leg_up[1], leg_up[2]), jnp.arctan2(leg_up[0], leg_up[2])]),
         leg_rates=leg_angvel[:2],

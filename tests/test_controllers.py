@@ -41,7 +41,8 @@ def test_jump_gains_switch_at_the_phase_boundaries():
 
 
 def test_phase_detector_has_hysteresis_and_latches_takeoff():
-    phase = lambda prev, force, rate: int(ctl.detect_phase(jnp.int32(prev), jnp.float32(force), jnp.float32(rate), CFG))  # noqa: E731
+    cfg = ControllerConfig(contact_on_force=1.0, contact_off_force=0.2)  # N
+    phase = lambda prev, force, rate: int(ctl.detect_phase(jnp.int32(prev), jnp.float32(force), jnp.float32(rate), cfg))  # noqa: E731
     assert phase(ctl.FLIGHT, 0.5, -1.0) == ctl.FLIGHT  # below the on threshold: still flying
     assert phase(ctl.FLIGHT, 5.0, -1.0) == ctl.LANDING  # touchdown, spring compressing
     assert phase(ctl.LANDING, 0.5, -1.0) == ctl.LANDING  # above the off threshold: one weak step does not end contact
@@ -79,8 +80,9 @@ def test_baseline_turns_the_leg_back_to_vertical():
     t2, t3 = ctl.baseline_flight_torques(jnp.array([0.0, 0.1]), jnp.zeros(2), jnp.zeros(3), CFG)
     assert float(t2) > 0 and float(t3) == 0.0
     # Moving in +x, the toe is placed ahead: target leg angle about y is negative, so upright gives T2 > 0.
-    t2, _ = ctl.baseline_flight_torques(jnp.zeros(2), jnp.zeros(2), jnp.array([1.0, 0, 0]), CFG)
-    assert float(t2) == pytest.approx(CFG.baseline_kp * CFG.baseline_kv)
+    speed = 0.5 / (CFG.baseline_kp * CFG.baseline_kv)  # m/s: half the torque limit, below saturation
+    t2, _ = ctl.baseline_flight_torques(jnp.zeros(2), jnp.zeros(2), jnp.array([speed, 0, 0]), CFG)
+    assert float(t2) == pytest.approx(CFG.baseline_kp * CFG.baseline_kv * speed, rel=1e-5)
 
 
 def test_bad_controller_config():
@@ -98,6 +100,7 @@ def _signals(leg=(0.06, -0.3), arm_joints=(0.5, -3.0), arm_world=(0.1, -0.2)) ->
         toe_position=z3,
         body_position=z3,
         yaw_rate=z,
+        yaw=z,
         leg_angles=jnp.asarray(leg, jnp.float32),
         leg_rates=jnp.zeros(2),
         alpha=z,

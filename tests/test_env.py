@@ -11,7 +11,10 @@ from conftest import BASELINE_TRACES, ENV_LANES
 from mujoco import mjx
 
 from hopper_mjx import disturbances as dist
-from hopper_mjx.config import Config, ConfigError, DisturbanceConfig, EnvConfig
+from hopper_mjx.config import Config, ConfigError, DisturbanceConfig, EnvConfig, replace
+from hopper_mjx.controllers import FLIGHT
+from hopper_mjx.env import HopperEnv
+from hopper_mjx.robot import load_robot
 from hopper_mjx.signals import OBS_DIM, OBS_NAMES, observation, read_signals
 
 ZERO_ACTION = jnp.zeros((ENV_LANES, 2))
@@ -200,3 +203,22 @@ def test_bad_env_inputs(baseline_env, baseline_step):
         baseline_env.reset(jax.random.PRNGKey(0), 0)
     with pytest.raises(ConfigError, match="control_dt"):
         _ = Config(env=EnvConfig(control_dt=0.003)).n_substeps
+
+
+def test_residual_charges_the_policy_only_for_what_it_adds():
+    """flight_controller='residual': the reward's arm torque terms see the action in flight, never the baseline's."""
+    cfg = replace(Config(), robot={"physics": "mujoco-c"}, env={"flight_controller": "residual", "action_scale": 0.3})
+    env = HopperEnv(cfg, load_robot(cfg.robot))
+    state = env.reset(jax.random.PRNGKey(7), 2)
+    step = jax.jit(jax.vmap(env.step_lane))
+    lanes, action = state.lanes, jnp.full((2, 2), 0.5)  # 0.5 x 0.3 = 0.15 N*m added to the baseline
+    flight_terms, stance_terms = [], []
+    for _ in range(60):  # 0.6 s: the first fall from the drop height, a stance, a flight
+        lanes, info = step(lanes, action)
+        flying = np.asarray(lanes.phase) == FLIGHT
+        for lane in range(2):
+            (flight_terms if flying[lane] else stance_terms).append(float(info["reward/torque2"][lane]))
+    limit = cfg.controller.arm_torque_limit
+    assert flight_terms and stance_terms
+    np.testing.assert_allclose(flight_terms, -0.1 * 0.15 / limit, rtol=1e-5)
+    np.testing.assert_allclose(stance_terms, 0.0)

@@ -52,8 +52,8 @@ def test_two_devices_match_one_and_resume(tmp_path: Path) -> None:
     assert report["learn_metrics_relative_gap"] < 1e-2  # losses, Q and gradient norms of the update
     # Adam's first steps move each weight by ~lr * sign(g): a weight whose gradient is ~0 may flip sign
     # between the two summation orders, so parameters agree to within lr * updates (the worker makes 3 x 2
-    # updates: actor 1e-4 x 6, critic 1e-3 x 6), not to 1e-7. Measured: actor 2.5e-4 with the x12 robot.
-    assert gap["actor"] < 6e-4 and gap["critic"] < 1e-3
+    # updates: actor 1e-4 x 6, critic 1e-3 x 6), not to 1e-7. Measured with the x12 robot: 2.5e-4, 2.8e-3.
+    assert gap["actor"] < 6e-4 and gap["critic"] < 6e-3
     assert report["restored_step"] == 1 and report["restored_devices"] == 2
     assert report["one_device_restore"] == {"devices": 1, "diff": 0.0}  # export / eval of a split run
     assert report["resume_diff"] == 0.0

@@ -5,13 +5,14 @@ from __future__ import annotations
 import math
 
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
 from hopper_mjx import controllers as ctl
 from hopper_mjx.config import ConfigError, ControllerConfig
 from hopper_mjx.env import reward_terms
-from hopper_mjx.signals import Signals
+from hopper_mjx.signals import Signals, _heading
 
 CFG = ControllerConfig()
 
@@ -142,3 +143,28 @@ def test_reward_terms_by_hand():
     np.testing.assert_allclose(float(paper["arm2_level"]), 8 * 0.2, rtol=1e-6)
     np.testing.assert_allclose(float(paper["torque3"]), 0.35 - 5 * 3.0, rtol=1e-6)
     np.testing.assert_allclose(float(paper["leg_y"]), 0.6 - 0.3, rtol=1e-6)
+
+
+def test_baseline_works_in_the_heading_frame():
+    # Turned by 90 deg, the torso's x axis is world +y: a world tilt (0.1 about x) is -0.1 about its own y.
+    turned = ctl.baseline_flight_torques(jnp.array([0.1, 0.0]), jnp.zeros(2), jnp.zeros(3), CFG, jnp.pi / 2)
+    straight = ctl.baseline_flight_torques(jnp.array([0.0, -0.1]), jnp.zeros(2), jnp.zeros(3), CFG, 0.0)
+    np.testing.assert_allclose(np.asarray(turned), np.asarray(straight), atol=1e-6)
+    # Moving along world +y when turned by 90 deg is moving along the torso's own +x.
+    speed = 0.5 / (CFG.baseline_kp * CFG.baseline_kv)
+    turned = ctl.baseline_flight_torques(jnp.zeros(2), jnp.zeros(2), jnp.array([0.0, speed, 0]), CFG, jnp.pi / 2)
+    straight = ctl.baseline_flight_torques(jnp.zeros(2), jnp.zeros(2), jnp.array([speed, 0.0, 0]), CFG, 0.0)
+    np.testing.assert_allclose(np.asarray(turned), np.asarray(straight), atol=1e-6)
+
+
+def test_heading_of_a_turned_and_tilted_torso():
+    """Signals.yaw: where the torso's x axis points in the horizontal plane, checked against MuJoCo's rotation."""
+    yaw, tilt = 0.7, np.array([np.cos(0.1), np.sin(0.1) * 0.6, np.sin(0.1) * 0.8, 0.0])  # 0.2 rad about (.6,.8,0)
+    turn = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+    quat = np.zeros(4)
+    mujoco.mju_mulQuat(quat, turn, tilt)
+    matrix = np.zeros(9)
+    mujoco.mju_quat2Mat(matrix, quat)
+    x_axis = matrix.reshape(3, 3)[:, 0]
+    assert float(_heading(jnp.asarray(quat))) == pytest.approx(np.arctan2(x_axis[1], x_axis[0]), abs=1e-5)
+    assert float(_heading(jnp.asarray(turn))) == pytest.approx(yaw, abs=1e-6)

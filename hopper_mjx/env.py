@@ -19,7 +19,7 @@ from mujoco import mjx
 
 from hopper_mjx import controllers as ctl
 from hopper_mjx import disturbances as dist
-from hopper_mjx.config import Config
+from hopper_mjx.config import Config, ConfigError
 from hopper_mjx.physics import apply_inputs, check_lanes, lane_is_finite, lane_step
 from hopper_mjx.robot import Robot, load_robot
 from hopper_mjx.signals import OBS_DIM, Signals, observation, read_signals
@@ -148,6 +148,7 @@ class HopperEnv:
         self.obs_dim = OBS_DIM
         self.action_dim = ACTION_DIM
         model = self.robot.mj_model
+        self._check_torque_limits()
         self.body_weight = self.robot.total_mass * 9.81  # N
         # Made on this process's own device (mjx's default, jax.devices()[0], belongs to process 0).
         device = jax.local_devices()[0] if self.cfg.robot.impl == "jax" else None
@@ -266,6 +267,19 @@ class HopperEnv:
             }
         )
         return metrics
+
+    def _check_torque_limits(self) -> None:
+        """The controllers' saturation must fit the MJCF motors' ctrlrange, which MuJoCo would clip silently."""
+        ccfg, ids, ctrlrange = self.cfg.controller, self.robot.ids, self.robot.mj_model.actuator_ctrlrange
+        limits = {"fourlink_torque_limit": (ccfg.fourlink_torque_limit, (ids.fourlink_act,))}
+        limits["arm_torque_limit"] = (ccfg.arm_torque_limit, (ids.arm1_act, ids.arm2_act))
+        for name, (limit, actuators) in limits.items():
+            motor = min(min(-ctrlrange[a][0], ctrlrange[a][1]) for a in actuators)
+            if limit > motor:
+                raise ConfigError(
+                    f"controller.{name} = {limit} N*m exceeds the MJCF motor's ctrlrange (+-{motor:g} N*m) "
+                    f"in {self.robot.cfg.xml_path}; MuJoCo would clip it"
+                )
 
     # ----- step -----
 

@@ -203,6 +203,10 @@ def test_bad_env_inputs(baseline_env, baseline_step):
         baseline_env.reset(jax.random.PRNGKey(0), 0)
     with pytest.raises(ConfigError, match="control_dt"):
         _ = Config(env=EnvConfig(control_dt=0.003)).n_substeps
+    with pytest.raises(ConfigError, match=r"fourlink_torque_limit = 500.0 N\*m exceeds the MJCF motor's ctrlrange"):
+        HopperEnv(replace(Config(), controller={"fourlink_torque_limit": 500.0}), baseline_env.robot)
+    with pytest.raises(ConfigError, match=r"arm_torque_limit = 2.0 N\*m exceeds .* \(\+-1 N\*m\)"):
+        HopperEnv(replace(Config(), controller={"arm_torque_limit": 2.0}), baseline_env.robot)
 
 
 def test_residual_charges_the_policy_only_for_what_it_adds():

@@ -10,7 +10,7 @@
   compiler is set to radians, so every angle here is in rad).
 
   Tree (world z up, x forward):
-    torso (free)          12 kg box, carries both arms and the top vertex T of the rhombus
+    torso (free)          12 kg, 0.10 m cube, carries both arms and the top vertex T of the rhombus
       arm1                hinge about y, rod along x, counterweights at both ends (x-z plane)
       arm2                hinge about x, rod along y, counterweights at both ends (y-z plane)
       link1  (fourlink)   actuated hinge at T; qpos is the half-angle alpha of the rhombus
@@ -66,7 +66,10 @@
 
     <body name="torso" pos="0 0 0.31">
       <freejoint name="root"/>
-      <geom name="torso" type="box" size="0.10 0.05 0.05" mass="12.0" rgba="0.3 0.45 0.7 1"/>
+      <!-- A 0.10 m cube: robot.md's 0.10 x 0.10 cross-section, no longer 0.20 m in x. The long box pitched more
+           slowly than it rolled (I_yy 0.050 vs I_xx 0.020 kg*m^2) under the same 1 N*m arm reaction, and 32 N
+           pushes along +-x were where the baseline fell (README, "The robot"). -->
+      <geom name="torso" type="box" size="0.05 0.05 0.05" mass="12.0" rgba="0.3 0.45 0.7 1"/>
       <site name="torso" pos="0 0 0" size="0.01"/>
       <!-- upper leg segment from the torso to the top vertex T of the rhombus (part of the torso) -->
       <geom name="upper_leg" type="capsule" fromto="0 0 -0.05 0 0 -0.07" size="0.006" mass="0.0"/>

@@ -53,11 +53,7 @@ def devices(out: Path) -> None:
     actor_devices = len(jax.tree.leaves(state.ddpg.actor_params)[0].sharding.device_set)
     two, two_metrics = split.iteration(state)
     one_vs_two = {name: _max_diff(a, _learned(two)[name]) for name, a in _learned(one).items()}
-    metric_gap = max(
-        abs(float(one_metrics[k]) - float(two_metrics[k])) / max(abs(float(one_metrics[k])), 1e-6)
-        for k in one_metrics
-        if k.startswith("learn/")
-    )
+    learn_metrics = {k: (float(one_metrics[k]), float(two_metrics[k])) for k in one_metrics if k.startswith("learn/")}
 
     run_dir = out / "run"
     checkpoint.save_config(run_dir, CFG, "parallel_worker devices")
@@ -86,7 +82,7 @@ def devices(out: Path) -> None:
         "replay_shard_shapes": replay_shards,
         "actor_devices": actor_devices,
         "one_vs_two": one_vs_two,
-        "learn_metrics_relative_gap": metric_gap,
+        "learn_metrics": learn_metrics,  # name: (one device, two devices)
         "params_moved": _max_diff(single.init(key).ddpg.actor_params, one.ddpg.actor_params),
         "restored_step": step,
         "restored_devices": restored_devices,

@@ -49,10 +49,13 @@ def test_two_devices_match_one_and_resume(tmp_path: Path) -> None:
     assert report["params_moved"] > 1e-6  # the iteration did learn something
     gap = report["one_vs_two"]
     assert gap["replay"] < 1e-4  # physics and noise: float reassociation only
-    assert report["learn_metrics_relative_gap"] < 1e-2  # losses, Q and gradient norms of the update
+    # Losses, Q and gradient norms of the update within 1%, plus 1e-4 absolute: at the first update the actor's
+    # gradient norm is only ~3e-3 (the fresh critic is nearly flat in the action), and its gap measured 5e-5.
+    for name, (one, two) in report["learn_metrics"].items():
+        assert abs(one - two) <= 1e-2 * abs(one) + 1e-4, (name, one, two)
     # Adam's first steps move each weight by ~lr * sign(g): a weight whose gradient is ~0 may flip sign
     # between the two summation orders, so parameters agree to within lr * updates (the worker makes 3 x 2
-    # updates: actor 1e-4 x 6, critic 1e-3 x 6), not to 1e-7. Measured with the x12 robot: 2.5e-4, 2.8e-3.
+    # updates: actor 1e-4 x 6, critic 1e-3 x 6), not to 1e-7. Measured on the x12 cube-torso robot: 3.1e-4, 4.0e-3.
     assert gap["actor"] < 6e-4 and gap["critic"] < 6e-3
     assert report["restored_step"] == 1 and report["restored_devices"] == 2
     assert report["one_device_restore"] == {"devices": 1, "diff": 0.0}  # export / eval of a split run

@@ -15,6 +15,7 @@ import orbax.checkpoint as ocp
 from hopper_mjx.config import Config, ConfigError, config_from_dict, config_to_dict
 from hopper_mjx.ddpg.normalizer import NormalizerState
 from hopper_mjx.numpy_policy import NumpyPolicy
+from hopper_mjx.robot import model_sha256
 from hopper_mjx.signals import OBS_NAMES
 
 CONFIG_FILE = "config.json"
@@ -140,7 +141,13 @@ def export_policy(
     for i, name in enumerate(layers):
         arrays[f"kernel_{i}"] = np.asarray(params[name]["kernel"], np.float32)
         arrays[f"bias_{i}"] = np.asarray(params[name]["bias"], np.float32)
-    metadata = {"config": config_to_dict(cfg), "command": command, "git_commit": _git_commit(), **(extra or {})}
+    metadata = {
+        "config": config_to_dict(cfg),
+        "command": command,
+        "git_commit": _git_commit(),
+        "model_sha256": model_sha256(cfg.robot.xml_path),
+        **(extra or {}),
+    }
     arrays.update(
         obs_mean=np.asarray(normalizer.mean, np.float32),
         obs_var=np.asarray(normalizer.var, np.float32),

@@ -27,6 +27,7 @@ from hopper_mjx.config import Config, ConfigError, DisturbanceConfig, EnvConfig,
 from hopper_mjx.env import ACTION_DIM, HopperEnv
 from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError, mlp_forward
 from hopper_mjx.reports import format_table, write_results  # noqa: F401  (re-exported for eval.py)
+from hopper_mjx.robot import model_sha256
 from hopper_mjx.scenarios import FALLS, NOT_IN_PAPER, SURVIVES, Disturbance, Scenario
 from hopper_mjx.signals import OBS_DIM, OBS_NAMES
 from hopper_mjx.traces import Trace
@@ -154,6 +155,11 @@ def config_from_policy(policy: NumpyPolicy, log: Callable[[str], None] = print) 
         return Config()
     default = Config()
     xml = trained.robot.xml_path if Path(trained.robot.xml_path).is_file() else default.robot.xml_path
+    trained_sha = policy.metadata.get("model_sha256")
+    if trained_sha is not None and trained_sha != model_sha256(xml):
+        log(
+            f"note: the MJCF at {xml} is not the one the policy was trained on (its sha256 differs); its results may not hold"
+        )
     env = {k: getattr(trained.env, k) for k in ENV_FIELDS_FROM_POLICY}
     if trained.env.flight_controller in LEARNED:
         env["flight_controller"] = trained.env.flight_controller

@@ -5,7 +5,7 @@ File format (read with allow_pickle=False):
     obs_mean, obs_var (obs_dim,), obs_clip ()         the running normalizer: clip((obs - mean) / sqrt(var + 1e-8))
     action_scale (action_dim,)                        N*m per unit action (torque = action * action_scale)
     obs_names (obs_dim,) str                          the observation order (Table 1)
-    metadata () str                                   JSON: config, command, git commit, training counters
+    metadata () str                                   JSON: config, command, git commit, MJCF sha256, training counters
 """
 
 from __future__ import annotations

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -89,6 +90,15 @@ def _name(kind: mujoco.mjtObj, model: mujoco.MjModel, name: str) -> int:
     if index < 0:
         raise ConfigError(f"the MJCF has no {kind.name.removeprefix('mjOBJ_').lower()} named {name!r}")
     return index
+
+
+def model_sha256(xml_path: str | Path) -> str | None:
+    """SHA-256 of the MJCF file's bytes, None if unreadable: policy files carry it, so that evaluating a policy on
+    a model other than the one it learned on (another torso, another leg) is reported instead of silent."""
+    try:
+        return hashlib.sha256(Path(xml_path).read_bytes()).hexdigest()
+    except OSError:
+        return None
 
 
 def build_mj_model(cfg: RobotConfig) -> mujoco.MjModel:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 import signal
 import subprocess
@@ -14,8 +15,8 @@ import jax
 import numpy as np
 import pytest
 
-from hopper_mjx import checkpoint
-from hopper_mjx.config import Config, replace
+from hopper_mjx import checkpoint, evaluation
+from hopper_mjx.config import MODEL_PATH, Config, replace
 from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError
 from hopper_mjx.training import make_train
 
@@ -209,6 +210,25 @@ def test_numpy_policy_matches_the_flax_actor(straight_run, tmp_path):
         NumpyPolicy.load(wrong)
     with pytest.raises(PolicyFileError, match="no policy file"):
         NumpyPolicy.load(tmp_path / "absent.npz")
+
+
+def test_policy_names_its_model_and_eval_notes_another(straight_run, tmp_path):
+    """The exported policy carries the MJCF's sha256; evaluating it on a changed MJCF says so."""
+    policy = NumpyPolicy.load(straight_run / "policy.npz")
+    assert policy.metadata["model_sha256"] == hashlib.sha256(MODEL_PATH.read_bytes()).hexdigest()
+    notes: list[str] = []
+    evaluation.config_from_policy(policy, log=notes.append)
+    assert not any("MJCF" in note for note in notes)
+    long_torso = MODEL_PATH.read_text().replace(
+        'size="0.05 0.05 0.05" mass="12.0"', 'size="0.10 0.05 0.05" mass="12.0"'
+    )
+    assert long_torso != MODEL_PATH.read_text()
+    other = tmp_path / "long_torso.xml"
+    other.write_text(long_torso)
+    policy.metadata["config"]["robot"]["xml_path"] = str(other)
+    cfg = evaluation.config_from_policy(policy, log=notes.append)
+    assert cfg.robot.xml_path == str(other)
+    assert any("is not the one the policy was trained on" in note for note in notes)
 
 
 def test_truncation_bootstraps_and_termination_does_not():

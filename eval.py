@@ -12,6 +12,7 @@ into --out. Seeds start at 1,000,000 so they never overlap training's.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -56,6 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=64, help="seeds (parallel lanes) per scenario")
     p.add_argument("--seed", type=int, default=FIRST_EVAL_SEED, help=f"first seed, >= {FIRST_EVAL_SEED:,}")
     p.add_argument("--duration-s", type=float, default=40.0, help="episode length, s (paper: 40)")
+    p.add_argument(
+        "--batch", type=int, default=None, help="lanes per rollout [default: as many as fit in memory, at most 1024]"
+    )
     p.add_argument("--out", type=Path, default=REPO / "out" / "eval", help="output directory")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument(
@@ -99,6 +103,8 @@ def run(args: argparse.Namespace) -> int:
     from hopper_mjx import evaluation as ev
 
     ev.check_seeds(args.seed, args.seeds)
+    if not (args.video_s > 0 and math.isfinite(args.video_s)):
+        raise ev.EvalError(f"--video-s must be a positive number of seconds, got {args.video_s}")
     chosen = parametric_scenario(args)
     policy, tags = None, {}
     if args.policy is not None:
@@ -111,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
         from hopper_mjx.config import replace
 
         cfg = replace(cfg, robot={"physics": args.physics})
-    evaluator = ev.Evaluator(cfg, args.seeds, policy)
+    evaluator = ev.Evaluator(cfg, args.seeds, policy, batch=args.batch, progress=True)
     results, _ = ev.evaluate(chosen, evaluator, args.seed, args.out, figures=not args.no_figures, tags=tags)
     print()
     print(ev.format_table(results))
@@ -131,8 +137,14 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Parse, run; user errors exit with status 2 and one line on stderr, no traceback."""
+    from hopper_mjx.versions import EngineVersionError
+
+    try:
+        from hopper_mjx.evaluation import EvalError, enable_compilation_cache
+    except EngineVersionError as error:  # mujoco and mujoco-mjx from different releases
+        sys.stderr.write(f"eval.py: error: {error}\n")
+        return 2
     from hopper_mjx.config import ConfigError
-    from hopper_mjx.evaluation import EvalError, enable_compilation_cache
     from hopper_mjx.numpy_policy import PolicyFileError
     from hopper_mjx.scenarios import ScenarioError
 

@@ -25,7 +25,13 @@ def main(argv: list[str] | None = None) -> int:
     jax.config.update("jax_compilation_cache_dir", str(REPO / ".jax_cache"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
-    from hopper_mjx import checkpoint, cli, run
+    from hopper_mjx.versions import EngineVersionError
+
+    try:
+        from hopper_mjx import checkpoint, cli, run
+    except EngineVersionError as error:  # mujoco and mujoco-mjx from different releases
+        sys.stderr.write(f"train.py: error: {error}\n")
+        return 2
     from hopper_mjx.config import PRESETS, ConfigError, replace
 
     parser = cli.OneLineParser(

@@ -17,6 +17,7 @@ from hopper_mjx.ddpg.normalizer import NormalizerState
 from hopper_mjx.numpy_policy import NumpyPolicy
 from hopper_mjx.robot import model_sha256
 from hopper_mjx.signals import OBS_NAMES
+from hopper_mjx.versions import installed_versions
 
 CONFIG_FILE = "config.json"
 CHECKPOINT_DIR = "checkpoints"
@@ -146,6 +147,7 @@ def export_policy(
         "command": command,
         "git_commit": _git_commit(),
         "model_sha256": model_sha256(cfg.robot.xml_path),
+        "engine_versions": installed_versions(),  # mujoco and mujoco-mjx it learned on; eval notes another
         **(extra or {}),
     }
     arrays.update(

@@ -28,7 +28,62 @@ def _check_range(name: str, lo: float, hi: float) -> None:
     _check(lo <= hi, f"{name}: min {lo} > max {hi}")
 
 
+@dataclass(frozen=True)
+class Bounds:
+    """Where a number may lie: [lo, hi], each end open or closed, None for unbounded."""
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def admits(self, value: float) -> bool:
+        if self.lo is not None and (value <= self.lo if self.lo_open else value < self.lo):
+            return False
+        return self.hi is None or (value < self.hi if self.hi_open else value <= self.hi)
+
+    def __str__(self) -> str:
+        if self.hi is None:
+            return f"{'>' if self.lo_open else '>='} {self.lo:g}"
+        if self.lo is None:
+            return f"{'<' if self.hi_open else '<='} {self.hi:g}"
+        return f"in {'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}{')' if self.hi_open else ']'}"
+
+
+POSITIVE = Bounds(0.0, lo_open=True)
+NON_NEGATIVE = Bounds(0.0)
+AT_LEAST_ONE = Bounds(1.0)
+FRACTION = Bounds(0.0, 1.0)
+
+
+def check_number(name: str, value: float, bounds: Bounds | None = None, shown: object = None) -> None:
+    """A finite number (NaN and inf are never a setting) within `bounds`; else ConfigError naming it and
+    `shown` (the whole setting, when the number is one item of a tuple)."""
+    shown = value if shown is None else shown
+    _check(math.isfinite(value), f"{name} must be a finite number, got {shown!r}")
+    if bounds is not None:
+        _check(bounds.admits(value), f"{name} must be {bounds}, got {shown!r}")
+
+
+def validate_numbers(obj: object, section: str, bounds: dict[str, Bounds]) -> None:
+    """Every number of a config section (tuples item by item) must be finite, and those in `bounds` within
+    them; the error names the field and the value."""
+    for f in dataclasses.fields(obj):  # type: ignore[arg-type]
+        value = getattr(obj, f.name)
+        for number in value if isinstance(value, tuple) else (value,):
+            if isinstance(number, int | float) and not isinstance(number, bool):
+                check_number(f"{section}.{f.name}", number, bounds.get(f.name), value)
+
+
 PHYSICS_BACKENDS = ("mjx", "mujoco-c")
+REWARDS = ("paper", "paper_fixed", "balance")
+MAX_EPISODE_STEPS = 2**31 - 1  # control steps: the env counts them in int32
+MAX_GROUND_STEP = 0.20  # m: a ground drop or rise beyond the leg's length is not a disturbance but a cliff
+MAX_TILT_DEG = 30.0  # deg: past this the toe's friction (0.8, ~39 deg) cannot hold any stance
+
+
+def _field_names(obj: object) -> list[str]:
+    return [f.name for f in dataclasses.fields(obj)]  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -80,18 +135,21 @@ class RobotConfig:
     """Threads of MuJoCo's C engine when physics='mujoco-c'; 0 = one per CPU core."""
 
     def __post_init__(self) -> None:
-        for name in ("torso_mass", "arm_mass", "link_mass", "toe_mass", "timestep"):
-            _check(getattr(self, name) > 0, f"robot.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("spring_stiffness", "spring_damping", "fourlink_stiffness", "arm_damping", "friction"):
-            _check(getattr(self, name) >= 0, f"robot.{name} must be >= 0, got {getattr(self, name)}")
-        _check(self.solver_iterations >= 1, f"robot.solver_iterations must be >= 1, got {self.solver_iterations}")
-        _check(self.ls_iterations >= 1, f"robot.ls_iterations must be >= 1, got {self.ls_iterations}")
+        positive = ("torso_mass", "arm_mass", "link_mass", "toe_mass")
+        non_negative = ("spring_stiffness", "spring_damping", "fourlink_stiffness", "arm_damping", "friction")
+        bounds = {name: POSITIVE for name in positive} | {name: NON_NEGATIVE for name in non_negative}
+        bounds |= {
+            "timestep": Bounds(0.0, 0.02, lo_open=True),  # s; beyond 20 ms the 4 ms contact solref is meaningless
+            "solver_iterations": AT_LEAST_ONE,
+            "ls_iterations": AT_LEAST_ONE,
+            "c_threads": Bounds(0, 1024),
+        }
+        validate_numbers(self, "robot", bounds)
         _check(self.impl in ("jax", "warp"), f"robot.impl must be 'jax' or 'warp', got {self.impl!r}")
         _check(
             self.physics in PHYSICS_BACKENDS, f"robot.physics must be one of {PHYSICS_BACKENDS}, got {self.physics!r}"
         )
         _check(self.physics == "mjx" or self.impl == "jax", "robot.impl='warp' needs robot.physics='mjx'")
-        _check(self.c_threads >= 0, f"robot.c_threads must be >= 0 (0 = one per core), got {self.c_threads}")
 
 
 @dataclass(frozen=True)
@@ -144,13 +202,21 @@ class ControllerConfig:
     """Classical flight baseline (Raibert): leg angle per m/s of horizontal speed, rad*s/m."""
 
     def __post_init__(self) -> None:
-        _check(self.leg_free_length > 0, f"controller.leg_free_length must be > 0, got {self.leg_free_length}")
+        gains = [n for n in _field_names(self) if n.endswith(("_kp", "_kd")) or n == "baseline_kv"]
+        bounds = {name: NON_NEGATIVE for name in gains + ["contact_on_force", "contact_off_force", "extending_rate"]}
+        bounds |= {
+            "leg_free_length": POSITIVE,
+            "k2": POSITIVE,
+            "takeoff_alpha_offset": Bounds(-math.pi / 4, math.pi / 4),  # rad, around alpha0 = pi/4
+            "risky_leg_angle": Bounds(0.0, math.pi / 2),
+            "fourlink_torque_limit": POSITIVE,
+            "arm_torque_limit": POSITIVE,
+        }
+        validate_numbers(self, "controller", bounds)
         _check(
             self.contact_on_force >= self.contact_off_force,
             f"controller.contact_on_force {self.contact_on_force} < contact_off_force {self.contact_off_force}",
         )
-        for name in ("fourlink_torque_limit", "arm_torque_limit"):
-            _check(getattr(self, name) > 0, f"controller.{name} must be > 0, got {getattr(self, name)}")
 
     @property
     def k1(self) -> float:
@@ -206,12 +272,23 @@ class DisturbanceConfig:
     """Hop upper bound."""
 
     def __post_init__(self) -> None:
-        for name in ("push_prob", "drop_prob", "tilt_prob"):
-            value = getattr(self, name)
-            _check(0.0 <= value <= 1.0, f"disturbances.{name} must be in [0, 1], got {value}")
-        _check(self.push_duration >= 0, f"disturbances.push_duration must be >= 0, got {self.push_duration}")
-        _check(self.push_time_min >= 0, f"disturbances.push_time_min must be >= 0, got {self.push_time_min}")
-        _check(self.push_force_min >= 0, f"disturbances.push_force_min must be >= 0, got {self.push_force_min}")
+        bounds = {name: FRACTION for name in ("push_prob", "drop_prob", "tilt_prob")}
+        bounds |= {
+            name: NON_NEGATIVE for name in ("push_force_min", "push_force_max", "push_time_min", "push_time_max")
+        }
+        bounds |= {
+            "push_duration": POSITIVE,
+            "drop_min": Bounds(-MAX_GROUND_STEP, MAX_GROUND_STEP),
+            "drop_max": Bounds(-MAX_GROUND_STEP, MAX_GROUND_STEP),
+            "tilt_min_deg": Bounds(-MAX_TILT_DEG, MAX_TILT_DEG),
+            "tilt_max_deg": Bounds(-MAX_TILT_DEG, MAX_TILT_DEG),
+            "drop_hop_min": AT_LEAST_ONE,
+            "drop_hop_max": AT_LEAST_ONE,
+            "tilt_hop_min": AT_LEAST_ONE,
+            "tilt_hop_max": AT_LEAST_ONE,
+            "drop_second_hop": NON_NEGATIVE,
+        }
+        validate_numbers(self, "disturbances", bounds)
         for prefix in (
             "push_force",
             "push_time",
@@ -227,12 +304,6 @@ class DisturbanceConfig:
                 f"disturbances.{prefix}_min/max",
                 getattr(self, f"{prefix}_min{suffix}"),
                 getattr(self, f"{prefix}_max{suffix}"),
-            )
-        _check(self.drop_second_hop >= 0, f"disturbances.drop_second_hop must be >= 0, got {self.drop_second_hop}")
-        for name in ("drop_hop_min", "tilt_hop_min"):
-            _check(
-                getattr(self, name) >= 1,
-                f"disturbances.{name} must be >= 1 (hops count from 1), got {getattr(self, name)}",
             )
 
 
@@ -273,19 +344,31 @@ class EnvConfig:
     """Initial horizontal speed drawn uniformly up to this, m/s, in a random direction."""
 
     def __post_init__(self) -> None:
-        _check(self.control_dt > 0, f"env.control_dt must be > 0, got {self.control_dt}")
-        _check(self.episode_s > 0, f"env.episode_s must be > 0, got {self.episode_s}")
-        _check(self.action_scale > 0, f"env.action_scale must be > 0, got {self.action_scale}")
+        bounds = {
+            "control_dt": Bounds(0.0, 1.0, lo_open=True),  # s
+            "episode_s": POSITIVE,
+            "action_scale": POSITIVE,
+            "max_leg_tilt": Bounds(0.0, math.pi / 2, lo_open=True),  # rad
+            "min_torso_height": NON_NEGATIVE,
+            "drop_height_min": Bounds(0.0, 2.0),  # m
+            "drop_height_max": Bounds(0.0, 2.0),
+            "init_tilt_deg": Bounds(0.0, 45.0),
+            "init_speed": Bounds(0.0, 10.0),  # m/s
+        }
+        validate_numbers(self, "env", bounds)
         _check(
-            self.reward in ("paper", "paper_fixed", "balance"),
-            f"env.reward must be 'paper', 'paper_fixed' or 'balance', got {self.reward!r}",
+            self.episode_s / self.control_dt < MAX_EPISODE_STEPS,
+            f"env.episode_s {self.episode_s!r} s is {self.episode_s / self.control_dt:.3g} control steps, "
+            f"more than the step counter holds ({MAX_EPISODE_STEPS:,})",
+        )
+        _check(
+            self.reward in REWARDS, f"env.reward must be one of {', '.join(map(repr, REWARDS))}, got {self.reward!r}"
         )
         _check(
             self.flight_controller in ("policy", "residual", "baseline", "none"),
             f"env.flight_controller must be 'policy', 'residual', 'baseline' or 'none', got {self.flight_controller!r}",
         )
         _check_range("env.drop_height_min/max", self.drop_height_min, self.drop_height_max)
-        _check(self.drop_height_min >= 0, f"env.drop_height_min must be >= 0, got {self.drop_height_min}")
 
 
 @dataclass(frozen=True)
@@ -337,17 +420,32 @@ class DDPGConfig:
     """Update the actor and the targets every this many critic updates (TD3: 2; 1 = plain DDPG)."""
 
     def __post_init__(self) -> None:
-        _check(0.0 <= self.gamma < 1.0, f"ddpg.gamma must be in [0, 1), got {self.gamma}")
-        _check(0.0 < self.tau <= 1.0, f"ddpg.tau must be in (0, 1], got {self.tau}")
-        _check(self.batch_size >= 1, f"ddpg.batch_size must be >= 1, got {self.batch_size}")
+        bounds = {
+            "actor_hidden": AT_LEAST_ONE,
+            "critic_hidden": AT_LEAST_ONE,
+            "actor_lr": Bounds(0.0, 1.0, lo_open=True),
+            "critic_lr": Bounds(0.0, 1.0, lo_open=True),
+            "gamma": Bounds(0.0, 1.0, hi_open=True),
+            "tau": Bounds(0.0, 1.0, lo_open=True),
+            "batch_size": AT_LEAST_ONE,
+            "buffer_size": AT_LEAST_ONE,
+            "grad_clip": POSITIVE,
+            "noise_sigma": NON_NEGATIVE,
+            "noise_theta": Bounds(0.0, 2.0, lo_open=True, hi_open=True),  # OU is stable for 0 < theta < 2
+            "noise_decay": Bounds(0.0, 1.0, lo_open=True),
+            "noise_sigma_min": NON_NEGATIVE,
+            "reward_scale": POSITIVE,
+            "action_l2": NON_NEGATIVE,
+            "target_noise": NON_NEGATIVE,
+            "target_noise_clip": NON_NEGATIVE,
+            "policy_delay": AT_LEAST_ONE,
+        }
+        validate_numbers(self, "ddpg", bounds)
         _check(
             self.buffer_size >= self.batch_size, f"ddpg.buffer_size {self.buffer_size} < batch_size {self.batch_size}"
         )
         _check(self.noise in ("ou", "gaussian"), f"ddpg.noise must be 'ou' or 'gaussian', got {self.noise!r}")
-        _check(self.policy_delay >= 1, f"ddpg.policy_delay must be >= 1, got {self.policy_delay}")
-        _check(self.target_noise >= 0, f"ddpg.target_noise must be >= 0, got {self.target_noise}")
-        _check(self.action_l2 >= 0, f"ddpg.action_l2 must be >= 0, got {self.action_l2}")
-        _check(all(h >= 1 for h in self.actor_hidden + self.critic_hidden), "ddpg hidden sizes must be >= 1")
+        _check(bool(self.actor_hidden) and bool(self.critic_hidden), "ddpg hidden sizes: at least one layer each")
 
 
 @dataclass(frozen=True)
@@ -377,10 +475,17 @@ class TrainConfig:
     checkpoint, or from RUN_DIR@STEP, instead of fresh weights: a curriculum (e.g. robust from paper)."""
 
     def __post_init__(self) -> None:
-        for name in ("lanes", "env_steps_per_iter", "iterations", "checkpoint_every", "keep_checkpoints", "log_every"):
-            _check(getattr(self, name) >= 1, f"train.{name} must be >= 1, got {getattr(self, name)}")
-        _check(self.updates_per_iter >= 0, f"train.updates_per_iter must be >= 0, got {self.updates_per_iter}")
-        _check(self.warmup_iters >= 0, f"train.warmup_iters must be >= 0, got {self.warmup_iters}")
+        at_least_one = (
+            "lanes",
+            "env_steps_per_iter",
+            "iterations",
+            "checkpoint_every",
+            "keep_checkpoints",
+            "log_every",
+        )
+        bounds = {name: AT_LEAST_ONE for name in at_least_one}
+        bounds |= {"updates_per_iter": NON_NEGATIVE, "warmup_iters": NON_NEGATIVE, "seed": Bounds(0, 2**32 - 1)}
+        validate_numbers(self, "train", bounds)
 
 
 @dataclass(frozen=True)
@@ -393,6 +498,9 @@ class Config:
     disturbances: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     ddpg: DDPGConfig = field(default_factory=DDPGConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+
+    def __post_init__(self) -> None:
+        self.n_substeps  # noqa: B018 -- refuses a control period that is not a multiple of the timestep
 
     @property
     def n_substeps(self) -> int:

@@ -13,13 +13,12 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
-import mujoco
 from flax import struct
-from mujoco import mjx
 
 from hopper_mjx import controllers as ctl
 from hopper_mjx import disturbances as dist
 from hopper_mjx.config import Config, ConfigError
+from hopper_mjx.engine import mjx, mujoco
 from hopper_mjx.physics import apply_inputs, check_lanes, lane_is_finite, lane_step
 from hopper_mjx.robot import Robot, load_robot
 from hopper_mjx.signals import OBS_DIM, Signals, observation, read_signals

@@ -8,12 +8,13 @@ the env auto-resets a lane that ends, and the rollout masks everything after tha
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import importlib
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,12 +26,14 @@ from hopper_mjx import controllers as ctl
 from hopper_mjx import disturbances as dist
 from hopper_mjx.config import Config, ConfigError, DisturbanceConfig, EnvConfig, config_from_dict, replace
 from hopper_mjx.env import ACTION_DIM, HopperEnv
+from hopper_mjx.memory import HEADROOM, available_bytes, check_fits, tree_bytes
 from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError, mlp_forward
 from hopper_mjx.reports import format_table, write_results  # noqa: F401  (re-exported for eval.py)
 from hopper_mjx.robot import model_sha256
 from hopper_mjx.scenarios import FALLS, NOT_IN_PAPER, SURVIVES, Disturbance, Scenario
 from hopper_mjx.signals import OBS_DIM, OBS_NAMES
 from hopper_mjx.traces import Trace
+from hopper_mjx.versions import installed_versions
 
 FIRST_EVAL_SEED = 1_000_000  # training seeds start at 0; evaluation seeds never overlap them
 CONTROLLERS = ("none", "baseline")  # without a policy
@@ -90,6 +93,8 @@ def check_seeds(first_seed: int, seeds: int) -> None:
         )
     if seeds < 1:
         raise EvalError(f"--seeds must be >= 1, got {seeds}")
+    if first_seed + seeds > 2**32:
+        raise EvalError(f"seeds are 32-bit: --seed {first_seed} + --seeds {seeds} passes 2**32")
 
 
 def check_policy(policy: NumpyPolicy, source: str) -> NumpyPolicy:
@@ -160,6 +165,11 @@ def config_from_policy(policy: NumpyPolicy, log: Callable[[str], None] = print) 
         log(
             f"note: the MJCF at {xml} is not the one the policy was trained on (its sha256 differs); its results may not hold"
         )
+    trained_engine = policy.metadata.get("engine_versions")
+    if isinstance(trained_engine, dict) and trained_engine != installed_versions():
+        now = ", ".join(f"{k} {v}" for k, v in installed_versions().items())
+        then = ", ".join(f"{k} {v}" for k, v in trained_engine.items())
+        log(f"note: the policy learned on {then}; this is {now}; its results may not hold")
     env = {k: getattr(trained.env, k) for k in ENV_FIELDS_FROM_POLICY}
     if trained.env.flight_controller in LEARNED:
         env["flight_controller"] = trained.env.flight_controller
@@ -325,6 +335,47 @@ def get_rollout(cfg: Config, lanes: int, record: int = RECORD_LANES) -> Rollout:
     return Rollout(env=env, lanes=lanes, record=min(record, lanes), steps=steps, run=jax.jit(run))
 
 
+MAX_BATCH = 1024  # lanes per compiled rollout: more gains little on a CPU and costs memory
+HOST_BYTES_PER_SEED = 2048  # host memory per seed: its disturbance plan, schedule rows and per-lane results
+
+
+def rollout_bytes(cfg: Config, lanes: int, record: int) -> int:
+    """Memory a rollout of `lanes` lanes needs, bytes: the lane states (x4 for the step's copies and the
+    auto-reset) and the recorded rows of `record` lanes over the whole episode."""
+    env = HopperEnv(cfg)
+    lane = tree_bytes(jax.eval_shape(lambda: env.reset(jax.random.PRNGKey(0), 1).lanes))
+    steps = -(-cfg.episode_steps // min(CHUNK_STEPS, cfg.episode_steps)) * min(CHUNK_STEPS, cfg.episode_steps)
+    width = env.robot.mj_model.nq + env.robot.mj_model.nv + OBS_DIM + 3 + 4 + 4
+    return 4 * lane * lanes + steps * record * width * 4
+
+
+def lanes_that_fit(cfg: Config, record: int = RECORD_LANES) -> int:
+    """The largest batch of lanes (<= MAX_BATCH) whose rollout fits in memory; EvalError when not even one does."""
+    one, more = rollout_bytes(cfg, 1, record), rollout_bytes(cfg, 2, record)
+    per_lane, fixed = more - one, 2 * one - more
+    budget = HEADROOM * available_bytes()
+    try:
+        check_fits(one, f"a {cfg.env.episode_s:g} s rollout", "shorten --duration-s")
+    except ConfigError as error:
+        raise EvalError(str(error)) from None
+    return int(max(1, min(MAX_BATCH, (budget - fixed) // per_lane)))
+
+
+@contextlib.contextmanager
+def _batch_progress(enabled: bool, name: str, total: int) -> Iterator[Callable[[int], None]]:
+    """A progress bar over the seeds of a batched scenario (yields `advance(n)`), or nothing."""
+    if not enabled:
+        yield lambda n: None
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(
+        TextColumn(name), BarColumn(), MofNCompleteColumn(), TextColumn("seeds, ETA"), TimeRemainingColumn()
+    ) as bar:
+        task = bar.add_task(name, total=total)
+        yield lambda n: bar.advance(task, n)
+
+
 # ----- running scenarios and summarizing them -----
 
 
@@ -338,13 +389,34 @@ def _mean(x: np.ndarray) -> float | None:
 
 
 class Evaluator:
-    """Runs scenarios for one controller/policy on `lanes` seeds each, reusing one compiled rollout."""
+    """Runs scenarios for one controller/policy on `lanes` seeds each, reusing one compiled rollout.
 
-    def __init__(self, cfg: Config, lanes: int, policy: NumpyPolicy | None = None, record: int = RECORD_LANES) -> None:
+    The seeds run in batches of `batch` lanes (default: as many as fit in memory, at most MAX_BATCH), so
+    20,000 seeds need no more memory than MAX_BATCH; each lane depends on its own seed only, so the
+    results are the same as from one batch.
+    """
+
+    def __init__(
+        self,
+        cfg: Config,
+        lanes: int,
+        policy: NumpyPolicy | None = None,
+        record: int = RECORD_LANES,
+        batch: int | None = None,
+        progress: bool = False,
+    ) -> None:
         if (policy is None) != (cfg.env.flight_controller not in LEARNED):
             raise EvalError(f"a policy is needed exactly when env.flight_controller is one of {', '.join(LEARNED)}")
-        self.cfg, self.lanes, self.policy = cfg, lanes, policy
-        self.rollout = get_rollout(cfg, lanes, min(record, lanes))
+        check_seeds(FIRST_EVAL_SEED, lanes)
+        if batch is not None and batch < 1:
+            raise EvalError(f"the batch of lanes must be >= 1, got {batch}")
+        try:
+            check_fits(lanes * HOST_BYTES_PER_SEED, f"evaluating {lanes:,} seeds", "ask for fewer --seeds per run")
+        except ConfigError as error:
+            raise EvalError(str(error)) from None
+        self.cfg, self.lanes, self.policy, self.progress = cfg, lanes, policy, progress
+        self.batch = min(lanes, batch or lanes_that_fit(cfg, min(record, lanes)))
+        self.rollout = get_rollout(cfg, self.batch, min(record, self.batch))
         self.params = policy_params(policy)
 
     @property
@@ -352,20 +424,34 @@ class Evaluator:
         return self.rollout.steps * self.cfg.env.control_dt
 
     def run_plan(self, scenario: Scenario, first_seed: int, forces: Sequence[float] | None = None) -> dict:
-        """One rollout of `scenario` on seeds first_seed .. first_seed + lanes - 1: per-lane results and the trace."""
+        """One rollout of `scenario` on seeds first_seed .. first_seed + lanes - 1, batch by batch: per-lane
+        results and the trace of the recorded lanes (all in the first batch)."""
         seeds = np.arange(first_seed, first_seed + self.lanes)
         plan, groups = scenario.lane_plan(seeds.tolist(), self.duration_s, forces)
-        record = scenario.record_lanes(self.lanes, self.rollout.record, forces)
-        acc, rows = self.rollout.run(
-            self.params, jnp.asarray(seeds, jnp.uint32), schedule_for(plan), jnp.asarray(record, jnp.int32)
-        )
-        self.rollout.called = True
-        acc = {k: np.asarray(v) for k, v in acc.items()}
+        record = [i for i in scenario.record_lanes(self.lanes, self.rollout.record, forces) if i < self.batch] or [0]
+        record = record + [record[-1]] * (self.rollout.record - len(record))  # the compiled shape
+        parts, rows = [], None
+        starts = range(0, self.lanes, self.batch)
+        with _batch_progress(self.progress and len(starts) > 1, scenario.name, self.lanes) as bar:
+            for start in starts:
+                lanes = np.arange(start, min(start + self.batch, self.lanes))
+                padded = np.concatenate([lanes, np.full(self.batch - lanes.size, lanes[-1])])  # the last batch
+                acc, batch_rows = self.rollout.run(
+                    self.params,
+                    jnp.asarray(seeds[padded], jnp.uint32),
+                    schedule_for([plan[i] for i in padded]),
+                    jnp.asarray(record, jnp.int32),
+                )
+                self.rollout.called = True
+                parts.append({k: np.asarray(v)[: lanes.size] for k, v in acc.items()})
+                rows = np.asarray(batch_rows) if rows is None else rows
+                bar(lanes.size)
+        acc = {k: np.concatenate([part[k] for part in parts]) for k in parts[0]}
         values = scenario.group_values(self.lanes, forces)
         labels = tuple(
             f"seed {seeds[i]}" + (f", {scenario.group_key} {values[groups[i]]:g}" if values else "") for i in record
         )
-        trace = self._trace(np.asarray(rows)[: self.rollout.steps], seeds[record], labels, [plan[i] for i in record])
+        trace = self._trace(rows[: self.rollout.steps], seeds[record], labels, [plan[i] for i in record])
         trace = dataclasses.replace(
             trace, fell=acc["fell"][record], scenario=scenario.name, description=scenario.description
         )
@@ -517,7 +603,7 @@ def evaluate(
     for n, scenario in enumerate(scenarios, 1):
         if not evaluator.rollout.called:
             log(
-                f"compiling the rollout ({evaluator.lanes} lanes x {evaluator.duration_s:g} s, flight controller "
+                f"compiling the rollout ({evaluator.batch} lanes x {evaluator.duration_s:g} s, flight controller "
                 f"{evaluator.cfg.env.flight_controller!r}); once per config, cached on disk"
             )
         result, trace = evaluator.run(scenario, first_seed)

@@ -11,6 +11,7 @@ File format (read with allow_pickle=False):
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -51,11 +52,14 @@ class NumpyPolicy:
         path = Path(path)
         if not path.is_file():
             raise PolicyFileError(f"no policy file at {str(path)!r}")
+        if not zipfile.is_zipfile(path):  # np.load would suggest unpickling it: never for a policy
+            raise PolicyFileError(f"{str(path)!r} is not a policy file (an .npz archive exported by train.py)")
         try:
             with np.load(path, allow_pickle=False) as npz:
                 arrays = {k: npz[k] for k in npz.files}
         except Exception as error:
-            raise PolicyFileError(f"{str(path)!r} is not a readable .npz policy: {error}") from None
+            first_line = str(error).splitlines()[0] if str(error) else type(error).__name__
+            raise PolicyFileError(f"{str(path)!r} is not a readable .npz policy: {first_line}") from None
         try:
             layers = sum(1 for k in arrays if k.startswith("kernel_"))
             kernels = tuple(arrays[f"kernel_{i}"].astype(np.float32) for i in range(layers))

@@ -7,9 +7,9 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
-from mujoco import mjx
 
 from hopper_mjx.config import ConfigError
+from hopper_mjx.engine import mjx
 from hopper_mjx.robot import Robot
 
 PhysicsStep = Callable[[mjx.Data, jax.Array, jax.Array, jax.Array, jax.Array], mjx.Data]

@@ -8,11 +8,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import jax
-import mujoco
 import numpy as np
-from mujoco import mjx
 
 from hopper_mjx.config import ConfigError, RobotConfig
+from hopper_mjx.engine import mjx, mujoco
 
 ALPHA0 = math.pi / 4  # rad, rest half-angle of the rhombus (paper Eq. 2)
 RHOMBUS_GEOMS = ("link1", "link2", "link3", "link4")

@@ -13,6 +13,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hopper_mjx.config import (
+    MAX_GROUND_STEP,
+    MAX_TILT_DEG,
+    NON_NEGATIVE,
+    POSITIVE,
+    Bounds,
+    ConfigError,
+    check_number,
+    validate_numbers,
+)
+
 SURVIVES, FALLS, NOT_IN_PAPER = "survives", "falls", "-"
 KINDS = ("fixed", "directions", "random_push", "sweep")
 RANDOM_TIME_STEP = 0.01  # s: random push starts are rounded to the control period (a multiple of the physics step)
@@ -36,6 +47,22 @@ class Disturbance:
     tilt_deg: float = 0.0  # deg
     tilt_axis_deg: float = 0.0  # horizontal tilt axis, deg from +x (90 = about y)
     tilt_hop: int = 0  # touchdown whose ground is tilted, 0 = none
+
+    def __post_init__(self) -> None:
+        bounds = {
+            "push_force": NON_NEGATIVE,
+            "push_start": NON_NEGATIVE,
+            "push_duration": POSITIVE,
+            "drop": Bounds(-MAX_GROUND_STEP, MAX_GROUND_STEP),
+            "drop_hop": NON_NEGATIVE,
+            "drop_second_hop": NON_NEGATIVE,
+            "tilt_deg": Bounds(-MAX_TILT_DEG, MAX_TILT_DEG),
+            "tilt_hop": NON_NEGATIVE,
+        }
+        try:
+            validate_numbers(self, "disturbance", bounds)
+        except ConfigError as error:
+            raise ScenarioError(str(error)) from None
 
     def kwargs(self) -> dict:
         """As keyword arguments of `fixed_schedule`."""
@@ -84,6 +111,10 @@ class Scenario:
             raise ScenarioError(f"scenario {self.name!r}: kind must be one of {', '.join(KINDS)}, got {self.kind!r}")
         if self.paper_outcome not in (SURVIVES, FALLS, NOT_IN_PAPER):
             raise ScenarioError(f"scenario {self.name!r}: paper_outcome {self.paper_outcome!r}")
+        try:
+            validate_numbers(self, f"scenario {self.name!r}", {"directions": Bounds(1), "sweep_points": Bounds(2)})
+        except ConfigError as error:
+            raise ScenarioError(str(error)) from None
         if self.kind == "sweep" and not (0 <= self.sweep_forces[0] < self.sweep_forces[1]):
             raise ScenarioError(f"scenario {self.name!r}: sweep_forces must be 0 <= min < max, got {self.sweep_forces}")
 
@@ -155,10 +186,24 @@ class Scenario:
         return sorted({int(round(g)) for g in np.linspace(0, min(len(values), lanes) - 1, count)})
 
 
+def _check_params(kind: str, **params: tuple[float, Bounds | None]) -> None:
+    """The parameters of a parametric scenario, each finite and within its bounds (named as the CLI names them)."""
+    try:
+        for name, (value, bounds) in params.items():
+            check_number(f"{kind}: --{name.replace('_', '-')}", value, bounds)
+    except ConfigError as error:
+        raise ScenarioError(str(error)) from None
+
+
 def push(force: float = 25.0, duration: float = 0.1, direction_deg: float = 0.0, at_time: float = 0.8) -> Scenario:
     """A parametric push (N, s, deg from +x, s into the episode), from the CLI."""
-    if force < 0 or duration <= 0 or at_time < 0:
-        raise ScenarioError(f"push: force >= 0 N, duration > 0 s, time >= 0 s, got {force}, {duration}, {at_time}")
+    _check_params(
+        "push",
+        force=(force, NON_NEGATIVE),
+        duration=(duration, POSITIVE),
+        direction_deg=(direction_deg, None),
+        at_time=(at_time, NON_NEGATIVE),
+    )
     name = f"push_{force:g}N_{duration:g}s_{direction_deg:g}deg_at{at_time:g}s"
     return Scenario(
         name,
@@ -171,8 +216,12 @@ def push(force: float = 25.0, duration: float = 0.1, direction_deg: float = 0.0,
 
 def drop(height_cm: float = 3.0, at_hop: int = 3, second_hop: int = 0) -> Scenario:
     """A parametric ground drop (cm, negative raises it) at touchdown `at_hop` (and `second_hop`), from the CLI."""
-    if at_hop < 1 or second_hop < 0:
-        raise ScenarioError(f"drop: --at-hop must be >= 1 and the second hop >= 0, got {at_hop}, {second_hop}")
+    _check_params(
+        "drop",
+        height_cm=(height_cm, Bounds(-100 * MAX_GROUND_STEP, 100 * MAX_GROUND_STEP)),
+        at_hop=(at_hop, Bounds(1)),
+        second_hop=(second_hop, NON_NEGATIVE),
+    )
     again = f"+{second_hop}" if second_hop else ""
     return Scenario(
         f"drop_{height_cm:g}cm_hop{at_hop}{again}",
@@ -183,8 +232,12 @@ def drop(height_cm: float = 3.0, at_hop: int = 3, second_hop: int = 0) -> Scenar
 
 def tilt(deg: float = 3.0, axis_deg: float = 0.0, at_hop: int = 3) -> Scenario:
     """A parametric ground tilt (deg, about the horizontal axis at `axis_deg` from +x) at touchdown `at_hop`."""
-    if at_hop < 1:
-        raise ScenarioError(f"tilt: --at-hop must be >= 1, got {at_hop}")
+    _check_params(
+        "tilt",
+        deg=(deg, Bounds(-MAX_TILT_DEG, MAX_TILT_DEG)),
+        axis_deg=(axis_deg, None),
+        at_hop=(at_hop, Bounds(1)),
+    )
     return Scenario(
         f"tilt_{deg:g}deg_axis{axis_deg:g}_hop{at_hop}",
         f"ground tilted {deg:g} deg about the axis at {axis_deg:g} deg from +x at hop {at_hop}",

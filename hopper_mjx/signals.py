@@ -5,8 +5,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from flax import struct
-from mujoco import mjx
 
+from hopper_mjx.engine import mjx
 from hopper_mjx.robot import RobotIds
 
 # Table 1 of the paper, in its order: (name, unit, meaning).

@@ -38,6 +38,7 @@ from hopper_mjx.ddpg import (
     replay_sample,
 )
 from hopper_mjx.env import EnvState, HopperEnv
+from hopper_mjx.memory import check_fits, tree_bytes
 
 # Env metrics summed over the K steps of an iteration (counts); the others are averaged.
 SUMMED_METRICS = ("episodes", "falls", "nonfinite", "episode_return", "episode_length", "episode_hops", "touchdowns")
@@ -169,9 +170,17 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
         )
         return new_state, metrics
 
+    abstract = jax.eval_shape(init, jax.random.PRNGKey(0))
+    per_host = tree_bytes(abstract) // jax.process_count()
+    collected = tree_bytes(jax.eval_shape(lambda: env.reset(jax.random.PRNGKey(0), lanes))) * tcfg.env_steps_per_iter
+    check_fits(
+        2 * per_host + collected // jax.process_count(),  # the state, its successor, one iteration's lane states
+        f"training {lanes:,} lanes with {capacity:,} replay slots",
+        "lower train.lanes or ddpg.buffer_size",
+    )
     if mesh is None:
         return Trainer(cfg, env, ddpg, init=jax.jit(init), iteration=jax.jit(iteration, donate_argnums=0))
-    shardings = parallel.state_shardings(jax.eval_shape(init, jax.random.PRNGKey(0)), mesh)
+    shardings = parallel.state_shardings(abstract, mesh)
     replicated = NamedSharding(mesh, PartitionSpec())
     return Trainer(
         cfg,

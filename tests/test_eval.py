@@ -152,7 +152,7 @@ def test_short_run_writes_table_figures_and_json(tmp_path, capsys, baseline):
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["--policy", "{tmp}/policy.npz"], "not a readable .npz policy"),
+        (["--policy", "{tmp}/policy.npz"], "is not a policy file"),
         (["--policy", "{tmp}/small.npz"], "maps 10 observations"),
         (["--policy", "{tmp}/missing.npz"], "no policy file"),
         (["--checkpoint", "{tmp}/no_such_run"], "no checkpoint directory"),
@@ -160,6 +160,21 @@ def test_short_run_writes_table_figures_and_json(tmp_path, capsys, baseline):
         (["--controller", "baseline", "--scenario", "moonwalk"], "unknown scenario 'moonwalk'"),
         (["--controller", "baseline", "--seed", "5"], "--seed must be >= 1,000,000"),
         (["--controller", "baseline", "--scenario", "flat", "--force", "30"], "--force do not apply"),
+        (["--controller", "baseline", "--scenario", "push", "--force", "nan"], "--force must be a finite number"),
+        (["--controller", "baseline", "--scenario", "push", "--force=-3"], "--force must be >= 0"),
+        (["--controller", "baseline", "--scenario", "push", "--at-time", "inf"], "--at-time must be a finite"),
+        (["--controller", "baseline", "--scenario", "drop", "--height-cm", "inf"], "--height-cm must be a finite"),
+        (["--controller", "baseline", "--scenario", "drop", "--at-hop", "0"], "--at-hop must be >= 1"),
+        (["--controller", "baseline", "--scenario", "tilt", "--deg", "nan"], "--deg must be a finite number"),
+        (["--controller", "baseline", "--scenario", "tilt", "--deg", "60"], "--deg must be in [-30, 30]"),
+        (["--controller", "baseline", "--duration-s", "nan"], "--duration-s must be a positive number"),
+        (["--controller", "baseline", "--duration-s=-1"], "--duration-s must be a positive number"),
+        (["--controller", "baseline", "--duration-s", "1e9"], "more than the step counter holds"),
+        (["--controller", "baseline", "--duration-s", "1e6"], "GiB free"),
+        (["--controller", "baseline", "--seeds", "100000000"], "evaluating 100,000,000 seeds would need"),
+        (["--controller", "baseline", "--seeds", "0"], "--seeds must be >= 1"),
+        (["--controller", "baseline", "--batch", "0"], "batch of lanes must be >= 1"),
+        (["--controller", "baseline", "--video-s", "nan"], "--video-s must be a positive number"),
     ],
 )
 def test_bad_input_exits_with_one_clear_line(tmp_path, capsys, argv, message):
@@ -170,6 +185,7 @@ def test_bad_input_exits_with_one_clear_line(tmp_path, capsys, argv, message):
     assert code == 2
     assert message in err
     assert err.strip().count("\n") == 0 and "Traceback" not in err
+    assert not (tmp_path / "out").exists()  # refused before anything was written
 
 
 # ----- the disturbances land where and as big as the scenario says -----
@@ -263,3 +279,16 @@ def test_policy_runs_inside_jax_like_the_numpy_policy(tmp_path, capsys):
     assert flight.size > 10
     expected = policy(trace.obs[0, flight - 1]) * policy.action_scale  # N*m, from the obs the policy saw
     np.testing.assert_allclose(trace.torques[0, flight, 1:], expected, atol=1e-4)
+
+
+def test_seeds_in_batches_equal_one_batch(baseline):
+    """8 seeds run as 2 batches of 4 give exactly the per-lane results of two separate 4-seed runs: each lane
+    depends on its own seed only, whatever batch it runs in (the same compiled 4-lane rollout serves both)."""
+    scenario = sc.SCENARIOS["push_random"]  # a random push time and heading per seed
+    batched = ev.Evaluator(baseline.cfg, 2 * LANES, batch=LANES)
+    assert batched.batch == LANES and batched.rollout is baseline.rollout
+    together = batched.run_plan(scenario, SEED)["acc"]
+    apart = [baseline.run_plan(scenario, SEED + offset)["acc"] for offset in (0, LANES)]
+    for key, values in together.items():
+        np.testing.assert_array_equal(values, np.concatenate([part[key] for part in apart]), err_msg=key)
+    assert not together["fell"].all() and together["end_step"].max() > 0  # a real run, not an empty one

@@ -19,6 +19,7 @@ from hopper_mjx import checkpoint, evaluation
 from hopper_mjx.config import MODEL_PATH, Config, replace
 from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError
 from hopper_mjx.training import make_train
+from hopper_mjx.versions import installed_versions
 
 REPO = Path(__file__).resolve().parent.parent
 # Episodes of 0.05 s: every iteration of 5 steps ends all lanes by truncation.
@@ -113,11 +114,20 @@ def test_bad_command_lines_fail_in_one_line(tmp_path):
         (["--resume", "--run-dir", str(tmp_path / "nothing")], "not a hopper_mjx run directory"),
         (["--devices", "0"], "--devices must be >= 1"),
         (["--devices", "3", "--run-dir", str(tmp_path / "three")], "asked for 3 devices, but JAX sees 1"),
+        (["--ddpg.actor-lr", "nan"], "ddpg.actor_lr must be a finite number, got nan"),
+        (["--env.episode-s", "inf"], "env.episode_s must be a finite number, got inf"),
+        (["--env.episode-s=-5"], "env.episode_s must be > 0, got -5.0"),
+        (["--disturbances.push-force-max=-1"], "disturbances.push_force_max must be >= 0"),
+        (["--disturbances.tilt-max-deg", "nan"], "disturbances.tilt_max_deg must be a finite number"),
+        (["--controller.landing-kp=-inf"], "controller.landing_kp must be a finite number"),
+        (["--train.lanes", "100000000"], "GiB free"),
     ):
-        result = train_cli(*args, timeout=120)
+        run_dir = tmp_path / "run"
+        result = train_cli("--run-dir", str(run_dir), *args, timeout=120)
         assert result.returncode == 2, (args, result.stderr)
         lines = [line for line in result.stderr.splitlines() if line.strip()]
         assert len(lines) == 1 and expected in lines[0], (args, result.stderr)
+        assert not run_dir.exists(), args  # refused before anything was written
 
 
 def test_missing_and_corrupt_checkpoints_give_clear_errors(straight_run, tmp_path):
@@ -142,6 +152,7 @@ def test_killed_while_saving_leaves_the_previous_checkpoint(tmp_path):
         from hopper_mjx import checkpoint
         from hopper_mjx.config import Config, replace
         from hopper_mjx.training import make_train
+from hopper_mjx.versions import installed_versions
         cfg = replace(Config(), train={{"lanes": 8}}, ddpg={{"buffer_size": 3_000_000}})
         state = make_train(cfg).init(jax.random.PRNGKey(0))
         checkpoint.save_config({str(tmp_path)!r}, cfg, "test")
@@ -213,12 +224,18 @@ def test_numpy_policy_matches_the_flax_actor(straight_run, tmp_path):
 
 
 def test_policy_names_its_model_and_eval_notes_another(straight_run, tmp_path):
-    """The exported policy carries the MJCF's sha256; evaluating it on a changed MJCF says so."""
+    """The exported policy carries the MJCF's sha256 and the engine's versions; eval notes a change in either."""
     policy = NumpyPolicy.load(straight_run / "policy.npz")
     assert policy.metadata["model_sha256"] == hashlib.sha256(MODEL_PATH.read_bytes()).hexdigest()
+    assert policy.metadata["engine_versions"] == installed_versions()
     notes: list[str] = []
     evaluation.config_from_policy(policy, log=notes.append)
-    assert not any("MJCF" in note for note in notes)
+    assert not notes, notes  # the same model on the same engine: nothing to say
+    policy.metadata["engine_versions"] = {"mujoco": "4.0.1", "mujoco-mjx": "3.17.0"}
+    evaluation.config_from_policy(policy, log=notes.append)
+    assert len(notes) == 1 and "learned on mujoco 4.0.1, mujoco-mjx 3.17.0" in notes[0], notes
+    notes.clear()
+    policy.metadata["engine_versions"] = installed_versions()
     long_torso = MODEL_PATH.read_text().replace(
         'size="0.05 0.05 0.05" mass="12.0"', 'size="0.10 0.05 0.05" mass="12.0"'
     )

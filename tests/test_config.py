@@ -1,0 +1,119 @@
+"""Every invalid number is refused where it enters: the config sections and the scenarios raise the project's
+own error, naming the field and the value (property-based over every numeric field, plus a hand table)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hopper_mjx import config as cf
+from hopper_mjx import scenarios as sc
+
+SECTIONS = {
+    "robot": cf.RobotConfig,
+    "controller": cf.ControllerConfig,
+    "env": cf.EnvConfig,
+    "disturbances": cf.DisturbanceConfig,
+    "ddpg": cf.DDPGConfig,
+    "train": cf.TrainConfig,
+}
+NUMERIC = [
+    (section, f.name)
+    for section, kind in SECTIONS.items()
+    for f in dataclasses.fields(kind)
+    if isinstance(f.default, int | float) and not isinstance(f.default, bool)
+]
+NOT_FINITE = st.sampled_from([math.nan, math.inf, -math.inf])
+
+
+@settings(max_examples=300, deadline=None)
+@given(field=st.sampled_from(NUMERIC), value=NOT_FINITE)
+def test_no_numeric_field_takes_nan_or_inf(field, value):
+    section, name = field
+    with pytest.raises(cf.ConfigError) as error:
+        SECTIONS[section](**{name: value})
+    assert f"{section}.{name}" in str(error.value) and str(value) in str(error.value)
+
+
+# (section, field, a value outside its range): hand-picked, independent of the bounds written in config.py
+OUT_OF_RANGE = [
+    ("robot", "torso_mass", 0.0),
+    ("robot", "toe_mass", -0.1),
+    ("robot", "spring_stiffness", -1.0),
+    ("robot", "timestep", 0.0),
+    ("robot", "timestep", 0.5),
+    ("robot", "solver_iterations", 0),
+    ("controller", "landing_kp", -1.0),
+    ("controller", "arm_torque_limit", 0.0),
+    ("controller", "leg_free_length", -0.3),
+    ("controller", "contact_off_force", -2.0),
+    ("env", "episode_s", 0.0),
+    ("env", "episode_s", 1e12),
+    ("env", "control_dt", -0.01),
+    ("env", "max_leg_tilt", 2.0),
+    ("env", "init_tilt_deg", -1.0),
+    ("env", "init_speed", 100.0),
+    ("env", "action_scale", 0.0),
+    ("disturbances", "push_prob", 1.5),
+    ("disturbances", "push_force_max", -5.0),
+    ("disturbances", "push_duration", 0.0),
+    ("disturbances", "drop_max", 3.0),
+    ("disturbances", "tilt_max_deg", 80.0),
+    ("disturbances", "drop_hop_min", 0),
+    ("ddpg", "actor_lr", 0.0),
+    ("ddpg", "critic_lr", -1e-3),
+    ("ddpg", "gamma", 1.0),
+    ("ddpg", "tau", 0.0),
+    ("ddpg", "batch_size", 0),
+    ("ddpg", "noise_sigma", -0.1),
+    ("ddpg", "noise_theta", 2.5),
+    ("ddpg", "reward_scale", 0.0),
+    ("ddpg", "actor_hidden", (64, 0)),
+    ("train", "lanes", 0),
+    ("train", "iterations", -3),
+    ("train", "env_steps_per_iter", 0),
+    ("train", "seed", -1),
+]
+
+
+@pytest.mark.parametrize("section, name, value", OUT_OF_RANGE)
+def test_out_of_range_values_are_refused_by_name(section, name, value):
+    with pytest.raises(cf.ConfigError) as error:
+        SECTIONS[section](**{name: value})
+    assert f"{section}.{name}" in str(error.value) and str(value) in str(error.value)
+
+
+def test_defaults_and_presets_are_valid():
+    for preset in cf.PRESETS.values():
+        assert cf.replace(preset) == preset  # rebuilt through every __post_init__
+    with pytest.raises(cf.ConfigError, match="multiple of robot.timestep"):
+        cf.replace(cf.Config(), env={"control_dt": 0.005}, robot={"timestep": 0.003})
+
+
+SCENARIO_PARAMS = {
+    sc.push: {
+        "force": st.floats(max_value=-1e-6),
+        "duration": st.floats(max_value=0.0),
+        "at_time": st.floats(max_value=-1e-6),
+    },
+    sc.drop: {"height_cm": st.floats(min_value=20.01), "at_hop": st.integers(max_value=0)},
+    sc.tilt: {"deg": st.floats(min_value=30.01), "at_hop": st.integers(max_value=0)},
+}
+BAD_SCENARIO = st.sampled_from(list(SCENARIO_PARAMS)).flatmap(
+    lambda make: st.sampled_from(list(SCENARIO_PARAMS[make])).flatmap(
+        lambda name: st.tuples(st.just(make), st.just(name), SCENARIO_PARAMS[make][name] | NOT_FINITE)
+    )
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(case=BAD_SCENARIO)
+def test_parametric_scenarios_refuse_bad_values_by_name(case):
+    make, name, value = case
+    with pytest.raises(sc.ScenarioError) as error:
+        make(**{name: value})
+    assert f"--{name.replace('_', '-')}" in str(error.value) and str(value) in str(error.value)

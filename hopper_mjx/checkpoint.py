@@ -13,7 +13,9 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from hopper_mjx.config import Config, ConfigError, config_from_dict, config_to_dict
-from hopper_mjx.ddpg.normalizer import NormalizerState
+from hopper_mjx.ddpg.learner import deployed_actor
+from hopper_mjx.ddpg.networks import actor_layers
+from hopper_mjx.ddpg.normalizer import OBS_CLIP, NormalizerState
 from hopper_mjx.numpy_policy import NumpyPolicy
 from hopper_mjx.robot import model_sha256
 from hopper_mjx.signals import OBS_NAMES
@@ -21,7 +23,6 @@ from hopper_mjx.versions import installed_versions
 
 CONFIG_FILE = "config.json"
 CHECKPOINT_DIR = "checkpoints"
-OBS_CLIP = 10.0  # same clip as hopper_mjx.ddpg.normalizer.normalize's default
 
 
 class CheckpointError(RuntimeError):
@@ -136,12 +137,11 @@ def export_policy(
     extra: dict | None = None,
 ) -> Path:
     """Write the actor, its normalizer, the observation names, the action scale and the provenance to `path`."""
-    params = jax.device_get(actor_params)["params"]
-    layers = sorted(params, key=lambda name: int(name.rsplit("_", 1)[1]))  # Dense_0, Dense_1, ...
+    layers = actor_layers(jax.device_get(actor_params))
     arrays: dict[str, np.ndarray] = {}
-    for i, name in enumerate(layers):
-        arrays[f"kernel_{i}"] = np.asarray(params[name]["kernel"], np.float32)
-        arrays[f"bias_{i}"] = np.asarray(params[name]["bias"], np.float32)
+    for i, (kernel, bias) in enumerate(layers):
+        arrays[f"kernel_{i}"] = np.asarray(kernel, np.float32)
+        arrays[f"bias_{i}"] = np.asarray(bias, np.float32)
     metadata = {
         "config": config_to_dict(cfg),
         "command": command,
@@ -188,7 +188,7 @@ def load_policy_from_checkpoint(run_dir: str | Path, step: int | None = None) ->
     cfg, state, step = restore_run(run_dir, step)
     with tempfile.TemporaryDirectory() as tmp:
         path = export_policy(
-            state.ddpg.actor_params,
+            deployed_actor(state.ddpg, cfg.ddpg),
             state.ddpg.normalizer,
             cfg,
             Path(tmp) / "policy.npz",

@@ -76,7 +76,8 @@ def validate_numbers(obj: object, section: str, bounds: dict[str, Bounds]) -> No
 
 
 PHYSICS_BACKENDS = ("mjx", "mujoco-c")
-REWARDS = ("paper", "paper_fixed", "balance")
+REWARDS = ("paper", "paper_fixed", "balance", "steady")
+OBS_FRAMES = ("world", "heading")
 MAX_EPISODE_STEPS = 2**31 - 1  # control steps: the env counts them in int32
 MAX_GROUND_STEP = 0.20  # m: a ground drop or rise beyond the leg's length is not a disturbance but a cliff
 MAX_TILT_DEG = 30.0  # deg: past this the toe's friction (0.8, ~39 deg) cannot hold any stance
@@ -316,8 +317,12 @@ class EnvConfig:
     episode_s: float = 10.0
     """Episode length before truncation, s (paper's tests: 40 s)."""
     reward: str = "balance"
-    """'paper' (Eq. 6 as printed), 'paper_fixed' (-8|arm world angles|, Fn in body weights) or 'balance'
-    (ruling: every living step worth 0.2-1, no time factor; README 'What training does today' says why)."""
+    """'paper' (Eq. 6 as printed), 'paper_fixed' (-8|arm world angles|, Fn in body weights), 'balance'
+    (ruling: every living step worth 0.2-1, no time factor) or 'steady' (ruling: 'balance' that also charges
+    speed, the arms' travel and spin, quadratically; env.STEADY); docs say which the presets use and why."""
+    obs_frame: str = "world"
+    """Axes of the horizontal components of Table 1's velocities and leg angles (and of the stance PD's risky
+    test): 'world' (as printed) or 'heading' (the torso's heading frame, so the policy need not see its yaw)."""
     alive_bonus: float = 0.0
     """Ruling: added to every living step (inside Eq. 6's bracket, or to balance's alive term; 0 = as defined)."""
     policy_in_all_phases: bool = False
@@ -342,6 +347,11 @@ class EnvConfig:
     """Initial body tilt drawn uniformly up to this, deg, about a random horizontal axis."""
     init_speed: float = 0.1
     """Initial horizontal speed drawn uniformly up to this, m/s, in a random direction."""
+    init_yaw_deg: float = 0.0
+    """Initial heading drawn uniformly in +-this, deg (ruling for training: start where drift leads; evaluation
+    keeps 0)."""
+    init_arm_deg: float = 0.0
+    """Initial arm joint angles drawn uniformly in +-this, deg (ruling for training, as init_yaw_deg)."""
 
     def __post_init__(self) -> None:
         bounds = {
@@ -354,6 +364,8 @@ class EnvConfig:
             "drop_height_max": Bounds(0.0, 2.0),
             "init_tilt_deg": Bounds(0.0, 45.0),
             "init_speed": Bounds(0.0, 10.0),  # m/s
+            "init_yaw_deg": Bounds(0.0, 180.0),
+            "init_arm_deg": Bounds(0.0, 80.0),  # the stops are at 90
         }
         validate_numbers(self, "env", bounds)
         _check(
@@ -363,6 +375,10 @@ class EnvConfig:
         )
         _check(
             self.reward in REWARDS, f"env.reward must be one of {', '.join(map(repr, REWARDS))}, got {self.reward!r}"
+        )
+        _check(
+            self.obs_frame in OBS_FRAMES,
+            f"env.obs_frame must be one of {', '.join(map(repr, OBS_FRAMES))}, got {self.obs_frame!r}",
         )
         _check(
             self.flight_controller in ("policy", "residual", "baseline", "none"),
@@ -410,6 +426,9 @@ class DDPGConfig:
     action_l2: float = 0.0
     """Weight of mean(action^2) added to the actor loss, in Q units (0 = plain DDPG; OpenAI's HER DDPG uses 1):
     keeps the tanh off its rails where the critic's action gradient is noise."""
+    actor_average: float = 0.0
+    """Polyak rate per update of a slow average of the actor, which is then what is validated and exported
+    (0 = off: the online actor). DDPG's actor swings between updates; an average over ~1/rate updates does less."""
     twin_critics: bool = False
     """TD3's clipped double Q: two critics, the target takes the smaller (off = plain DDPG, as in the paper)."""
     target_noise: float = 0.0
@@ -439,6 +458,7 @@ class DDPGConfig:
             "target_noise": NON_NEGATIVE,
             "target_noise_clip": NON_NEGATIVE,
             "policy_delay": AT_LEAST_ONE,
+            "actor_average": FRACTION,
         }
         validate_numbers(self, "ddpg", bounds)
         _check(
@@ -470,6 +490,13 @@ class TrainConfig:
     """Keep the last this many checkpoints."""
     log_every: int = 5
     """Log metrics every this many iterations."""
+    eval_every: int = 0
+    """Validate the actor (no noise, flat ground, seeds from 2,000,000) every this many iterations, and export the
+    one that validated best as policy.npz (the last as policy_last.npz); 0 = off: policy.npz is the last."""
+    eval_seeds: int = 32
+    """Validation seeds (parallel lanes)."""
+    eval_duration_s: float = 40.0
+    """Validation episode length, s (the paper's flat test: 40)."""
     init_from: str = ""
     """Start the learner (networks, targets, optimizers, normalizer) from this run directory's newest
     checkpoint, or from RUN_DIR@STEP, instead of fresh weights: a curriculum (e.g. robust from paper)."""
@@ -485,7 +512,13 @@ class TrainConfig:
         )
         bounds = {name: AT_LEAST_ONE for name in at_least_one}
         bounds |= {"updates_per_iter": NON_NEGATIVE, "warmup_iters": NON_NEGATIVE, "seed": Bounds(0, 2**32 - 1)}
+        bounds |= {"eval_every": NON_NEGATIVE, "eval_seeds": AT_LEAST_ONE, "eval_duration_s": POSITIVE}
         validate_numbers(self, "train", bounds)
+        _check(
+            self.eval_every % self.log_every == 0,
+            f"train.eval_every {self.eval_every} must be a multiple of train.log_every {self.log_every} "
+            "(validations are logged with the metrics)",
+        )
 
 
 @dataclass(frozen=True)

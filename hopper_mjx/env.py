@@ -34,9 +34,12 @@ REWARD_TERMS = (
     "torque3",
     "arm1_level",
     "arm2_level",
+    "speed",
+    "spin",
     "alive",
 )
 IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
+STATIONARY_REWARDS = ("balance", "steady")  # no time factor; the others are Eq. 6's 60 t [terms] Ts
 
 
 @struct.dataclass
@@ -100,14 +103,33 @@ def reward_terms(
     max_leg_tilt: float = 0.6,
     torque_limit: float = 1.0,
 ) -> dict:
-    """The bracketed terms of Eq. 6 ('paper', 'paper_fixed'), or the bounded 'balance' terms, each on its own.
+    """The bracketed terms of Eq. 6 ('paper', 'paper_fixed'), or the bounded 'balance' / 'steady' terms, each on
+    its own.
 
     'balance' keeps every living step worth between 0.2 and 1 (alive 1, leg tilt up to -0.2 per axis,
     arm joint angle and arm torque up to -0.1 each), so surviving always beats falling; the paper's terms
     can turn a living step negative once the arms swing, which teaches a learner to fall early.
+    'steady' (weights in STEADY) also charges what drifts before a fall, quadratically near zero: the
+    horizontal speed, the arms' travel toward their stops and the yaw rate, and the leg's tilt in degrees
+    rather than as a fraction of the fall limit.
     """
+    zero = jnp.float32(0.0)
+    if variant == "steady":
+        return {
+            "leg_x": -STEADY["leg"][0] * _bowl(s.leg_angles[0], STEADY["leg"][1]),
+            "leg_y": -STEADY["leg"][0] * _bowl(s.leg_angles[1], STEADY["leg"][1]),
+            "arm1_joint": -STEADY["arm"][0] * _bowl(s.arm_joint_angles[0], STEADY["arm"][1]),
+            "arm2_joint": -STEADY["arm"][0] * _bowl(s.arm_joint_angles[1], STEADY["arm"][1]),
+            "toe_force": zero,
+            "torque2": -STEADY["torque"][0] * jnp.minimum(jnp.abs(torques[1]) / torque_limit, 1.0),
+            "torque3": -STEADY["torque"][0] * jnp.minimum(jnp.abs(torques[2]) / torque_limit, 1.0),
+            "arm1_level": zero,
+            "arm2_level": zero,
+            "speed": -STEADY["speed"][0] * _bowl(jnp.linalg.norm(s.body_velocity[:2]), STEADY["speed"][1]),
+            "spin": -STEADY["spin"][0] * _bowl(s.yaw_rate, STEADY["spin"][1]),
+            "alive": jnp.float32(1.0 + alive_bonus),
+        }
     if variant == "balance":
-        zero = jnp.float32(0.0)
         return {
             "leg_x": -0.2 * jnp.minimum(jnp.abs(s.leg_angles[0]) / max_leg_tilt, 1.0),
             "leg_y": -0.2 * jnp.minimum(jnp.abs(s.leg_angles[1]) / max_leg_tilt, 1.0),
@@ -118,6 +140,8 @@ def reward_terms(
             "torque3": -0.1 * jnp.minimum(jnp.abs(torques[2]) / torque_limit, 1.0),
             "arm1_level": zero,
             "arm2_level": zero,
+            "speed": zero,
+            "spin": zero,
             "alive": jnp.float32(1.0 + alive_bonus),
         }
     level_sign = 8.0 if variant == "paper" else -8.0  # printed +8|.| contradicts "keep the hands horizontal"
@@ -132,8 +156,26 @@ def reward_terms(
         "torque3": 0.35 - 5.0 * jnp.abs(torques[2]),
         "arm1_level": level_sign * jnp.abs(s.arm_world_angles[0]),
         "arm2_level": level_sign * jnp.abs(s.arm_world_angles[1]),
+        "speed": zero,
+        "spin": zero,
         "alive": jnp.float32(alive_bonus),
     }
+
+
+# 'steady': (weight, scale) of each penalty, charged as weight * min((value / scale)^2, 1). The weights sum to
+# 0.8, so a living step is worth 0.2-1 and surviving always beats falling.
+STEADY = {
+    "leg": (0.15, 0.1),  # per axis; rad: the leg 6 deg from vertical costs the full 0.15
+    "arm": (0.1, 0.6),  # per arm joint; rad: the arms' travel is a budget (stops at +-1.57)
+    "speed": (0.2, 0.5),  # horizontal body speed, m/s: hopping in place, not drifting away
+    "spin": (0.05, 1.0),  # yaw rate, rad/s: the arms act about the torso's axes, which turn with it
+    "torque": (0.025, 1.0),  # per arm motor, charged linearly in |T| / limit
+}
+
+
+def _bowl(value: jax.Array, scale: float) -> jax.Array:
+    """min((value / scale)^2, 1): quadratic near zero, saturating at one scale."""
+    return jnp.minimum(jnp.square(value / scale), 1.0)
 
 
 class HopperEnv:
@@ -163,19 +205,24 @@ class HopperEnv:
     # ----- reset -----
 
     def initial_state(self, key: jax.Array, schedule: dist.Schedule) -> LaneState:
-        """A fresh lane: dropped from a random height with a random small tilt and horizontal speed."""
+        """A fresh lane: dropped from a random height with a random small tilt and horizontal speed (and, where
+        the config asks, a random heading and arm angles)."""
         cfg, ids = self.cfg.env, self.robot.ids
         k_height, k_axis, k_tilt, k_dir, k_speed = jax.random.split(key, 5)
+        k_yaw, k_arms = jax.random.fold_in(key, 1), jax.random.fold_in(key, 2)  # the five draws above stay as they were
         height = jax.random.uniform(k_height, (), minval=cfg.drop_height_min, maxval=cfg.drop_height_max)
         axis = dist.horizontal(jax.random.uniform(k_axis, (), maxval=2 * math.pi))
         tilt = jnp.deg2rad(jax.random.uniform(k_tilt, (), maxval=cfg.init_tilt_deg))
-        quat = dist.axis_angle_quat(axis, tilt)
+        yaw = jnp.deg2rad(jax.random.uniform(k_yaw, (), minval=-cfg.init_yaw_deg, maxval=cfg.init_yaw_deg))
+        quat = _quat_mul(dist.axis_angle_quat(jnp.array([0.0, 0.0, 1.0]), yaw), dist.axis_angle_quat(axis, tilt))
         toe_world = _rotate(quat, self._toe_offset)
         position = jnp.array([0.0, 0.0, 0.0]).at[2].set(height + self._toe_radius - toe_world[2])
         velocity = jax.random.uniform(k_speed, (), maxval=cfg.init_speed) * dist.horizontal(
             jax.random.uniform(k_dir, (), maxval=2 * math.pi)
         )
+        arms = jnp.deg2rad(jax.random.uniform(k_arms, (2,), minval=-cfg.init_arm_deg, maxval=cfg.init_arm_deg))
         qpos = self._template.qpos.at[0:3].set(position).at[3:7].set(quat)
+        qpos = qpos.at[ids.arm1_qpos].set(arms[0]).at[ids.arm2_qpos].set(arms[1])
         qvel = self._template.qvel.at[0:3].set(velocity)
         ground_pos = jnp.zeros(3)
         ground_quat = jnp.asarray(IDENTITY_QUAT)
@@ -184,7 +231,7 @@ class HopperEnv:
         )
         data = self._fresh_data(qpos, qvel, ground_pos, ground_quat)
         torques = jnp.zeros(3)
-        obs = observation(read_signals(ids, data), torques)
+        obs = observation(self._in_obs_frame(read_signals(ids, data)), torques)
         return LaneState(
             data=data,
             obs=obs,
@@ -282,8 +329,15 @@ class HopperEnv:
 
     # ----- step -----
 
-    def _arm_torques(self, s: Signals, action: jax.Array, phase: jax.Array) -> jax.Array:
-        """(T2, T3): the flight controller's in flight, the stance PD's in contact (N*m)."""
+    def _in_obs_frame(self, s: Signals) -> Signals:
+        """The signals as the policy sees them: world axes (Table 1 as printed) or the torso's heading frame."""
+        return s.in_heading_frame() if self.cfg.env.obs_frame == "heading" else s
+
+    def _arm_torques(self, s: Signals, seen: Signals, action: jax.Array, phase: jax.Array) -> jax.Array:
+        """(T2, T3): the flight controller's in flight, the stance PD's in contact (N*m).
+
+        `s` is in world axes (the baseline turns it into the heading frame itself); `seen` in env.obs_frame,
+        the frame the policy observes and the stance PD's risky-landing test reads its leg angles in."""
         ccfg, ecfg = self.cfg.controller, self.cfg.env
         baseline = ctl.baseline_flight_torques(s.leg_angles, s.leg_rates, s.body_velocity, ccfg, s.yaw)
         flight = {
@@ -295,7 +349,7 @@ class HopperEnv:
         if ecfg.policy_in_all_phases and ecfg.flight_controller in ("policy", "residual"):
             return flight
         # arm 1 turns about y (pairs with the leg angle about y), arm 2 about x.
-        stance = ctl.arm_torque(s.arm_world_angles, s.arm_world_rates, s.leg_angles[::-1], ccfg)
+        stance = ctl.arm_torque(seen.arm_world_angles, seen.arm_world_rates, seen.leg_angles[::-1], ccfg)
         return jnp.where(phase == ctl.FLIGHT, flight, stance)
 
     def step_lane(self, lane: LaneState, action: jax.Array) -> tuple[LaneState, dict]:
@@ -325,7 +379,7 @@ class HopperEnv:
             ground_pos = jnp.where(liftoff, next_pos, ground_pos)
             ground_quat = jnp.where(liftoff, next_quat, ground_quat)
             t1 = ctl.jump_torque(new_phase, s.alpha, s.alpha_rate, s.spring_d, s.spring_rate, ccfg)
-            arms = self._arm_torques(s, action, new_phase)
+            arms = self._arm_torques(s, self._in_obs_frame(s), action, new_phase)
             torques = jnp.concatenate([t1[None], arms]) * (0.0 if cfg.env.actuators_off else 1.0)
             t1, arms = torques[0], torques[1:]
             ctrl = (
@@ -348,7 +402,7 @@ class HopperEnv:
 
         s = read_signals(ids, data)
         finite = lane_is_finite(data)
-        obs = observation(s, torques)
+        obs = observation(self._in_obs_frame(s), torques)
         charged = torques  # the torque terms charge the learner for the torque it chose
         if cfg.env.flight_controller == "residual":  # ... which, on top of the baseline, is only its addition
             charged = torques.at[1:].set(jnp.where(phase == ctl.FLIGHT, action, 0.0))
@@ -364,7 +418,7 @@ class HopperEnv:
         )
         steps = lane.steps + 1
         episode_time = steps * cfg.env.control_dt  # s, the t of Eq. 6
-        if cfg.env.reward == "balance":  # stationary: the same state is worth the same at any time
+        if cfg.env.reward in STATIONARY_REWARDS:  # the same state is worth the same at any time
             reward = sum(terms.values())
         else:  # Eq. 6: r = 60 t [terms] Ts, t the time into the episode (unobserved by the policy)
             reward = 60.0 * episode_time * sum(terms.values()) * cfg.env.control_dt
@@ -437,6 +491,11 @@ class HopperEnv:
 
 def _select(mask: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
     return jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b)
+
+
+def _quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Hamilton product a * b of (w, x, y, z) quaternions: rotate by b, then by a."""
+    return jnp.concatenate([a[:1] * b[:1] - a[1:] @ b[1:], a[0] * b[1:] + b[0] * a[1:] + jnp.cross(a[1:], b[1:])])
 
 
 def _rotate(quat: jax.Array, v: jax.Array) -> jax.Array:

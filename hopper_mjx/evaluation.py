@@ -42,7 +42,14 @@ RECORD_LANES = 4  # lanes whose trajectories are kept for figures and video
 CHUNK_STEPS = 50  # control steps per while-loop chunk (0.5 s): the rollout can stop after any chunk
 SATURATION_TOL = 1e-4  # a torque within this fraction of its limit counts as saturated
 TORQUES = ("t1", "t2", "t3")
-ENV_FIELDS_FROM_POLICY = ("control_dt", "reward", "policy_in_all_phases", "max_leg_tilt", "min_torso_height")
+ENV_FIELDS_FROM_POLICY = (
+    "control_dt",
+    "reward",
+    "obs_frame",
+    "policy_in_all_phases",
+    "max_leg_tilt",
+    "min_torso_height",
+)
 
 
 class EvalError(Exception):
@@ -75,6 +82,8 @@ def eval_config(controller: str, duration_s: float, base: Config | None = None) 
                 "actuators_off": controller == "none",  # the paper's passive drop: T1 = T2 = T3 = 0
                 "init_tilt_deg": defaults.init_tilt_deg,
                 "init_speed": defaults.init_speed,
+                "init_yaw_deg": defaults.init_yaw_deg,
+                "init_arm_deg": defaults.init_arm_deg,
                 "drop_height_min": defaults.drop_height_min,
                 "drop_height_max": defaults.drop_height_max,
             },
@@ -400,11 +409,12 @@ class Evaluator:
         self,
         cfg: Config,
         lanes: int,
-        policy: NumpyPolicy | None = None,
+        policy: NumpyPolicy | tuple | None = None,
         record: int = RECORD_LANES,
         batch: int | None = None,
         progress: bool = False,
     ) -> None:
+        """`policy`: a NumpyPolicy, or its `policy_params` (a learner's actor during training), or None."""
         if (policy is None) != (cfg.env.flight_controller not in LEARNED):
             raise EvalError(f"a policy is needed exactly when env.flight_controller is one of {', '.join(LEARNED)}")
         check_seeds(FIRST_EVAL_SEED, lanes)
@@ -417,7 +427,7 @@ class Evaluator:
         self.cfg, self.lanes, self.policy, self.progress = cfg, lanes, policy, progress
         self.batch = min(lanes, batch or lanes_that_fit(cfg, min(record, lanes)))
         self.rollout = get_rollout(cfg, self.batch, min(record, self.batch))
-        self.params = policy_params(policy)
+        self.params = policy_params(policy) if isinstance(policy, NumpyPolicy) else policy
 
     @property
     def duration_s(self) -> float:

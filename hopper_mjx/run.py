@@ -14,9 +14,12 @@ from jax.sharding import Mesh
 
 from hopper_mjx import checkpoint, parallel
 from hopper_mjx.config import Config, ConfigError
+from hopper_mjx.ddpg import deployed_actor
+from hopper_mjx.numpy_policy import NumpyPolicy
 from hopper_mjx.training import TrainState, make_train
 
-POLICY_FILE = "policy.npz"
+POLICY_FILE = "policy.npz"  # the exported actor: the best on validation when train.eval_every > 0, else the last
+LAST_POLICY_FILE = "policy_last.npz"  # with validation on: the last iteration's actor
 
 
 class MetricsLog:
@@ -132,8 +135,16 @@ def train(
     log = MetricsLog(run_dir, enabled=is_writer)
     iteration = parallel.compile_in_step(trainer.iteration, state)
     total = cfg.train.iterations
+    validate = _validator(cfg, is_writer)
+    best = _best_validation(run_dir / POLICY_FILE) if resume and validate else None
     window, started, last = Window(), time.time(), None
     progress = _progress(show_progress and is_writer)
+
+    def export(path: Path, extra: dict) -> Path:
+        counters = {"iterations": int(state.iteration), "env_steps": int(state.env_steps)}
+        args = (deployed_actor(state.ddpg, cfg.ddpg), state.ddpg.normalizer, cfg, path, command)
+        return checkpoint.export_policy(*args, counters | extra)
+
     with progress:
         task = progress.add_task("compiling", total=total, completed=start, stats="first iteration compiles the step")
         for it in range(start, total):
@@ -145,6 +156,15 @@ def train(
             if done % cfg.train.log_every == 0 or done == total:
                 row = {"iteration": done, "env_steps": int(state.env_steps), "wall_s": time.time() - started}
                 row.update(window.summary(cfg))
+                if validate is not None:
+                    row.update(VALIDATION_COLUMNS)  # every row has the columns: metrics.csv's header is the first's
+                    if done % cfg.train.eval_every == 0 or done == total:
+                        progress.update(task, description="validating")
+                        result = validate(state.ddpg, done)
+                        row.update(result.row())
+                        if best is None or result.survival >= best["survival"]:  # ties: the later, trained longer
+                            best = {"iteration": done, "survival": result.survival, "time_up_s": result.time_up_s}
+                            export(run_dir / POLICY_FILE, {"validation": best})
                 log.write(row)
                 last = row
                 progress.update(task, completed=done, description="training", stats=_stats(row))
@@ -158,16 +178,46 @@ def train(
         print("last log:", _stats(last))
     policy = None
     if is_writer:
-        policy = checkpoint.export_policy(
-            state.ddpg.actor_params,
-            state.ddpg.normalizer,
-            cfg,
-            run_dir / POLICY_FILE,
-            command,
-            {"iterations": int(state.iteration), "env_steps": int(state.env_steps)},
-        )
+        if validate is None:
+            policy = export(run_dir / POLICY_FILE, {})
+        else:
+            export(run_dir / LAST_POLICY_FILE, {})
+            policy = run_dir / POLICY_FILE
+            print(
+                f"best validation: {best['survival']:.0%} of {cfg.train.eval_seeds} seeds survive "
+                f"{cfg.train.eval_duration_s:g} s of flat ground, at iteration {best['iteration']} -> {policy}"
+            )
         print(f"checkpoints: {run_dir / checkpoint.CHECKPOINT_DIR}  policy: {policy}")
     return state, policy
+
+
+VALIDATION_COLUMNS = {
+    "val/survival": math.nan,
+    "val/time_up_s": math.nan,
+    "val/hops": math.nan,
+    "val/seconds": math.nan,
+}
+
+
+def _validator(cfg: Config, is_writer: bool) -> Any:
+    """The validation rollout when train.eval_every asks for one (one process only: it runs on the host's
+    first device), else None."""
+    if not cfg.train.eval_every or not is_writer:
+        return None
+    if jax.process_count() > 1:
+        print("note: validation (train.eval_every) runs only in single-process training; skipped")
+        return None
+    from hopper_mjx.validation import Validator  # the evaluation stack, only when asked for
+
+    return Validator(cfg)
+
+
+def _best_validation(policy: Path) -> dict | None:
+    """The validation record of the best policy a resumed run has exported so far, if any."""
+    if not policy.is_file():
+        return None
+    record = NumpyPolicy.load(policy).metadata.get("validation")
+    return record if isinstance(record, dict) and "survival" in record else None
 
 
 def _learner_from(cfg: Config, source: str, fresh: Any) -> Any:
@@ -192,7 +242,7 @@ def export_from_checkpoint(run_dir: str | Path, out: str | Path | None, command:
     cfg, state, step = checkpoint.restore_run(run_dir)
     out = Path(out) if out else Path(run_dir) / POLICY_FILE
     return checkpoint.export_policy(
-        state.ddpg.actor_params,
+        deployed_actor(state.ddpg, cfg.ddpg),
         state.ddpg.normalizer,
         cfg,
         out,
@@ -207,6 +257,7 @@ def _stats(row: dict[str, float]) -> str:
         f"{fmt(row['env_steps_per_s'], ',.0f')} env steps/s | episodes {row['episodes']:.0f} | "
         f"return {fmt(row['mean_return'], '.1f')} | hops/episode {fmt(row['hops_per_episode'], '.1f')} | "
         f"episode {fmt(row['mean_episode_s'], '.2f')} s"
+        + (f" | validation {row['val/survival']:.0%}" if np.isfinite(row.get("val/survival", np.nan)) else "")
     )
 
 

@@ -55,18 +55,44 @@ class Signals:
     leg_rates: jax.Array  # (2,) rad/s
     alpha: jax.Array  # rad
     alpha_rate: jax.Array  # rad/s
-    arm_world_angles: jax.Array  # (2,) rad: arm 1 about y, arm 2 about x
-    arm_world_rates: jax.Array  # (2,) rad/s
+    arm_world_angles: (
+        jax.Array
+    )  # (2,) rad: each arm rod's elevation above the horizontal (arm 1 about y, arm 2 about x)
+    arm_world_rates: jax.Array  # (2,) rad/s: its rate about its own hinge axis (torso y, torso x)
     arm_joint_angles: jax.Array  # (2,) rad
     toe_force: jax.Array  # N
     spring_d: jax.Array  # m
     spring_rate: jax.Array  # m/s
+
+    def in_heading_frame(self) -> Signals:
+        """The same signals with their horizontal components in the torso's heading frame (x forward, turned
+        by yaw about world z): body and toe velocity, leg angles and rates. The arms' angles and rates are
+        about their own hinges already. A robot turned about z then reads as one that is not."""
+        c, s = jnp.cos(self.yaw), jnp.sin(self.yaw)
+
+        def turn(xy: jax.Array) -> jax.Array:  # world (x, y) components into the heading frame
+            return jnp.stack([c * xy[0] + s * xy[1], -s * xy[0] + c * xy[1]])
+
+        def turn_tilt(angles: jax.Array) -> jax.Array:  # (about x, about y): their tangents turn like a vector
+            return jnp.arctan(turn(jnp.tan(angles)))
+
+        return self.replace(
+            body_velocity=self.body_velocity.at[:2].set(turn(self.body_velocity[:2])),
+            toe_velocity=self.toe_velocity.at[:2].set(turn(self.toe_velocity[:2])),
+            leg_angles=turn_tilt(self.leg_angles),
+            leg_rates=turn(self.leg_rates),
+        )
 
 
 def _heading(quat: jax.Array) -> jax.Array:
     """Yaw of a (w, x, y, z) quaternion, rad: where its x axis points in the horizontal plane."""
     w, x, y, z = quat
     return jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def _elevation(direction: jax.Array) -> jax.Array:
+    """Angle of a direction above the horizontal plane, rad (negative below it)."""
+    return jnp.arctan2(direction[2], jnp.linalg.norm(direction[:2]))
 
 
 def read_signals(ids: RobotIds, data: mjx.Data) -> Signals:
@@ -93,9 +119,12 @@ def read_signals(ids: RobotIds, data: mjx.Data) -> Signals:
         leg_rates=leg_angvel[:2],
         alpha=data.qpos[ids.fourlink_qpos],
         alpha_rate=data.qvel[ids.fourlink_dof],
-        # About +y, x goes to (cos, 0, -sin); about +x, y goes to (0, cos, sin).
-        arm_world_angles=jnp.stack([jnp.arctan2(-arm1_rod[2], arm1_rod[0]), jnp.arctan2(arm2_rod[2], arm2_rod[1])]),
-        arm_world_rates=jnp.stack([torso_angvel[1], torso_angvel[0]]) + arm_joint_rates,
+        # About +y, x goes to (cos, 0, -sin) (the -x end rises); about +x, y goes to (0, cos, sin): so the rod's
+        # elevation, whatever the heading (the angle about world y alone reads +-90 deg once the torso has
+        # turned 90 deg about z, which sent the stance arm PD to its limits).
+        arm_world_angles=jnp.stack([_elevation(-arm1_rod), _elevation(arm2_rod)]),
+        # The free joint's angular velocity is in the torso frame, whose y and x axes are the arms' hinges.
+        arm_world_rates=jnp.stack([data.qvel[4], data.qvel[3]]) + arm_joint_rates,
         arm_joint_angles=jnp.stack([data.qpos[ids.arm1_qpos], data.qpos[ids.arm2_qpos]]),
         toe_force=ids.sensor(sensordata, "toe_touch", 1)[0],
         spring_d=data.qpos[ids.spring_qpos],

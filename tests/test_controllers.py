@@ -135,6 +135,32 @@ def test_reward_terms_by_hand():
     worst = reward_terms(_signals(leg=(0.6, 0.6), arm_joints=(2, 2)), jnp.asarray([0, 1, 1.0]), 0, 16, "balance")
     np.testing.assert_allclose(float(sum(worst.values())), 0.2, rtol=1e-6)  # a living step is never worth less
 
+    moving = _signals(leg=(0.05, -0.3), arm_joints=(0.3, -3.0)).replace(
+        body_velocity=jnp.asarray([0.3, -0.4, 2.0]), yaw_rate=jnp.float32(-0.5)
+    )
+    steady = reward_terms(moving, torques, 10.0, 16.0, "steady", 0.0, 0.6, 1.0)
+    expected = {
+        "leg_x": -0.15 * (0.05 / 0.1) ** 2,
+        "leg_y": -0.15,  # 0.3 rad > 0.1: saturated
+        "arm1_joint": -0.1 * (0.3 / 0.6) ** 2,
+        "arm2_joint": -0.1,
+        "speed": -0.2 * (0.5 / 0.5) ** 2,  # |(0.3, -0.4)| = 0.5 m/s; the vertical 2 m/s is hopping, not drift
+        "spin": -0.05 * 0.5**2,
+        "torque2": -0.025 * 0.5,
+        "torque3": -0.025,
+        "toe_force": 0.0,
+        "arm1_level": 0.0,
+        "arm2_level": 0.0,
+        "alive": 1.0,
+    }
+    assert set(steady) == set(expected)
+    for name, value in expected.items():
+        np.testing.assert_allclose(float(steady[name]), value, rtol=1e-5, atol=1e-7, err_msg=name)
+    worst = moving.replace(leg_angles=jnp.asarray([1.0, 1.0]), arm_joint_angles=jnp.asarray([2.0, 2.0]))
+    worst = worst.replace(yaw_rate=jnp.float32(9.0))
+    worst_terms = reward_terms(worst, jnp.asarray([0, 1, 1.0]), 0, 16, "steady")
+    np.testing.assert_allclose(float(sum(worst_terms.values())), 0.2, rtol=1e-5)  # a living step is worth >= 0.2
+
     fixed = reward_terms(_signals(), torques, 10.0, 16.0, "paper_fixed")
     paper = reward_terms(_signals(), torques, 10.0, 16.0, "paper")
     np.testing.assert_allclose(float(fixed["toe_force"]), 0.3 * 10.0 / 16.0, rtol=1e-6)  # Fn in body weights

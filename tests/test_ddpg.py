@@ -14,6 +14,7 @@ from hopper_mjx.config import DDPGConfig
 from hopper_mjx.ddpg import (
     Transition,
     critic_target,
+    deployed_actor,
     make_ddpg,
     noise_decay,
     noise_init,
@@ -335,6 +336,27 @@ def test_soft_update_moves_targets_by_tau():
     np.testing.assert_allclose(
         soft_update({"w": jnp.array([0.0, 2.0])}, {"w": jnp.array([1.0, 0.0])}, 0.25)["w"], [0.25, 1.5]
     )
+
+
+def test_actor_average_trails_the_actor_and_is_what_is_deployed():
+    """ddpg.actor_average = 0.3: after each update the average moves 30% of the way to the new online actor;
+    off (0), the deployed actor is the online one and the average never moves."""
+    cfg = dataclasses.replace(SMALL_CFG, actor_average=0.3)
+    ddpg = make_ddpg(OBS_DIM, ACTION_DIM, cfg)
+    state = ddpg.init(jax.random.key(0))
+    update = jax.jit(ddpg.update)
+    first, _ = update(state, _random_batch(jax.random.key(1), 8))
+    second, _ = update(first, _random_batch(jax.random.key(2), 8))
+    expected = jax.tree.map(lambda a, o: 0.7 * a + 0.3 * o, first.average_actor_params, second.actor_params)
+    jax.tree.map(
+        lambda e, n: np.testing.assert_allclose(n, e, rtol=1e-5, atol=1e-7), expected, second.average_actor_params
+    )
+    assert deployed_actor(second, cfg) is second.average_actor_params
+    gap = jax.tree.map(lambda a, o: float(jnp.max(jnp.abs(a - o))), second.average_actor_params, second.actor_params)
+    assert max(jax.tree.leaves(gap)) > 0.0  # it trails
+    plain, _ = jax.jit(make_ddpg(OBS_DIM, ACTION_DIM, SMALL_CFG).update)(state, _random_batch(jax.random.key(1), 8))
+    assert deployed_actor(plain, SMALL_CFG) is plain.actor_params
+    jax.tree.map(np.testing.assert_array_equal, plain.average_actor_params, state.average_actor_params)
 
 
 def test_td3_options_take_the_smaller_target_and_delay_the_actor():

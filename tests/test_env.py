@@ -65,10 +65,38 @@ def test_observation_names_and_meaning(baseline_env):
     assert o["A_4l"] == pytest.approx(0.7) and o["P_s"] == pytest.approx(-0.03) and o["V_s"] == pytest.approx(0.25)
     assert o["A_a1"] == pytest.approx(0.3) and o["A_a2"] == pytest.approx(-0.4)
     arm1_rod = c.site_xmat[ids.arm1_site].reshape(3, 3)[:, 0]
-    assert o["A_a1_y"] == pytest.approx(np.arctan2(-arm1_rod[2], arm1_rod[0]), abs=1e-5)
+    assert o["A_a1_y"] == pytest.approx(np.arctan2(-arm1_rod[2], np.linalg.norm(arm1_rod[:2])), abs=1e-5)
+    arm2_rod = c.site_xmat[ids.arm2_site].reshape(3, 3)[:, 1]
+    assert o["A_a2_x"] == pytest.approx(np.arctan2(arm2_rod[2], np.linalg.norm(arm2_rod[:2])), abs=1e-5)
     assert o["W_b_z"] == pytest.approx(c.sensordata[ids.sensor_adr["torso_angvel"] + 2], abs=1e-5)
     assert [o["T_1"], o["T_2"], o["T_3"]] == pytest.approx([1.5, -0.25, 0.5])
     assert o["F_n"] == 0.0  # in the air
+
+
+def test_heading_frame_signals_do_not_see_a_turn_about_z(baseline_env):
+    """The same tilted, moving, arms-swung state, and that state turned by 100 deg about world z: in the torso's
+    heading frame every signal reads the same (and the arms' elevations do in any frame)."""
+    env, ids, model = baseline_env, baseline_env.robot.ids, baseline_env.robot.mj_model
+    qpos, qvel = np.array(model.qpos0), np.zeros(model.nv)
+    qpos[:3], qpos[3:7] = [0.0, 0.0, 0.5], [np.cos(0.1), np.sin(0.1) * 0.6, np.sin(0.1) * 0.8, 0.0]
+    qpos[ids.arm1_qpos], qpos[ids.arm2_qpos] = 0.3, -0.4
+    qvel[:6] = [0.5, -0.3, -1.0, 0.4, -0.6, 0.2]  # world linear, torso-frame angular velocity
+    turn = 100.0 * np.pi / 180
+    turned_qpos, turned_qvel = qpos.copy(), qvel.copy()
+    mujoco.mju_mulQuat(turned_qpos[3:7], np.array([np.cos(turn / 2), 0, 0, np.sin(turn / 2)]), qpos[3:7])
+    rz = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
+    turned_qvel[:2] = rz @ qvel[:2]
+    ground = (jnp.zeros(3), jnp.array([1.0, 0, 0, 0]))
+    signals = [
+        read_signals(ids, env._fresh_data(jnp.asarray(p, jnp.float32), jnp.asarray(v, jnp.float32), *ground))
+        for p, v in ((qpos, qvel), (turned_qpos, turned_qvel))
+    ]
+    straight, turned = (s.in_heading_frame() for s in signals)
+    assert float(turned.yaw - straight.yaw) == pytest.approx(turn, abs=1e-5)
+    for name in ("body_velocity", "toe_velocity", "leg_angles", "leg_rates", "arm_world_angles", "arm_world_rates"):
+        np.testing.assert_allclose(getattr(turned, name), getattr(straight, name), atol=2e-5, err_msg=name)
+    assert np.abs(np.asarray(signals[1].leg_angles - signals[0].leg_angles)).max() > 0.05  # world axes do see it
+    np.testing.assert_allclose(signals[1].arm_world_angles, signals[0].arm_world_angles, atol=2e-5)
 
 
 def test_same_seed_same_trajectory_and_resets_are_randomized(baseline_env, baseline_step):

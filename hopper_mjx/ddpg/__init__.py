@@ -6,10 +6,11 @@ from hopper_mjx.ddpg.learner import (
     Transition,
     critic_target,
     ddpg_init,
+    deployed_actor,
     make_ddpg,
     soft_update,
 )
-from hopper_mjx.ddpg.networks import Actor, Critic
+from hopper_mjx.ddpg.networks import Actor, Critic, actor_layers
 from hopper_mjx.ddpg.noise import NoiseState, noise_decay, noise_init, noise_reset, noise_sample
 from hopper_mjx.ddpg.normalizer import NormalizerState, normalize, normalizer_init, normalizer_update
 from hopper_mjx.ddpg.replay import ReplayBuffer, replay_init, replay_insert, replay_sample
@@ -23,8 +24,10 @@ __all__ = [
     "NormalizerState",
     "ReplayBuffer",
     "Transition",
+    "actor_layers",
     "critic_target",
     "ddpg_init",
+    "deployed_actor",
     "make_ddpg",
     "noise_decay",
     "noise_init",

@@ -45,6 +45,7 @@ class DDPGState:
     critic_params: Params
     target_actor_params: Params
     target_critic_params: Params
+    average_actor_params: Params  # slow Polyak average of the actor (ddpg.actor_average): the one deployed
     actor_opt_state: optax.OptState
     critic_opt_state: optax.OptState
     normalizer: NormalizerState
@@ -106,6 +107,7 @@ def ddpg_init(key: jax.Array, obs_dim: int, action_dim: int, cfg: DDPGConfig) ->
         critic_params=critic_params,
         target_actor_params=_copy(actor_params),
         target_critic_params=_copy(critic_params),
+        average_actor_params=_copy(actor_params),
         actor_opt_state=actor_opt.init(actor_params),
         critic_opt_state=critic_opt.init(critic_params),
         normalizer=normalizer_init(obs_dim),
@@ -188,7 +190,11 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
             moved = jax.lax.cond(state.update_count % cfg.policy_delay == 0, move_actor_and_targets, hold)
         actor_params, actor_opt_state, target_actor_params, target_critic_params = moved
 
+        average = state.average_actor_params
+        if cfg.actor_average > 0:  # static choice
+            average = soft_update(average, actor_params, cfg.actor_average)
         new_state = state.replace(
+            average_actor_params=average,
             actor_params=actor_params,
             critic_params=critic_params,
             target_actor_params=target_actor_params,
@@ -208,3 +214,8 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
         return new_state, metrics
 
     return DDPG(init=init, act=act, update=update, actor=actor, critic=critic)
+
+
+def deployed_actor(state: DDPGState, cfg: DDPGConfig) -> Params:
+    """The actor to evaluate and export: the slow average when ddpg.actor_average > 0, else the online one."""
+    return state.average_actor_params if cfg.actor_average > 0 else state.actor_params

@@ -56,3 +56,11 @@ class Critic(nn.Module):
         init = symmetric_uniform(FINAL_INIT_SCALE)
         q = nn.Dense(1, kernel_init=init, bias_init=init)(x)
         return q[..., 0]
+
+
+def actor_layers(actor_params: dict) -> list[tuple[jax.Array, jax.Array]]:
+    """The actor's Dense layers in order as (kernel [in, out], bias [out]): what the NumPy export and the
+    evaluation's forward pass (hopper_mjx.numpy_policy.mlp_forward) consume."""
+    params = actor_params["params"]
+    names = sorted(params, key=lambda name: int(name.rsplit("_", 1)[1]))  # Dense_0, Dense_1, ...
+    return [(params[name]["kernel"], params[name]["bias"]) for name in names]

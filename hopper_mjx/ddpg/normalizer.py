@@ -53,7 +53,10 @@ def normalizer_update(state: NormalizerState, batch: jax.Array) -> NormalizerSta
     return NormalizerState(mean=mean, var=var, count=total)
 
 
-def normalize(state: NormalizerState, obs: jax.Array, clip: float = 10.0, eps: float = 1e-8) -> jax.Array:
+OBS_CLIP = 10.0  # normalized observations are clipped to [-OBS_CLIP, OBS_CLIP]
+
+
+def normalize(state: NormalizerState, obs: jax.Array, clip: float = OBS_CLIP, eps: float = 1e-8) -> jax.Array:
     """(obs - mean) / sqrt(var + eps), clipped to [-clip, clip]; obs [..., obs_dim] -> same shape.
 
     The clip bounds what the networks see when a rare observation (or a feature that was constant so far)

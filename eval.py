@@ -38,7 +38,7 @@ PARAMETRIC_DEFAULTS = {
 def build_parser() -> argparse.ArgumentParser:
     """The CLI; every option says its unit."""
     from hopper_mjx.evaluation import FIRST_EVAL_SEED
-    from hopper_mjx.scenarios import names
+    from hopper_mjx.evaluation.scenarios import names
 
     p = argparse.ArgumentParser(
         prog="eval.py",
@@ -84,8 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def parametric_scenario(args: argparse.Namespace) -> list:
     """The scenarios named by --scenario, with the parametric options checked against it."""
-    from hopper_mjx import scenarios
-    from hopper_mjx.evaluation import EvalError
+    from hopper_mjx.evaluation import EvalError, scenarios
 
     given = {k for opts in PARAMETRIC_OPTIONS.values() for k in opts if getattr(args, k) is not None}
     allowed = set(PARAMETRIC_OPTIONS.get(args.scenario, ()))
@@ -96,6 +95,20 @@ def parametric_scenario(args: argparse.Namespace) -> list:
         return list(scenarios.select(args.scenario))
     values = {k: PARAMETRIC_DEFAULTS[k] if getattr(args, k) is None else getattr(args, k) for k in allowed}
     return [getattr(scenarios, args.scenario)(**values)]
+
+
+def load_checkpoint_policy(directory: Path) -> object:
+    """The newest checkpoint's policy (a NumpyPolicy), checked like an exported one."""
+    from hopper_mjx import evaluation as ev
+    from hopper_mjx.training.checkpoint import CheckpointError, load_policy_from_checkpoint
+
+    if not directory.is_dir():
+        raise ev.EvalError(f"no checkpoint directory at {str(directory)!r}")
+    try:
+        policy = load_policy_from_checkpoint(directory)
+    except (CheckpointError, OSError, ValueError, KeyError) as error:
+        raise ev.EvalError(f"cannot load a policy from checkpoint {str(directory)!r}: {error}") from None
+    return ev.check_policy(policy, str(directory))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -110,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     if args.policy is not None:
         policy, tags = ev.load_policy(args.policy), {"policy": str(args.policy)}
     elif args.checkpoint is not None:
-        policy, tags = ev.load_checkpoint_policy(args.checkpoint), {"checkpoint": str(args.checkpoint)}
+        policy, tags = load_checkpoint_policy(args.checkpoint), {"checkpoint": str(args.checkpoint)}
     base = ev.config_from_policy(policy) if policy is not None else None
     cfg = ev.eval_config(ev.learned_controller(base) if policy is not None else args.controller, args.duration_s, base)
     if args.physics:
@@ -125,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
         f"\nwrote {args.out / 'results.json'}, {args.out / 'results.csv'}" + ("" if args.no_figures else " and figures")
     )
     if args.video:
-        from hopper_mjx.figures import make_video
+        from hopper_mjx.evaluation.figures import make_video
 
         first = chosen[0].name
         video, hint = make_video(
@@ -145,8 +158,8 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write(f"eval.py: error: {error}\n")
         return 2
     from hopper_mjx.config import ConfigError
+    from hopper_mjx.evaluation.scenarios import ScenarioError
     from hopper_mjx.numpy_policy import PolicyFileError
-    from hopper_mjx.scenarios import ScenarioError
 
     enable_compilation_cache(REPO / ".jax_cache")
     parser = build_parser()

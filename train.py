@@ -28,7 +28,8 @@ def main(argv: list[str] | None = None) -> int:
     from hopper_mjx.versions import EngineVersionError
 
     try:
-        from hopper_mjx import checkpoint, cli, run
+        from hopper_mjx import cli
+        from hopper_mjx.training import checkpoint, run
     except EngineVersionError as error:  # mujoco and mujoco-mjx from different releases
         sys.stderr.write(f"train.py: error: {error}\n")
         return 2
@@ -69,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.devices is not None and args.devices < 1:
         cli.fail(parser.prog, f"--devices must be >= 1, got {args.devices}")
 
-    from hopper_mjx import parallel
+    from hopper_mjx.training import parallel
 
     if args.distributed:
         parallel.initialize_distributed(args.coordinator, args.num_processes, args.process_id)

@@ -62,7 +62,7 @@ def case(lanes: int, reps: int, warmup_scans: int, seed: int, physics: str = "mj
 
     from hopper_mjx.config import Config, replace
     from hopper_mjx.env import HopperEnv
-    from hopper_mjx.physics import lane_is_finite, make_physics_step
+    from hopper_mjx.sim.physics import lane_is_finite, make_physics_step
 
     env = HopperEnv(replace(Config(), robot={"physics": physics}))
     robot, n_sub = env.robot, env.n_substeps

@@ -2,7 +2,7 @@
 
 All three train on the hopper (the quick preset's config unless --preset says otherwise) with `--lanes`
 parallel lanes until `--budget` env (control) steps, and all three are evaluated the same way: Brax's own
-`acting.Evaluator` on `hopper_mjx.brax_env.BraxHopperEnv` under Brax's training wrap, `--eval-envs` lanes,
+`acting.Evaluator` on `hopper_mjx.interop.brax_env.BraxHopperEnv` under Brax's training wrap, `--eval-envs` lanes,
 one full episode each (cfg.episode_steps control steps), deterministic policy (our actor without noise;
 SAC's and PPO's tanh of the mean). Evaluations run at step 0 and after each of `--evals` equal chunks.
 
@@ -265,8 +265,8 @@ def case_ddpg(spec: dict[str, Any]) -> dict[str, Any]:
     import numpy as np
     from brax.training import acting
 
-    from hopper_mjx.brax_env import BraxHopperEnv, wrap_for_training
     from hopper_mjx.config import replace
+    from hopper_mjx.interop.brax_env import BraxHopperEnv, wrap_for_training
     from hopper_mjx.training import make_train
 
     cfg = _config(spec)
@@ -329,7 +329,7 @@ def case_sac(spec: dict[str, Any]) -> dict[str, Any]:
     started, clock = _child_start(spec)
     from brax.training.agents.sac import train as sac
 
-    from hopper_mjx.brax_env import BraxHopperEnv
+    from hopper_mjx.interop.brax_env import BraxHopperEnv
 
     cfg = _config(spec)
     tcfg, dcfg, lanes = cfg.train, cfg.ddpg, spec["lanes"]
@@ -380,7 +380,7 @@ def case_ppo(spec: dict[str, Any]) -> dict[str, Any]:
     started, clock = _child_start(spec)
     from brax.training.agents.ppo import train as ppo
 
-    from hopper_mjx.brax_env import BraxHopperEnv
+    from hopper_mjx.interop.brax_env import BraxHopperEnv
 
     cfg = _config(spec)
     tcfg, dcfg, lanes = cfg.train, cfg.ddpg, spec["lanes"]

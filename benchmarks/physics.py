@@ -96,7 +96,7 @@ def random_torques(robot: Any, calls: int, lanes: int, seed: int) -> np.ndarray:
 
 
 def _finite_lanes(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-    """The criterion of hopper_mjx.physics.lane_is_finite, on NumPy arrays."""
+    """The criterion of hopper_mjx.sim.physics.lane_is_finite, on NumPy arrays."""
     finite = np.all(np.isfinite(qpos), axis=-1) & np.all(np.isfinite(qvel), axis=-1)
     with np.errstate(invalid="ignore"):
         return finite & np.all(np.abs(qvel) < 1e4, axis=-1)
@@ -144,8 +144,8 @@ def case_mjx(case: dict[str, Any]) -> dict[str, Any]:
     from mujoco import mjx
 
     from hopper_mjx.config import RobotConfig
-    from hopper_mjx.physics import lane_is_finite, make_physics_step
-    from hopper_mjx.robot import load_robot
+    from hopper_mjx.sim.physics import lane_is_finite, make_physics_step
+    from hopper_mjx.sim.robot import load_robot
 
     lanes, calls, impl, warmup = case["lanes"], case["calls"], case["impl"], case.get("warmup", 0)
     overrides = {k: case[k] for k in ("solver_iterations", "ls_iterations", "physics") if k in case}
@@ -197,7 +197,7 @@ def case_c_batch(case: dict[str, Any]) -> dict[str, Any]:
     """MuJoCo's C stepping over N simulations on a thread pool (`mujoco.batch.Batch`, else `mujoco.rollout`)."""
     import mujoco
 
-    from hopper_mjx.robot import load_robot
+    from hopper_mjx.sim.robot import load_robot
 
     lanes, calls, nthread, warmup = case["lanes"], case["calls"], case["nthread"], case.get("warmup", 0)
     robot = load_robot()
@@ -308,7 +308,7 @@ def case_c_single(case: dict[str, Any]) -> dict[str, Any]:
     """One MjData stepped by mj_step in a Python loop: the scale for what 'fast' means per lane."""
     import mujoco
 
-    from hopper_mjx.robot import load_robot
+    from hopper_mjx.sim.robot import load_robot
 
     calls = case["calls"]
     robot = load_robot()

@@ -1,7 +1,7 @@
 """Lanes split over 1 vs 2 CPU devices on this machine: env steps/s and training steps/s, and the scaling.
 
 One child process starts JAX with XLA_FLAGS=--xla_force_host_platform_device_count=2 and times, alternately,
-the same total lanes on one device (no mesh) and split over two (hopper_mjx.parallel.lane_mesh(2)):
+the same total lanes on one device (no mesh) and split over two (hopper_mjx.training.parallel.lane_mesh(2)):
 - env-only: a jitted lax.scan of K = train.env_steps_per_iter control steps with zero actions;
 - training: `trainer.iteration` (collect K steps, insert, U updates; warm-up 0 so every timed call learns).
 Both are counted in control steps per second (lanes * K / s). The scaling efficiency is
@@ -47,9 +47,8 @@ def case(lanes: int, reps: int) -> dict[str, Any]:
     import jax.numpy as jnp
 
     enable_compilation_cache()
-    from hopper_mjx import parallel
     from hopper_mjx.config import PRESETS, replace
-    from hopper_mjx.training import make_train
+    from hopper_mjx.training import make_train, parallel
 
     assert jax.device_count() == 2, f"expected 2 forced CPU devices, got {jax.devices()}"
     cfg = replace(PRESETS["quick"], train={"lanes": lanes, "warmup_iters": 0})

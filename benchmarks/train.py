@@ -167,7 +167,7 @@ def case(preset: str, lanes: int, reps: int, warmup: int, seed: int, physics: st
     progress(0, reps)
 
     # --- bare physics: the same K control periods of the backend's physics step, no controllers or resets ---
-    from hopper_mjx.physics import make_physics_step
+    from hopper_mjx.sim.physics import make_physics_step
 
     physics_step = make_physics_step(env.robot, env.n_substeps)
 

@@ -36,6 +36,7 @@ class Bounds:
     hi: float | None = None
     lo_open: bool = False
     hi_open: bool = False
+    why: str = ""  # said after the bounds in the error message
 
     def admits(self, value: float) -> bool:
         if self.lo is not None and (value <= self.lo if self.lo_open else value < self.lo):
@@ -44,16 +45,19 @@ class Bounds:
 
     def __str__(self) -> str:
         if self.hi is None:
-            return f"{'>' if self.lo_open else '>='} {self.lo:g}"
-        if self.lo is None:
-            return f"{'<' if self.hi_open else '<='} {self.hi:g}"
-        return f"in {'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}{')' if self.hi_open else ']'}"
+            text = f"{'>' if self.lo_open else '>='} {self.lo:g}"
+        elif self.lo is None:
+            text = f"{'<' if self.hi_open else '<='} {self.hi:g}"
+        else:
+            text = f"in {'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}{')' if self.hi_open else ']'}"
+        return f"{text} ({self.why})" if self.why else text
 
 
 POSITIVE = Bounds(0.0, lo_open=True)
 NON_NEGATIVE = Bounds(0.0)
 AT_LEAST_ONE = Bounds(1.0)
 FRACTION = Bounds(0.0, 1.0)
+HOP = Bounds(1.0, why="hops count from 1")
 
 
 def check_number(name: str, value: float, bounds: Bounds | None = None, shown: object = None) -> None:
@@ -283,10 +287,10 @@ class DisturbanceConfig:
             "drop_max": Bounds(-MAX_GROUND_STEP, MAX_GROUND_STEP),
             "tilt_min_deg": Bounds(-MAX_TILT_DEG, MAX_TILT_DEG),
             "tilt_max_deg": Bounds(-MAX_TILT_DEG, MAX_TILT_DEG),
-            "drop_hop_min": AT_LEAST_ONE,
-            "drop_hop_max": AT_LEAST_ONE,
-            "tilt_hop_min": AT_LEAST_ONE,
-            "tilt_hop_max": AT_LEAST_ONE,
+            "drop_hop_min": HOP,
+            "drop_hop_max": HOP,
+            "tilt_hop_min": HOP,
+            "tilt_hop_max": HOP,
             "drop_second_hop": NON_NEGATIVE,
         }
         validate_numbers(self, "disturbances", bounds)
@@ -319,7 +323,7 @@ class EnvConfig:
     reward: str = "balance"
     """'paper' (Eq. 6 as printed), 'paper_fixed' (-8|arm world angles|, Fn in body weights), 'balance'
     (ruling: every living step worth 0.2-1, no time factor) or 'steady' (ruling: 'balance' that also charges
-    speed, the arms' travel and spin, quadratically; env.STEADY); docs say which the presets use and why."""
+    speed, the arms' travel and spin, quadratically; reward.STEADY); docs say which the presets use and why."""
     obs_frame: str = "world"
     """Axes of the horizontal components of Table 1's velocities and leg angles (and of the stance PD's risky
     test): 'world' (as printed) or 'heading' (the torso's heading frame, so the policy need not see its yaw)."""
@@ -491,10 +495,12 @@ class TrainConfig:
     log_every: int = 5
     """Log metrics every this many iterations."""
     eval_every: int = 0
-    """Validate the actor (no noise, flat ground, seeds from 2,000,000) every this many iterations, and export the
+    """Validate the actor (no noise, train.eval_scenario, seeds from 2,000,000) every this many iterations, and export the
     one that validated best as policy.npz (the last as policy_last.npz); 0 = off: policy.npz is the last."""
     eval_seeds: int = 32
     """Validation seeds (parallel lanes)."""
+    eval_scenario: str = "flat"
+    """The evaluation scenario validated on (hopper_mjx.evaluation.scenarios; not a sweep), e.g. 'push_random'."""
     eval_duration_s: float = 40.0
     """Validation episode length, s (the paper's flat test: 40)."""
     init_from: str = ""

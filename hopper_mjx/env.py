@@ -15,31 +15,17 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from hopper_mjx import controllers as ctl
-from hopper_mjx import disturbances as dist
+from hopper_mjx import control as ctl
 from hopper_mjx.config import Config, ConfigError
-from hopper_mjx.engine import mjx, mujoco
-from hopper_mjx.physics import apply_inputs, check_lanes, lane_is_finite, lane_step
-from hopper_mjx.robot import Robot, load_robot
-from hopper_mjx.signals import OBS_DIM, Signals, observation, read_signals
+from hopper_mjx.control import disturbances as dist
+from hopper_mjx.reward import REWARD_TERMS, reward_terms, step_reward
+from hopper_mjx.sim.engine import mjx, mujoco
+from hopper_mjx.sim.physics import apply_inputs, check_lanes, lane_is_finite, lane_step
+from hopper_mjx.sim.robot import Robot, load_robot
+from hopper_mjx.sim.signals import OBS_DIM, Signals, observation, read_signals
 
 ACTION_DIM = 2  # (T2, T3), each in [-1, 1], times env.action_scale N*m
-REWARD_TERMS = (
-    "leg_x",
-    "leg_y",
-    "arm1_joint",
-    "arm2_joint",
-    "toe_force",
-    "torque2",
-    "torque3",
-    "arm1_level",
-    "arm2_level",
-    "speed",
-    "spin",
-    "alive",
-)
 IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
-STATIONARY_REWARDS = ("balance", "steady")  # no time factor; the others are Eq. 6's 60 t [terms] Ts
 
 
 @struct.dataclass
@@ -91,91 +77,6 @@ class EnvState:
     @property
     def done(self) -> jax.Array:
         return self.lanes.terminated | self.lanes.truncated
-
-
-def reward_terms(
-    s: Signals,
-    torques: jax.Array,
-    mean_toe_force: jax.Array,
-    body_weight: float,
-    variant: str,
-    alive_bonus: float = 0.0,
-    max_leg_tilt: float = 0.6,
-    torque_limit: float = 1.0,
-) -> dict:
-    """The bracketed terms of Eq. 6 ('paper', 'paper_fixed'), or the bounded 'balance' / 'steady' terms, each on
-    its own.
-
-    'balance' keeps every living step worth between 0.2 and 1 (alive 1, leg tilt up to -0.2 per axis,
-    arm joint angle and arm torque up to -0.1 each), so surviving always beats falling; the paper's terms
-    can turn a living step negative once the arms swing, which teaches a learner to fall early.
-    'steady' (weights in STEADY) also charges what drifts before a fall, quadratically near zero: the
-    horizontal speed, the arms' travel toward their stops and the yaw rate, and the leg's tilt in degrees
-    rather than as a fraction of the fall limit.
-    """
-    zero = jnp.float32(0.0)
-    if variant == "steady":
-        return {
-            "leg_x": -STEADY["leg"][0] * _bowl(s.leg_angles[0], STEADY["leg"][1]),
-            "leg_y": -STEADY["leg"][0] * _bowl(s.leg_angles[1], STEADY["leg"][1]),
-            "arm1_joint": -STEADY["arm"][0] * _bowl(s.arm_joint_angles[0], STEADY["arm"][1]),
-            "arm2_joint": -STEADY["arm"][0] * _bowl(s.arm_joint_angles[1], STEADY["arm"][1]),
-            "toe_force": zero,
-            "torque2": -STEADY["torque"][0] * jnp.minimum(jnp.abs(torques[1]) / torque_limit, 1.0),
-            "torque3": -STEADY["torque"][0] * jnp.minimum(jnp.abs(torques[2]) / torque_limit, 1.0),
-            "arm1_level": zero,
-            "arm2_level": zero,
-            "speed": -STEADY["speed"][0] * _bowl(jnp.linalg.norm(s.body_velocity[:2]), STEADY["speed"][1]),
-            "spin": -STEADY["spin"][0] * _bowl(s.yaw_rate, STEADY["spin"][1]),
-            "alive": jnp.float32(1.0 + alive_bonus),
-        }
-    if variant == "balance":
-        return {
-            "leg_x": -0.2 * jnp.minimum(jnp.abs(s.leg_angles[0]) / max_leg_tilt, 1.0),
-            "leg_y": -0.2 * jnp.minimum(jnp.abs(s.leg_angles[1]) / max_leg_tilt, 1.0),
-            "arm1_joint": -0.1 * jnp.minimum(jnp.abs(s.arm_joint_angles[0]) / (jnp.pi / 2), 1.0),
-            "arm2_joint": -0.1 * jnp.minimum(jnp.abs(s.arm_joint_angles[1]) / (jnp.pi / 2), 1.0),
-            "toe_force": zero,
-            "torque2": -0.1 * jnp.minimum(jnp.abs(torques[1]) / torque_limit, 1.0),
-            "torque3": -0.1 * jnp.minimum(jnp.abs(torques[2]) / torque_limit, 1.0),
-            "arm1_level": zero,
-            "arm2_level": zero,
-            "speed": zero,
-            "spin": zero,
-            "alive": jnp.float32(1.0 + alive_bonus),
-        }
-    level_sign = 8.0 if variant == "paper" else -8.0  # printed +8|.| contradicts "keep the hands horizontal"
-    force = mean_toe_force if variant == "paper" else mean_toe_force / body_weight
-    return {
-        "leg_x": 0.6 - jnp.abs(s.leg_angles[0]),
-        "leg_y": 0.6 - jnp.abs(s.leg_angles[1]),
-        "arm1_joint": -jnp.abs(s.arm_joint_angles[0]),
-        "arm2_joint": -jnp.abs(s.arm_joint_angles[1]),
-        "toe_force": 0.3 * force,
-        "torque2": 0.35 - 5.0 * jnp.abs(torques[1]),
-        "torque3": 0.35 - 5.0 * jnp.abs(torques[2]),
-        "arm1_level": level_sign * jnp.abs(s.arm_world_angles[0]),
-        "arm2_level": level_sign * jnp.abs(s.arm_world_angles[1]),
-        "speed": zero,
-        "spin": zero,
-        "alive": jnp.float32(alive_bonus),
-    }
-
-
-# 'steady': (weight, scale) of each penalty, charged as weight * min((value / scale)^2, 1). The weights sum to
-# 0.8, so a living step is worth 0.2-1 and surviving always beats falling.
-STEADY = {
-    "leg": (0.15, 0.1),  # per axis; rad: the leg 6 deg from vertical costs the full 0.15
-    "arm": (0.1, 0.6),  # per arm joint; rad: the arms' travel is a budget (stops at +-1.57)
-    "speed": (0.2, 0.5),  # horizontal body speed, m/s: hopping in place, not drifting away
-    "spin": (0.05, 1.0),  # yaw rate, rad/s: the arms act about the torso's axes, which turn with it
-    "torque": (0.025, 1.0),  # per arm motor, charged linearly in |T| / limit
-}
-
-
-def _bowl(value: jax.Array, scale: float) -> jax.Array:
-    """min((value / scale)^2, 1): quadratic near zero, saturating at one scale."""
-    return jnp.minimum(jnp.square(value / scale), 1.0)
 
 
 class HopperEnv:
@@ -352,6 +253,55 @@ class HopperEnv:
         stance = ctl.arm_torque(seen.arm_world_angles, seen.arm_world_rates, seen.leg_angles[::-1], ccfg)
         return jnp.where(phase == ctl.FLIGHT, flight, stance)
 
+    def hybrid_torques(
+        self, s: Signals, phase: jax.Array, action: jax.Array
+    ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+        """The hybrid controller of one physics substep: (new phase, touchdown, lift-off, torques (T1, T2, T3) N*m).
+
+        The phase detector, the jump PD (T1, Eq. 1-3) and the arm torques: the flight controller's in flight,
+        the stance PD's (Eq. 4-5) in contact."""
+        ccfg = self.cfg.controller
+        new_phase = ctl.detect_phase(phase, s.toe_force, s.spring_rate, ccfg)
+        touchdown = (phase == ctl.FLIGHT) & (new_phase != ctl.FLIGHT)
+        liftoff = (phase != ctl.FLIGHT) & (new_phase == ctl.FLIGHT)
+        t1 = ctl.jump_torque(new_phase, s.alpha, s.alpha_rate, s.spring_d, s.spring_rate, ccfg)
+        arms = self._arm_torques(s, self._in_obs_frame(s), action, new_phase)
+        torques = jnp.concatenate([t1[None], arms]) * (0.0 if self.cfg.env.actuators_off else 1.0)
+        return new_phase, touchdown, liftoff, torques
+
+    def step_reward(
+        self,
+        s: Signals,
+        torques: jax.Array,
+        action: jax.Array,
+        phase: jax.Array,
+        mean_toe_force: jax.Array,
+        steps: jax.Array,
+    ) -> tuple[jax.Array, dict]:
+        """This control step's reward and its terms (env.reward), from the signals at its end."""
+        ecfg = self.cfg.env
+        charged = torques  # the torque terms charge the learner for the torque it chose
+        if ecfg.flight_controller == "residual":  # ... which, on top of the baseline, is only its addition
+            charged = torques.at[1:].set(jnp.where(phase == ctl.FLIGHT, action, 0.0))
+        terms = reward_terms(
+            s,
+            charged,
+            mean_toe_force,
+            self.body_weight,
+            ecfg.reward,
+            ecfg.alive_bonus,
+            ecfg.max_leg_tilt,
+            self.cfg.controller.arm_torque_limit,
+        )
+        return step_reward(terms, ecfg.reward, steps * ecfg.control_dt, ecfg.control_dt), terms
+
+    def has_fallen(self, s: Signals, ground_pos: jax.Array, ground_quat: jax.Array) -> jax.Array:
+        """Termination: the leg tilted past env.max_leg_tilt about x or y, or the torso near its ground."""
+        torso_height = dist.height_above_ground(s.body_position, ground_pos, ground_quat)
+        return (jnp.max(jnp.abs(s.leg_angles)) > self.cfg.env.max_leg_tilt) | (
+            torso_height < self.cfg.env.min_torso_height
+        )
+
     def step_lane(self, lane: LaneState, action: jax.Array) -> tuple[LaneState, dict]:
         """One control step of one lane, no reset (vmappable; `step` is this vmapped plus the auto-reset).
 
@@ -359,42 +309,26 @@ class HopperEnv:
         holds each reward term and `fell`. Nothing here looks at other lanes.
         """
         cfg, ids, model = self.cfg, self.robot.ids, self.robot.mjx_model
-        ccfg = cfg.controller
-        dt = self.robot.cfg.timestep
-        action = jnp.clip(
-            jnp.clip(action, -1.0, 1.0) * cfg.env.action_scale, -ccfg.arm_torque_limit, ccfg.arm_torque_limit
-        )
+        limit = cfg.controller.arm_torque_limit
+        action = jnp.clip(jnp.clip(action, -1.0, 1.0) * cfg.env.action_scale, -limit, limit)  # N*m
         start_time = lane.steps * cfg.env.control_dt
 
         def substep(carry: tuple, i: jax.Array) -> tuple:
             data, phase, hops, ground_pos, ground_quat, torques, toe_force_sum = carry
             s = read_signals(ids, data)
-            new_phase = ctl.detect_phase(phase, s.toe_force, s.spring_rate, ccfg)
-            touchdown = (phase == ctl.FLIGHT) & (new_phase != ctl.FLIGHT)
-            liftoff = (phase != ctl.FLIGHT) & (new_phase == ctl.FLIGHT)
+            phase, touchdown, liftoff, torques = self.hybrid_torques(s, phase, action)
             hops = hops + touchdown.astype(jnp.int32)
             next_pos, next_quat = dist.ground_after_liftoff(
                 lane.schedule, hops + 1, s.toe_position, ground_pos, ground_quat
             )
             ground_pos = jnp.where(liftoff, next_pos, ground_pos)
             ground_quat = jnp.where(liftoff, next_quat, ground_quat)
-            t1 = ctl.jump_torque(new_phase, s.alpha, s.alpha_rate, s.spring_d, s.spring_rate, ccfg)
-            arms = self._arm_torques(s, self._in_obs_frame(s), action, new_phase)
-            torques = jnp.concatenate([t1[None], arms]) * (0.0 if cfg.env.actuators_off else 1.0)
-            t1, arms = torques[0], torques[1:]
-            ctrl = (
-                jnp.zeros(model.nu)
-                .at[ids.fourlink_act]
-                .set(t1)
-                .at[ids.arm1_act]
-                .set(arms[0])
-                .at[ids.arm2_act]
-                .set(arms[1])
-            )
-            push = dist.push_at(lane.schedule, start_time + i * dt)
+            actuators = jnp.asarray([ids.fourlink_act, ids.arm1_act, ids.arm2_act])
+            ctrl = jnp.zeros(model.nu).at[actuators].set(torques)
+            push = dist.push_at(lane.schedule, start_time + i * self.robot.cfg.timestep)
             data = apply_inputs(self.robot, data, ctrl, push, ground_pos, ground_quat)
             data = self._physics_step(data)
-            return (data, new_phase, hops, ground_pos, ground_quat, torques, toe_force_sum + s.toe_force), None
+            return (data, phase, hops, ground_pos, ground_quat, torques, toe_force_sum + s.toe_force), None
 
         carry = (lane.data, lane.phase, lane.hops, lane.ground_pos, lane.ground_quat, lane.torques, jnp.float32(0.0))
         carry, _ = jax.lax.scan(substep, carry, jnp.arange(self.n_substeps))
@@ -402,29 +336,11 @@ class HopperEnv:
 
         s = read_signals(ids, data)
         finite = lane_is_finite(data)
-        obs = observation(self._in_obs_frame(s), torques)
-        charged = torques  # the torque terms charge the learner for the torque it chose
-        if cfg.env.flight_controller == "residual":  # ... which, on top of the baseline, is only its addition
-            charged = torques.at[1:].set(jnp.where(phase == ctl.FLIGHT, action, 0.0))
-        terms = reward_terms(
-            s,
-            charged,
-            toe_force_sum / self.n_substeps,
-            self.body_weight,
-            cfg.env.reward,
-            cfg.env.alive_bonus,
-            cfg.env.max_leg_tilt,
-            ccfg.arm_torque_limit,
-        )
         steps = lane.steps + 1
-        episode_time = steps * cfg.env.control_dt  # s, the t of Eq. 6
-        if cfg.env.reward in STATIONARY_REWARDS:  # the same state is worth the same at any time
-            reward = sum(terms.values())
-        else:  # Eq. 6: r = 60 t [terms] Ts, t the time into the episode (unobserved by the policy)
-            reward = 60.0 * episode_time * sum(terms.values()) * cfg.env.control_dt
-        torso_height = dist.height_above_ground(s.body_position, ground_pos, ground_quat)
-        fell = (jnp.max(jnp.abs(s.leg_angles)) > cfg.env.max_leg_tilt) | (torso_height < cfg.env.min_torso_height)
+        reward, terms = self.step_reward(s, torques, action, phase, toe_force_sum / self.n_substeps, steps)
+        fell = self.has_fallen(s, ground_pos, ground_quat)
         # A non-finite lane ends as terminated with a zeroed observation and reward: never learned from.
+        obs = observation(self._in_obs_frame(s), torques)
         obs = jnp.where(finite & jnp.all(jnp.isfinite(obs)), obs, 0.0)
         reward = jnp.where(finite & jnp.isfinite(reward), reward, 0.0)
         terminated = fell | ~finite

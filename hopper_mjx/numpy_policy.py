@@ -48,7 +48,7 @@ class NumpyPolicy:
 
     @classmethod
     def load(cls, path: str | Path) -> NumpyPolicy:
-        """Read and validate a policy file written by `hopper_mjx.checkpoint.export_policy`."""
+        """Read and validate a policy file written by `hopper_mjx.training.checkpoint.export_policy`."""
         path = Path(path)
         if not path.is_file():
             raise PolicyFileError(f"no policy file at {str(path)!r}")

@@ -2,7 +2,7 @@
 
 mujoco and mujoco-mjx are versioned together; a mismatched pair imports fine and then fails deep inside
 `mjx.put_model` (mujoco 4.1.0 with mujoco-mjx 3.17.0: "'MjModel' object has no attribute 'geom_solmix'").
-`hopper_mjx.engine` runs `check_versions` before it imports mujoco.mjx; policy files record
+`hopper_mjx.sim.engine` runs `check_versions` before it imports mujoco.mjx; policy files record
 `installed_versions()` so that eval.py can say when a policy runs on another engine than it learned on.
 """
 

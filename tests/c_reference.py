@@ -10,10 +10,10 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from hopper_mjx import controllers as ctl
+from hopper_mjx import control as ctl
 from hopper_mjx.config import ControllerConfig, RobotConfig
-from hopper_mjx.robot import build_mj_model, lookup_ids, loop_closure_error
-from hopper_mjx.signals import read_signals
+from hopper_mjx.sim.robot import build_mj_model, lookup_ids, loop_closure_error
+from hopper_mjx.sim.signals import read_signals
 
 UPRIGHT_JOINTS = (
     '<joint name="root_x" type="slide" axis="1 0 0"/><joint name="root_y" type="slide" axis="0 1 0"/>'

@@ -13,7 +13,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 from hopper_mjx.config import Config, replace  # noqa: E402
 from hopper_mjx.env import HopperEnv  # noqa: E402
-from hopper_mjx.robot import load_robot  # noqa: E402
+from hopper_mjx.sim.robot import load_robot  # noqa: E402
 
 ENV_LANES = 4
 

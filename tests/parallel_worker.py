@@ -15,9 +15,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from hopper_mjx import checkpoint, parallel
 from hopper_mjx.config import PRESETS, ConfigError, replace
-from hopper_mjx.training import make_train
+from hopper_mjx.training import checkpoint, make_train, parallel
 
 CFG = replace(
     PRESETS["quick"],

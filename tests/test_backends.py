@@ -16,12 +16,11 @@ from c_reference import place_toe
 from conftest import ENV_LANES
 from mujoco import mjx
 
-from hopper_mjx import checkpoint
 from hopper_mjx.config import ConfigError, RobotConfig, replace
 from hopper_mjx.env import HopperEnv
-from hopper_mjx.physics import lane_step, make_physics_step
-from hopper_mjx.robot import load_robot
-from hopper_mjx.training import make_train
+from hopper_mjx.sim.physics import lane_step, make_physics_step
+from hopper_mjx.sim.robot import load_robot
+from hopper_mjx.training import checkpoint, make_train
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -21,10 +21,10 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-import hopper_mjx.brax_env as brax_env  # noqa: E402
-from hopper_mjx.brax_env import BraxHopperEnv, wrap_for_training  # noqa: E402
+import hopper_mjx.interop.brax_env as brax_env  # noqa: E402
 from hopper_mjx.config import Config, replace  # noqa: E402
 from hopper_mjx.env import HopperEnv  # noqa: E402
+from hopper_mjx.interop.brax_env import BraxHopperEnv, wrap_for_training  # noqa: E402
 
 LANES, STEPS = 4, 60
 # 0.5 s episodes (50 control steps): lanes 0-1 (arms driven hard one way) fall at ~0.26 s; lanes 2-3 (small
@@ -60,7 +60,9 @@ def rollouts(env):
 
         return state.obs, jax.lax.scan(body, state, actions)[1]
 
-    from brax.envs.wrappers.training import EvalWrapper  # after hopper_mjx.brax_env, which quiets jaxopt's warning
+    from brax.envs.wrappers.training import (
+        EvalWrapper,  # after hopper_mjx.interop.brax_env, which quiets jaxopt's warning
+    )
 
     wrapped = EvalWrapper(wrap_for_training(BraxHopperEnv(env=env)))
 

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hopper_mjx import config as cf
-from hopper_mjx import scenarios as sc
+from hopper_mjx.evaluation import scenarios as sc
 
 SECTIONS = {
     "robot": cf.RobotConfig,

@@ -9,10 +9,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from hopper_mjx import controllers as ctl
+from hopper_mjx import control as ctl
 from hopper_mjx.config import ConfigError, ControllerConfig
-from hopper_mjx.env import reward_terms
-from hopper_mjx.signals import Signals, _heading
+from hopper_mjx.reward import reward_terms
+from hopper_mjx.sim.signals import Signals, _heading
 
 CFG = ControllerConfig()
 

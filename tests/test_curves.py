@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 from PIL import Image
 
-from hopper_mjx.curves import learning_curves, read_metrics
-from hopper_mjx.figures import FIG_PX
+from hopper_mjx.evaluation.curves import learning_curves, read_metrics
+from hopper_mjx.evaluation.figures import FIG_PX
 
 
 def _write_run(folder: Path, rows: list[dict[str, float]]) -> Path:

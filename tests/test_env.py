@@ -10,12 +10,12 @@ import pytest
 from conftest import BASELINE_TRACES, ENV_LANES
 from mujoco import mjx
 
-from hopper_mjx import disturbances as dist
 from hopper_mjx.config import Config, ConfigError, DisturbanceConfig, EnvConfig, replace
-from hopper_mjx.controllers import FLIGHT
+from hopper_mjx.control import FLIGHT
+from hopper_mjx.control import disturbances as dist
 from hopper_mjx.env import HopperEnv
-from hopper_mjx.robot import load_robot
-from hopper_mjx.signals import OBS_DIM, OBS_NAMES, observation, read_signals
+from hopper_mjx.sim.robot import load_robot
+from hopper_mjx.sim.signals import OBS_DIM, OBS_NAMES, observation, read_signals
 
 ZERO_ACTION = jnp.zeros((ENV_LANES, 2))
 

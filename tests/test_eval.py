@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from hopper_mjx import controllers as ctl
+from hopper_mjx import control as ctl
 from hopper_mjx import evaluation as ev
-from hopper_mjx import scenarios as sc
-from hopper_mjx.figures import FIG_PX, FIGURES
-from hopper_mjx.signals import OBS_DIM, OBS_NAMES
+from hopper_mjx.evaluation import scenarios as sc
+from hopper_mjx.evaluation.figures import FIG_PX, FIGURES
+from hopper_mjx.sim.signals import OBS_DIM, OBS_NAMES
 
 REPO = Path(__file__).resolve().parents[1]
 ev.enable_compilation_cache(REPO / ".jax_cache")

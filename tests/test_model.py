@@ -16,8 +16,8 @@ from c_reference import apexes, place_toe, run_with_controllers, touchdowns, upr
 from mujoco import mjx
 
 from hopper_mjx.config import PHYSICS_BACKENDS, ConfigError, ControllerConfig, RobotConfig
-from hopper_mjx.physics import lane_step, make_physics_step
-from hopper_mjx.robot import ALPHA0, build_mj_model, load_robot, lookup_ids, loop_closure_error, rhombus_height
+from hopper_mjx.sim.physics import lane_step, make_physics_step
+from hopper_mjx.sim.robot import ALPHA0, build_mj_model, load_robot, lookup_ids, loop_closure_error, rhombus_height
 
 OBJECTS = {
     "body": (mujoco.mjtObj.mjOBJ_BODY, "nbody", 1),  # body 0 is the world
@@ -269,8 +269,8 @@ def test_4096_lanes_do_not_hang():
         import jax, jax.numpy as jnp
         import hopper_mjx
         from mujoco import mjx
-        from hopper_mjx.robot import load_robot
-        from hopper_mjx.physics import lane_step, make_physics_step
+        from hopper_mjx.sim.robot import load_robot
+        from hopper_mjx.sim.physics import lane_step, make_physics_step
         robot = load_robot()
         n = 4096
         data = jax.vmap(lambda _: mjx.make_data(robot.mjx_model))(jnp.arange(n))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import os
 import signal
@@ -15,10 +16,10 @@ import jax
 import numpy as np
 import pytest
 
-from hopper_mjx import checkpoint, evaluation
+from hopper_mjx import evaluation
 from hopper_mjx.config import MODEL_PATH, Config, replace
 from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError
-from hopper_mjx.training import make_train
+from hopper_mjx.training import checkpoint, make_train
 from hopper_mjx.versions import installed_versions
 
 REPO = Path(__file__).resolve().parent.parent
@@ -149,7 +150,7 @@ def test_killed_while_saving_leaves_the_previous_checkpoint(tmp_path):
     script = textwrap.dedent(
         f"""
         import sys, jax
-        from hopper_mjx import checkpoint
+        from hopper_mjx.training import checkpoint
         from hopper_mjx.config import Config, replace
         from hopper_mjx.training import make_train
 from hopper_mjx.versions import installed_versions
@@ -281,3 +282,24 @@ def test_init_from_starts_the_learner_from_another_run(straight_run, tmp_path):
         )
         lines = [line for line in result.stderr.splitlines() if line.strip()]
         assert result.returncode == 2 and len(lines) == 1 and message in lines[0], result.stderr
+
+
+def test_validation_during_training_exports_the_best_policy(tmp_path):
+    """--train.eval-every: validation columns in metrics.csv at those iterations, policy.npz is the best validated
+    (its metadata says when and how well), policy_last.npz the last; a bad validation scenario is refused."""
+    run_dir = tmp_path / "validated"
+    validate = ["--train.eval-every", "1", "--train.eval-seeds", "2", "--train.eval-duration-s", "0.5"]
+    result = train_cli("--run-dir", str(run_dir), "--train.iterations", "2", *TINY, *validate)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "best validation:" in result.stdout
+    rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
+    assert [r["iteration"] for r in rows] == ["1", "2"]
+    survival = [float(r["val/survival"]) for r in rows]
+    assert all(0.0 <= v <= 1.0 for v in survival)
+    best = NumpyPolicy.load(run_dir / "policy.npz").metadata["validation"]
+    assert best["survival"] == max(survival) and best["iteration"] in (1, 2)
+    assert (run_dir / "policy_last.npz").is_file()
+    assert NumpyPolicy.load(run_dir / "policy_last.npz").metadata["iterations"] == 2
+    bad = train_cli("--run-dir", str(tmp_path / "bad"), *TINY, *validate, "--train.eval-scenario", "push_sweep")
+    lines = [line for line in bad.stderr.splitlines() if line.strip()]
+    assert bad.returncode == 2 and len(lines) == 1 and "train.eval_scenario must be one of" in lines[0], bad.stderr

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hopper_mjx.signals import OBS_NAMES
+from hopper_mjx.sim.signals import OBS_NAMES
 
 OBS = {name: i for i, name in enumerate(OBS_NAMES)}
 

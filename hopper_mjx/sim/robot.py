@@ -11,7 +11,7 @@ import jax
 import numpy as np
 
 from hopper_mjx.config import ConfigError, RobotConfig
-from hopper_mjx.engine import mjx, mujoco
+from hopper_mjx.sim.engine import mjx, mujoco
 
 ALPHA0 = math.pi / 4  # rad, rest half-angle of the rhombus (paper Eq. 2)
 RHOMBUS_GEOMS = ("link1", "link2", "link3", "link4")

@@ -6,8 +6,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from hopper_mjx.engine import mjx
-from hopper_mjx.robot import RobotIds
+from hopper_mjx.sim.engine import mjx
+from hopper_mjx.sim.robot import RobotIds
 
 # Table 1 of the paper, in its order: (name, unit, meaning).
 OBSERVATIONS: tuple[tuple[str, str, str], ...] = (

@@ -27,7 +27,7 @@ import numpy as np
 from mujoco.batch import Batch, SimulationError
 
 from hopper_mjx.config import ConfigError
-from hopper_mjx.engine import mjx, mujoco
+from hopper_mjx.sim.engine import mjx, mujoco
 
 STATE_FIELDS = ("time", "qpos", "qvel", "act", "qacc_warmstart")  # carried in the JAX pytree, float32
 INPUT_FIELDS = ("ctrl", "xfrc_applied", "mocap_pos", "mocap_quat")  # held in mjx.Data by physics.apply_inputs

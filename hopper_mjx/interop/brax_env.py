@@ -33,13 +33,13 @@ try:
         warnings.filterwarnings("ignore", "JAXopt is no longer maintained", DeprecationWarning)
         from brax.envs.base import Env, State
 except ModuleNotFoundError as err:  # brax is an optional peer, not a dependency of the package
-    raise ModuleNotFoundError("hopper_mjx.brax_env needs brax: pip install -e '.[peers]'") from err
+    raise ModuleNotFoundError("hopper_mjx.interop.brax_env needs brax: pip install -e '.[peers]'") from err
 
-from hopper_mjx import disturbances as dist
 from hopper_mjx.config import Config
+from hopper_mjx.control import disturbances as dist
 from hopper_mjx.env import ACTION_DIM, HopperEnv
-from hopper_mjx.robot import Robot
-from hopper_mjx.signals import OBS_DIM
+from hopper_mjx.sim.robot import Robot
+from hopper_mjx.sim.signals import OBS_DIM
 
 
 def _device_put_replicated(x: Any, devices: Sequence[jax.Device]) -> Any:

@@ -4,7 +4,7 @@ Matplotlib's Agg backend through `Figure` objects (no pyplot state), one PNG per
 pixel size. The video renders in a child process, because MuJoCo picks its OpenGL backend (MUJOCO_GL) once
 at import: the child tries EGL, then OSMesa, without touching the evaluating process.
 
-    python -m hopper_mjx.figures video TRACE.npz OUT.gif [--lane 0] [--seconds 10]
+    python -m hopper_mjx.evaluation.figures video TRACE.npz OUT.gif [--lane 0] [--seconds 10]
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from hopper_mjx.traces import Trace  # noqa: E402
+from hopper_mjx.evaluation.traces import Trace  # noqa: E402
 
 FIG_INCHES = (8.0, 5.0)
 FIG_DPI = 100
@@ -270,7 +270,7 @@ def make_video(
     for backend in backends:
         tried.append(backend)
         env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
-        cmd = [sys.executable, "-m", "hopper_mjx.figures", "video", str(trace_path), str(out)]
+        cmd = [sys.executable, "-m", "hopper_mjx.evaluation.figures", "video", str(trace_path), str(out)]
         cmd += ["--lane", str(lane), "--seconds", str(seconds), "--fps", str(fps)]
         try:
             done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
@@ -283,7 +283,7 @@ def make_video(
 
 def main(argv: list[str] | None = None) -> int:
     """The child-process entry point of `make_video`; prints the written path."""
-    parser = argparse.ArgumentParser(prog="python -m hopper_mjx.figures")
+    parser = argparse.ArgumentParser(prog="python -m hopper_mjx.evaluation.figures")
     sub = parser.add_subparsers(dest="command", required=True)
     video = sub.add_parser("video", help="render one recorded lane of a trace .npz")
     video.add_argument("trace")

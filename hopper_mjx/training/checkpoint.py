@@ -17,8 +17,8 @@ from hopper_mjx.ddpg.learner import deployed_actor
 from hopper_mjx.ddpg.networks import actor_layers
 from hopper_mjx.ddpg.normalizer import OBS_CLIP, NormalizerState
 from hopper_mjx.numpy_policy import NumpyPolicy
-from hopper_mjx.robot import model_sha256
-from hopper_mjx.signals import OBS_NAMES
+from hopper_mjx.sim.robot import model_sha256
+from hopper_mjx.sim.signals import OBS_NAMES
 from hopper_mjx.versions import installed_versions
 
 CONFIG_FILE = "config.json"

@@ -12,11 +12,10 @@ import jax
 import numpy as np
 from jax.sharding import Mesh
 
-from hopper_mjx import checkpoint, parallel
 from hopper_mjx.config import Config, ConfigError
 from hopper_mjx.ddpg import deployed_actor
 from hopper_mjx.numpy_policy import NumpyPolicy
-from hopper_mjx.training import TrainState, make_train
+from hopper_mjx.training import TrainState, checkpoint, make_train, parallel
 
 POLICY_FILE = "policy.npz"  # the exported actor: the best on validation when train.eval_every > 0, else the last
 LAST_POLICY_FILE = "policy_last.npz"  # with validation on: the last iteration's actor
@@ -108,13 +107,14 @@ def train(
 ) -> tuple[TrainState, Path | None]:
     """Run (or resume) training; checkpoints every `checkpoint_every` iterations; returns the state and the policy path.
 
-    With a `mesh` the lanes are split over its devices (hopper_mjx.parallel). With several processes,
+    With a `mesh` the lanes are split over its devices (hopper_mjx.training.parallel). With several processes,
     every process saves its own shards into the one orbax checkpoint; only process 0 writes the config,
     the logs and the exported policy, and shows progress.
     """
     run_dir = Path(run_dir)
     is_writer = parallel.is_main_process()
     trainer = make_train(cfg, mesh=mesh)
+    validate = _validator(cfg, is_writer)  # before anything is written: a bad eval_scenario stops here
     if resume:
         abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(cfg.train.seed))
         if trainer.shardings is not None:
@@ -135,7 +135,6 @@ def train(
     log = MetricsLog(run_dir, enabled=is_writer)
     iteration = parallel.compile_in_step(trainer.iteration, state)
     total = cfg.train.iterations
-    validate = _validator(cfg, is_writer)
     best = _best_validation(run_dir / POLICY_FILE) if resume and validate else None
     window, started, last = Window(), time.time(), None
     progress = _progress(show_progress and is_writer)
@@ -185,7 +184,7 @@ def train(
             policy = run_dir / POLICY_FILE
             print(
                 f"best validation: {best['survival']:.0%} of {cfg.train.eval_seeds} seeds survive "
-                f"{cfg.train.eval_duration_s:g} s of flat ground, at iteration {best['iteration']} -> {policy}"
+                f"{cfg.train.eval_duration_s:g} s of {cfg.train.eval_scenario}, at iteration {best['iteration']} -> {policy}"
             )
         print(f"checkpoints: {run_dir / checkpoint.CHECKPOINT_DIR}  policy: {policy}")
     return state, policy
@@ -207,7 +206,7 @@ def _validator(cfg: Config, is_writer: bool) -> Any:
     if jax.process_count() > 1:
         print("note: validation (train.eval_every) runs only in single-process training; skipped")
         return None
-    from hopper_mjx.validation import Validator  # the evaluation stack, only when asked for
+    from hopper_mjx.training.validation import Validator  # the evaluation stack, only when asked for
 
     return Validator(cfg)
 

@@ -19,7 +19,6 @@ import jax.numpy as jnp
 from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from hopper_mjx import parallel
 from hopper_mjx.config import Config, ConfigError
 from hopper_mjx.ddpg import (
     DDPG,
@@ -39,6 +38,7 @@ from hopper_mjx.ddpg import (
 )
 from hopper_mjx.env import EnvState, HopperEnv
 from hopper_mjx.memory import check_fits, tree_bytes
+from hopper_mjx.training import parallel
 
 # Env metrics summed over the K steps of an iteration (counts); the others are averaged.
 SUMMED_METRICS = ("episodes", "falls", "nonfinite", "episode_return", "episode_length", "episode_hops", "touchdowns")
@@ -71,7 +71,7 @@ class Trainer(NamedTuple):
 def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = None) -> Trainer:
     """Build the environment, the learner and the jitted training iteration for `cfg`.
 
-    With a `mesh` (see hopper_mjx.parallel), lanes, noise and replay slots are split over its devices and
+    With a `mesh` (see hopper_mjx.training.parallel), lanes, noise and replay slots are split over its devices and
     each minibatch is split too, so the gradient is the all-reduced mean of per-device gradients.
     """
     if mesh is not None and mesh.size > 1 and cfg.robot.physics == "mujoco-c":

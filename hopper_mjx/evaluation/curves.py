@@ -1,6 +1,6 @@
 """Learning curves from runs' metrics.csv: mean return and hops per episode against env steps and wall-clock.
 
-python -m hopper_mjx.curves runs/quick runs/paper --out docs/
+python -m hopper_mjx.evaluation.curves runs/quick runs/paper --out docs/
 -> docs/learning_curves_steps.png, docs/learning_curves_wallclock.png
 """
 
@@ -17,7 +17,7 @@ import matplotlib
 matplotlib.use("Agg")
 from matplotlib.figure import Figure  # noqa: E402
 
-from hopper_mjx.figures import FIG_DPI, FIG_INCHES  # noqa: E402
+from hopper_mjx.evaluation.figures import FIG_DPI, FIG_INCHES  # noqa: E402
 
 PANELS = (("mean_return", "mean return per episode"), ("hops_per_episode", "hops per episode"))
 AXES = (("env_steps", "control steps (all lanes)", "steps"), ("wall_s", "wall-clock, s", "wallclock"))
@@ -60,7 +60,7 @@ def learning_curves(run_dirs: list[str | Path], out_dir: str | Path) -> list[Pat
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m hopper_mjx.curves", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m hopper_mjx.evaluation.curves", description=__doc__)
     parser.add_argument("runs", nargs="+", help="training run directories (each with a metrics.csv)")
     parser.add_argument("--out", default="docs", help="folder for the PNGs [default: docs]")
     args = parser.parse_args(argv)
@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         for path in learning_curves(args.runs, args.out):
             print(path)
     except (FileNotFoundError, ValueError) as error:
-        print(f"python -m hopper_mjx.curves: error: {error}", file=sys.stderr)
+        print(f"python -m hopper_mjx.evaluation.curves: error: {error}", file=sys.stderr)
         return 2
     return 0
 

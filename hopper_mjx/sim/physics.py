@@ -9,8 +9,8 @@ import jax
 import jax.numpy as jnp
 
 from hopper_mjx.config import ConfigError
-from hopper_mjx.engine import mjx
-from hopper_mjx.robot import Robot
+from hopper_mjx.sim.engine import mjx
+from hopper_mjx.sim.robot import Robot
 
 PhysicsStep = Callable[[mjx.Data, jax.Array, jax.Array, jax.Array, jax.Array], mjx.Data]
 
@@ -32,7 +32,7 @@ def apply_inputs(
 def lane_step(robot: Robot) -> Callable[[mjx.Data], mjx.Data]:
     """One physics step of one lane (vmappable) on the configured backend: mjx.step, or MuJoCo's C engine."""
     if robot.cfg.physics == "mujoco-c":
-        from hopper_mjx.c_physics import c_step
+        from hopper_mjx.sim.c_physics import c_step
 
         return c_step(robot.mj_model, robot.cfg.c_threads)
     return partial(mjx.step, robot.mjx_model)

@@ -1,8 +1,8 @@
 """Validation during training: the current actor, without exploration noise, on held-out seeds.
 
 Every `train.eval_every` iterations the host loop runs the learner's actor through the evaluation's compiled
-rollout (the weights are data, so it compiles once) on flat ground for `train.eval_duration_s` seconds and
-`train.eval_seeds` seeds from VALIDATION_SEED up, which neither training (seeds from 0) nor the reported test
+rollout (the weights are data, so it compiles once) on `train.eval_scenario` (flat ground by default) for
+`train.eval_duration_s` seconds and `train.eval_seeds` seeds from VALIDATION_SEED up, which neither training (seeds from 0) nor the reported test
 tables (from 1,000,000) use. The run exports the policy that validated best, so checkpoint selection never
 touches the test seeds.
 """
@@ -17,17 +17,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from hopper_mjx import evaluation as ev
-from hopper_mjx.config import Config, DDPGConfig
+from hopper_mjx.config import Config, ConfigError, DDPGConfig
 from hopper_mjx.ddpg import DDPGState, actor_layers, deployed_actor
 from hopper_mjx.ddpg.normalizer import OBS_CLIP
-from hopper_mjx.scenarios import SCENARIOS
+from hopper_mjx.evaluation.scenarios import SCENARIOS
 
 VALIDATION_SEED = 2_000_000  # validation seeds: never training's (0 up) nor the test tables' (1,000,000 up)
 
 
 @dataclass(frozen=True)
 class Validation:
-    """One validation: survival on flat ground, the mean time up and hops, and the wall-clock it took."""
+    """One validation: the survival rate, the mean time up and hops, and the wall-clock it took."""
 
     iteration: int
     survival: float  # fraction of the seeds that never fell
@@ -52,14 +52,21 @@ def learner_policy_params(learner: DDPGState, cfg: DDPGConfig) -> tuple:
 
 
 class Validator:
-    """The compiled flat-ground rollout for a training config, run on the learner's current actor."""
+    """The compiled rollout of train.eval_scenario for a training config, run on the learner's deployed actor."""
 
     def __init__(self, cfg: Config) -> None:
         tcfg = cfg.train
-        eval_cfg = ev.eval_config(ev.learned_controller(cfg), tcfg.eval_duration_s, cfg)
+        try:
+            eval_cfg = ev.eval_config(ev.learned_controller(cfg), tcfg.eval_duration_s, cfg)
+            ev.check_seeds(VALIDATION_SEED, tcfg.eval_seeds)
+        except ev.EvalError as error:
+            raise ConfigError(f"validation (train.eval_*): {error}") from None
         self.cfg, self.ddpg = eval_cfg, cfg.ddpg
         self.seeds = tcfg.eval_seeds
-        self.scenario = SCENARIOS["flat"]
+        self.scenario = SCENARIOS.get(tcfg.eval_scenario)
+        if self.scenario is None or self.scenario.kind == "sweep":
+            choices = ", ".join(name for name, sc in SCENARIOS.items() if sc.kind != "sweep")
+            raise ConfigError(f"train.eval_scenario must be one of {choices}, got {tcfg.eval_scenario!r}")
 
     def __call__(self, learner: DDPGState, iteration: int) -> Validation:
         start = time.perf_counter()

@@ -1,0 +1,158 @@
+"""What an evaluation runs: its config (the policy's own robot and controllers, no random disturbances), its
+seeds (never training's), and its policy (an exported actor, checked against Table 1)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hopper_mjx.config import Config, ConfigError, DisturbanceConfig, EnvConfig, config_from_dict, replace
+from hopper_mjx.env import ACTION_DIM
+from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError
+from hopper_mjx.sim.robot import model_sha256
+from hopper_mjx.sim.signals import OBS_DIM, OBS_NAMES
+from hopper_mjx.versions import installed_versions
+
+FIRST_EVAL_SEED = 1_000_000  # training seeds start at 0; evaluation seeds never overlap them
+CONTROLLERS = ("none", "baseline")  # without a policy
+LEARNED = ("policy", "residual")  # flight controllers that use the policy's action (residual: baseline + action)
+ENV_FIELDS_FROM_POLICY = (
+    "control_dt",
+    "reward",
+    "obs_frame",
+    "policy_in_all_phases",
+    "max_leg_tilt",
+    "min_torso_height",
+)
+
+
+class EvalError(Exception):
+    """A user-facing problem (bad seed, policy, checkpoint); the message is one line that says what to do."""
+
+
+def enable_compilation_cache(path: str | Path) -> None:
+    """Keep compiled rollouts on disk: a second run of the same config skips most of the 20-60 s compile."""
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+
+
+def eval_config(controller: str, duration_s: float, base: Config | None = None) -> Config:
+    """The config of an evaluation: `base`'s robot and controllers, no random disturbances, default initial states."""
+    if controller not in CONTROLLERS + LEARNED:
+        raise EvalError(f"controller must be one of {', '.join(CONTROLLERS + LEARNED)}, got {controller!r}")
+    if not (duration_s > 0 and math.isfinite(duration_s)):
+        raise EvalError(f"--duration-s must be a positive number of seconds, got {duration_s}")
+    base = base or Config()
+    defaults = EnvConfig()
+    try:
+        cfg = replace(
+            base,
+            env={
+                "episode_s": float(duration_s),
+                "flight_controller": controller,
+                "actuators_off": controller == "none",  # the paper's passive drop: T1 = T2 = T3 = 0
+                "init_tilt_deg": defaults.init_tilt_deg,
+                "init_speed": defaults.init_speed,
+                "init_yaw_deg": defaults.init_yaw_deg,
+                "init_arm_deg": defaults.init_arm_deg,
+                "drop_height_min": defaults.drop_height_min,
+                "drop_height_max": defaults.drop_height_max,
+            },
+        )
+        cfg.n_substeps  # noqa: B018 -- validates control_dt against the timestep
+    except ConfigError as error:
+        raise EvalError(str(error)) from None
+    return dataclasses.replace(cfg, disturbances=DisturbanceConfig())
+
+
+def check_seeds(first_seed: int, seeds: int) -> None:
+    """Evaluation seeds must not overlap training's (which start at 0)."""
+    if first_seed < FIRST_EVAL_SEED:
+        raise EvalError(
+            f"--seed must be >= {FIRST_EVAL_SEED:,} so evaluation never reuses training seeds, got {first_seed}"
+        )
+    if seeds < 1:
+        raise EvalError(f"--seeds must be >= 1, got {seeds}")
+    if first_seed + seeds > 2**32:
+        raise EvalError(f"seeds are 32-bit: --seed {first_seed} + --seeds {seeds} passes 2**32")
+
+
+def check_policy(policy: NumpyPolicy, source: str) -> NumpyPolicy:
+    """The actor must read this env's 24 observations in Table 1's order and output (T2, T3)."""
+    if policy.obs_dim != OBS_DIM or policy.action_dim != ACTION_DIM:
+        raise EvalError(
+            f"{source}: the policy maps {policy.obs_dim} observations to {policy.action_dim} actions; "
+            f"this env needs {OBS_DIM} -> {ACTION_DIM}"
+        )
+    if tuple(policy.obs_names) != OBS_NAMES:
+        raise EvalError(
+            f"{source}: the policy's observation names differ from Table 1's order in hopper_mjx.sim.signals"
+        )
+    return policy
+
+
+def load_policy(path: str | Path) -> NumpyPolicy:
+    """Read `policy.npz` (from `checkpoint.export_policy`) and check it fits this env."""
+    try:
+        policy = NumpyPolicy.load(path)
+    except PolicyFileError as error:
+        raise EvalError(str(error)) from None
+    return check_policy(policy, str(path))
+
+
+def config_from_policy(policy: NumpyPolicy, log: Callable[[str], None] = print) -> Config:
+    """The robot, controller and env settings the policy was trained with (metadata['config']), else defaults.
+
+    Evaluating a policy on other physics or gains than it learned on would mislead, so use its own where given.
+    """
+    stored = policy.metadata.get("config") if isinstance(policy.metadata, dict) else None
+    if not isinstance(stored, dict):
+        log("note: the policy file carries no training config; evaluating with the default config")
+        return Config()
+    try:
+        trained = config_from_dict(stored)
+    except (ConfigError, TypeError, ValueError) as error:
+        log(f"note: the policy's training config does not apply here ({error}); evaluating with the default config")
+        return Config()
+    default = Config()
+    xml = trained.robot.xml_path if Path(trained.robot.xml_path).is_file() else default.robot.xml_path
+    trained_sha = policy.metadata.get("model_sha256")
+    if trained_sha is not None and trained_sha != model_sha256(xml):
+        log(
+            f"note: the MJCF at {xml} is not the one the policy was trained on (its sha256 differs); its results may not hold"
+        )
+    trained_engine = policy.metadata.get("engine_versions")
+    if isinstance(trained_engine, dict) and trained_engine != installed_versions():
+        now = ", ".join(f"{k} {v}" for k, v in installed_versions().items())
+        then = ", ".join(f"{k} {v}" for k, v in trained_engine.items())
+        log(f"note: the policy learned on {then}; this is {now}; its results may not hold")
+    env = {k: getattr(trained.env, k) for k in ENV_FIELDS_FROM_POLICY}
+    if trained.env.flight_controller in LEARNED:
+        env["flight_controller"] = trained.env.flight_controller
+    robot = dataclasses.replace(trained.robot, xml_path=xml)
+    cfg = replace(dataclasses.replace(default, robot=robot, controller=trained.controller), env=env)
+    scale = np.asarray(policy.action_scale, np.float64)
+    if not np.allclose(scale, cfg.controller.arm_torque_limit):
+        log(
+            f"note: policy action_scale {scale.tolist()} N*m differs from arm_torque_limit {cfg.controller.arm_torque_limit}"
+        )
+    return cfg
+
+
+def learned_controller(cfg: Config) -> str:
+    """How a policy's action drives the arms in flight: as trained ('policy' or 'residual'), else 'policy'."""
+    return cfg.env.flight_controller if cfg.env.flight_controller in LEARNED else "policy"
+
+
+def policy_params(policy: NumpyPolicy | None) -> tuple | None:
+    """The actor as a pytree of arrays: an argument of the jitted rollout, so new weights do not recompile."""
+    if policy is None:
+        return None
+    layers = tuple((jnp.asarray(k), jnp.asarray(b)) for k, b in policy.layers)
+    return layers, jnp.asarray(policy.obs_mean), jnp.asarray(policy.obs_var), jnp.float32(policy.obs_clip)

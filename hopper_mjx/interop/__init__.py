@@ -1,0 +1,1 @@
+"""Adapters to other frameworks' interfaces (Brax's `envs.Env`)."""

@@ -1,0 +1,117 @@
+"""The reward: every term of Eq. 6 (as printed, and fixed) or of the bounded variants, each a small function
+of one lane's signals, logged on its own as `reward/<term>`; and how the terms make one step's reward."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from hopper_mjx.sim.signals import Signals
+
+REWARD_TERMS = (
+    "leg_x",
+    "leg_y",
+    "arm1_joint",
+    "arm2_joint",
+    "toe_force",
+    "torque2",
+    "torque3",
+    "arm1_level",
+    "arm2_level",
+    "speed",
+    "spin",
+    "alive",
+)
+STATIONARY_REWARDS = ("balance", "steady")  # no time factor; the others are Eq. 6's 60 t [terms] Ts
+
+
+def reward_terms(
+    s: Signals,
+    torques: jax.Array,
+    mean_toe_force: jax.Array,
+    body_weight: float,
+    variant: str,
+    alive_bonus: float = 0.0,
+    max_leg_tilt: float = 0.6,
+    torque_limit: float = 1.0,
+) -> dict:
+    """The bracketed terms of Eq. 6 ('paper', 'paper_fixed'), or the bounded 'balance' / 'steady' terms, each on
+    its own.
+
+    'balance' keeps every living step worth between 0.2 and 1 (alive 1, leg tilt up to -0.2 per axis,
+    arm joint angle and arm torque up to -0.1 each), so surviving always beats falling; the paper's terms
+    can turn a living step negative once the arms swing, which teaches a learner to fall early.
+    'steady' (weights in STEADY) also charges what drifts before a fall, quadratically near zero: the
+    horizontal speed, the arms' travel toward their stops and the yaw rate, and the leg's tilt in degrees
+    rather than as a fraction of the fall limit.
+    """
+    zero = jnp.float32(0.0)
+    if variant == "steady":
+        return {
+            "leg_x": -STEADY["leg"][0] * _bowl(s.leg_angles[0], STEADY["leg"][1]),
+            "leg_y": -STEADY["leg"][0] * _bowl(s.leg_angles[1], STEADY["leg"][1]),
+            "arm1_joint": -STEADY["arm"][0] * _bowl(s.arm_joint_angles[0], STEADY["arm"][1]),
+            "arm2_joint": -STEADY["arm"][0] * _bowl(s.arm_joint_angles[1], STEADY["arm"][1]),
+            "toe_force": zero,
+            "torque2": -STEADY["torque"][0] * jnp.minimum(jnp.abs(torques[1]) / torque_limit, 1.0),
+            "torque3": -STEADY["torque"][0] * jnp.minimum(jnp.abs(torques[2]) / torque_limit, 1.0),
+            "arm1_level": zero,
+            "arm2_level": zero,
+            "speed": -STEADY["speed"][0] * _bowl(jnp.linalg.norm(s.body_velocity[:2]), STEADY["speed"][1]),
+            "spin": -STEADY["spin"][0] * _bowl(s.yaw_rate, STEADY["spin"][1]),
+            "alive": jnp.float32(1.0 + alive_bonus),
+        }
+    if variant == "balance":
+        return {
+            "leg_x": -0.2 * jnp.minimum(jnp.abs(s.leg_angles[0]) / max_leg_tilt, 1.0),
+            "leg_y": -0.2 * jnp.minimum(jnp.abs(s.leg_angles[1]) / max_leg_tilt, 1.0),
+            "arm1_joint": -0.1 * jnp.minimum(jnp.abs(s.arm_joint_angles[0]) / (jnp.pi / 2), 1.0),
+            "arm2_joint": -0.1 * jnp.minimum(jnp.abs(s.arm_joint_angles[1]) / (jnp.pi / 2), 1.0),
+            "toe_force": zero,
+            "torque2": -0.1 * jnp.minimum(jnp.abs(torques[1]) / torque_limit, 1.0),
+            "torque3": -0.1 * jnp.minimum(jnp.abs(torques[2]) / torque_limit, 1.0),
+            "arm1_level": zero,
+            "arm2_level": zero,
+            "speed": zero,
+            "spin": zero,
+            "alive": jnp.float32(1.0 + alive_bonus),
+        }
+    level_sign = 8.0 if variant == "paper" else -8.0  # printed +8|.| contradicts "keep the hands horizontal"
+    force = mean_toe_force if variant == "paper" else mean_toe_force / body_weight
+    return {
+        "leg_x": 0.6 - jnp.abs(s.leg_angles[0]),
+        "leg_y": 0.6 - jnp.abs(s.leg_angles[1]),
+        "arm1_joint": -jnp.abs(s.arm_joint_angles[0]),
+        "arm2_joint": -jnp.abs(s.arm_joint_angles[1]),
+        "toe_force": 0.3 * force,
+        "torque2": 0.35 - 5.0 * jnp.abs(torques[1]),
+        "torque3": 0.35 - 5.0 * jnp.abs(torques[2]),
+        "arm1_level": level_sign * jnp.abs(s.arm_world_angles[0]),
+        "arm2_level": level_sign * jnp.abs(s.arm_world_angles[1]),
+        "speed": zero,
+        "spin": zero,
+        "alive": jnp.float32(alive_bonus),
+    }
+
+
+# 'steady': (weight, scale) of each penalty, charged as weight * min((value / scale)^2, 1). The weights sum to
+# 0.8, so a living step is worth 0.2-1 and surviving always beats falling.
+STEADY = {
+    "leg": (0.15, 0.1),  # per axis; rad: the leg 6 deg from vertical costs the full 0.15
+    "arm": (0.1, 0.6),  # per arm joint; rad: the arms' travel is a budget (stops at +-1.57)
+    "speed": (0.2, 0.5),  # horizontal body speed, m/s: hopping in place, not drifting away
+    "spin": (0.05, 1.0),  # yaw rate, rad/s: the arms act about the torso's axes, which turn with it
+    "torque": (0.025, 1.0),  # per arm motor, charged linearly in |T| / limit
+}
+
+
+def _bowl(value: jax.Array, scale: float) -> jax.Array:
+    """min((value / scale)^2, 1): quadratic near zero, saturating at one scale."""
+    return jnp.minimum(jnp.square(value / scale), 1.0)
+
+
+def step_reward(terms: dict, variant: str, episode_time: jax.Array, control_dt: float) -> jax.Array:
+    """One control step's reward from its terms: their sum for the stationary variants, Eq. 6's
+    r = 60 t [sum] Ts otherwise (t the time into the episode, s, which the policy does not observe)."""
+    total = sum(terms.values())
+    return total if variant in STATIONARY_REWARDS else 60.0 * episode_time * total * control_dt

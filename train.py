@@ -18,25 +18,15 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent
 
 
-def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    import jax
+def build_parser() -> object:
+    """The command line: run options, then one --section.field flag per config field (config-only imports)."""
+    import argparse
 
-    jax.config.update("jax_compilation_cache_dir", str(REPO / ".jax_cache"))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-
-    from hopper_mjx.versions import EngineVersionError
-
-    try:
-        from hopper_mjx import cli
-        from hopper_mjx.training import checkpoint, run
-    except EngineVersionError as error:  # mujoco and mujoco-mjx from different releases
-        sys.stderr.write(f"train.py: error: {error}\n")
-        return 2
-    from hopper_mjx.config import PRESETS, ConfigError, replace
+    from hopper_mjx import cli
+    from hopper_mjx.config import PRESETS
 
     parser = cli.OneLineParser(
-        prog="train.py", description=__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter
+        prog="train.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument(
         "--preset", default="quick", choices=list(PRESETS), help="starting configuration [default: quick]"
@@ -53,7 +43,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
     parser.add_argument(
-        "--devices", type=int, default=None, help="split the lanes over this many devices [default: all JAX sees]"
+        "--devices",
+        type=int,
+        default=None,
+        help="split the lanes over this many devices [default: every accelerator, or with MJX on a CPU one "
+        "device per core; --devices 1 turns that off]",
     )
     parser.add_argument(
         "--distributed",
@@ -65,50 +59,67 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--num-processes", type=int, default=None, help="processes in the run (with --distributed)")
     parser.add_argument("--process-id", type=int, default=None, help="this process's rank (with --distributed)")
     cli.add_config_flags(parser)
+    return parser
+
+
+RESUMABLE = {"iterations", "checkpoint_every", "keep_checkpoints", "log_every"}  # train fields --resume may change
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    from hopper_mjx import cli
+    from hopper_mjx.config import ConfigError, load_run_config, replace
+
+    parser = build_parser()
     args = parser.parse_args(argv)
     command = "python train.py " + shlex.join(argv)
     if args.devices is not None and args.devices < 1:
         cli.fail(parser.prog, f"--devices must be >= 1, got {args.devices}")
-
-    from hopper_mjx.training import parallel
-
-    if args.distributed:
-        parallel.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
-
-    try:
+    run_dir = Path(args.run_dir or f"runs/{args.preset}")
+    try:  # the config first, with nothing but the config module: the CPU device count must be set before JAX starts
         if args.export:
-            path = run.export_from_checkpoint(args.export, None, command)
-            print(f"exported {path}")
-            return 0
-        run_dir = Path(args.run_dir or f"runs/{args.preset}")
-        if args.resume:
-            cfg = checkpoint.load_config(run_dir)
+            cfg = None
+        elif args.resume:
             changes = cli.overrides(args)
-            if set(changes) - {"train"} or set(changes.get("train", {})) - {
-                "iterations",
-                "checkpoint_every",
-                "keep_checkpoints",
-                "log_every",
-            }:
-                cli.fail(
-                    parser.prog,
-                    "--resume continues the stored config; only --train.iterations, --train.checkpoint-every, "
-                    "--train.keep-checkpoints, --train.log-every may change",
-                )
+            if set(changes) - {"train"} or set(changes.get("train", {})) - RESUMABLE:
+                flags = ", ".join("--train." + name.replace("_", "-") for name in sorted(RESUMABLE))
+                cli.fail(parser.prog, f"--resume continues the stored config; only {flags} may change")
+            cfg = load_run_config(run_dir)
             cfg = replace(cfg, **changes) if changes else cfg
         else:
             changes = cli.overrides(args)
             if args.seed is not None:
                 changes.setdefault("train", {})["seed"] = args.seed
             cfg = cli.build_config(args.preset, changes)
-            if (run_dir / checkpoint.CHECKPOINT_DIR).exists():
+            if (run_dir / "checkpoints").exists():
                 cli.fail(
                     parser.prog,
                     f"{run_dir} already holds a run; pass --resume to continue it or choose another --run-dir",
                 )
-        devices = args.devices or jax.device_count()
+    except ConfigError as error:
+        cli.fail(parser.prog, str(error))
+    cpu_devices = None if cfg is None or args.distributed else cli.split_over_cpu_cores(cfg, args.devices)
+
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(REPO / ".jax_cache"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    from hopper_mjx.versions import EngineVersionError
+
+    try:
+        from hopper_mjx.training import checkpoint, parallel, run
+    except EngineVersionError as error:  # mujoco and mujoco-mjx from different releases
+        cli.fail(parser.prog, str(error))
+
+    if args.distributed:
+        parallel.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+    try:
+        if args.export:
+            print(f"exported {run.export_from_checkpoint(args.export, None, command)}")
+            return 0
+        devices = args.devices or cpu_devices or jax.device_count()
         mesh = parallel.lane_mesh(devices) if devices > 1 else None
-        where = f" on {devices} devices" if mesh is not None else ""
+        where = f" on {devices} {jax.devices()[0].platform.upper()} devices" if mesh is not None else ""
         if parallel.is_main_process():
             print(
                 f"preset {args.preset}: {cfg.train.lanes} lanes x {cfg.train.iterations} iterations{where} -> {run_dir}"

@@ -6,6 +6,7 @@ import argparse
 import ast
 import dataclasses
 import inspect
+import os
 import sys
 import typing
 from typing import Any, NoReturn
@@ -111,3 +112,32 @@ def fail(prog: str, message: str) -> NoReturn:
     """Exit 2 with a one-line message (for errors found after parsing, e.g. a bad config value)."""
     sys.stderr.write(f"{prog}: error: {message}\n")
     raise SystemExit(2)
+
+
+DEVICE_COUNT_FLAG = "--xla_force_host_platform_device_count"
+
+
+def usable_cores() -> int:
+    """CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def split_over_cpu_cores(cfg: Config, asked: int | None) -> int | None:
+    """Before JAX starts: give the CPU one XLA device per core for MJX (or as many as --devices asks), since XLA
+    runs one CPU device's program mostly on one thread. Returns the CPU devices to split over, None to leave
+    JAX's own count (an XLA_FLAGS device count the user set, the C backend, which has its own threads).
+
+    The count is the largest one up to the cores that divides train.lanes and ddpg.batch_size, so the
+    default never fails on an odd core count."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if DEVICE_COUNT_FLAG in flags or (asked is None and cfg.robot.physics != "mjx"):
+        return None
+    wanted = asked or usable_cores()
+    if asked is None:
+        wanted = max(n for n in range(1, wanted + 1) if cfg.train.lanes % n == 0 and cfg.ddpg.batch_size % n == 0)
+    if wanted > 1:
+        os.environ["XLA_FLAGS"] = f"{flags} {DEVICE_COUNT_FLAG}={wanted}".strip()
+    return wanted

@@ -8,6 +8,7 @@ Values marked "ruling" are this project's choices where the paper's appendices a
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -505,7 +506,8 @@ class TrainConfig:
     """Validation episode length, s (the paper's flat test: 40)."""
     init_from: str = ""
     """Start the learner (networks, targets, optimizers, normalizer) from this run directory's newest
-    checkpoint, or from RUN_DIR@STEP, instead of fresh weights: a curriculum (e.g. robust from paper)."""
+    checkpoint, from RUN_DIR@STEP, or from RUN_DIR@best (the checkpoint it validated best) instead of fresh
+    weights: a curriculum (e.g. robust from paper)."""
 
     def __post_init__(self) -> None:
         at_least_one = (
@@ -581,31 +583,26 @@ ROBUST_DISTURBANCES = DisturbanceConfig(
     tilt_hop_max=12,
 )
 
-# The committed policies: DDPG learns a correction on top of the classical flight controller (README, "The
-# learned policies", says why), on MuJoCo's C engine (the fastest backend on a CPU; --robot.physics mjx works).
-RESIDUAL_ENV = EnvConfig(flight_controller="residual", action_scale=0.3)
-RESIDUAL_DDPG = DDPGConfig(action_l2=10.0)
+# The paper's split of work: the actor alone sets the flight arm torques (env.flight_controller="policy"). What
+# made that learn and hold (docs/learning.md): the 'steady' reward, observations in the torso's heading frame,
+# training starts at any heading with the arms up to 30 deg off, 20 s episodes, TD3's twin critics, target
+# smoothing and delayed actor, a slowly averaged actor as the deployed one, and validation-based selection.
+PURE_ENV = EnvConfig(reward="steady", obs_frame="heading", init_yaw_deg=180.0, init_arm_deg=30.0, episode_s=20.0)
+PURE_DDPG = DDPGConfig(twin_critics=True, target_noise=0.1, policy_delay=2, actor_average=0.002)
 C_ROBOT = RobotConfig(physics="mujoco-c")
+VALIDATED = {"eval_every": 100, "eval_seeds": 32, "eval_duration_s": 40.0, "log_every": 10, "checkpoint_every": 100}
 
 PRESETS: dict[str, Config] = {
-    # Proves learning on a 2-core CPU within minutes; leaves a checkpoint and an exported policy. The policy
-    # alone sets the flight torques, as in the paper.
-    "quick": Config(train=TrainConfig(lanes=128, iterations=300, checkpoint_every=50, log_every=10)),
-    # The paper's setting (no disturbances while training), as policies/paper.npz was trained.
+    # The README's first command: the paper's setting on MJX, within ~10 minutes on a 2-core CPU; leaves
+    # checkpoints, metrics and the best-validated policy.
+    "quick": Config(env=PURE_ENV, ddpg=PURE_DDPG, train=TrainConfig(lanes=128, iterations=700, **VALIDATED)),
+    # policies/paper.npz: the paper's setting (no disturbances while training), on MuJoCo's C engine (the fastest
+    # backend on a CPU; --robot.physics mjx works too).
     "paper": Config(
         robot=C_ROBOT,
-        env=RESIDUAL_ENV,
-        ddpg=RESIDUAL_DDPG,
-        train=TrainConfig(lanes=128, iterations=200, checkpoint_every=50, keep_checkpoints=10, log_every=10),
-    ),
-    # Beyond the paper: pushes, ground drops and tilts randomized per lane, starting from a paper run's
-    # learner (--train.init-from RUN_DIR[@STEP]), as policies/robust.npz was trained.
-    "robust": Config(
-        robot=C_ROBOT,
-        env=dataclasses.replace(RESIDUAL_ENV, episode_s=20.0),
-        ddpg=RESIDUAL_DDPG,
-        disturbances=ROBUST_DISTURBANCES,
-        train=TrainConfig(lanes=128, iterations=600, checkpoint_every=50, keep_checkpoints=12, log_every=10),
+        env=PURE_ENV,
+        ddpg=PURE_DDPG,
+        train=TrainConfig(lanes=128, iterations=1200, keep_checkpoints=12, **VALIDATED),
     ),
 }
 
@@ -630,3 +627,14 @@ def config_from_dict(values: dict) -> Config:
                 given[name] = tuple(value)
         sections[f.name] = section_type(**given)
     return Config(**sections)
+
+
+def load_run_config(run_dir: str | Path) -> Config:
+    """The config a training run was started with (run_dir/config.json); ConfigError when it is missing or foreign."""
+    path = Path(run_dir) / "config.json"
+    if not path.is_file():
+        raise ConfigError(f"no config.json in {str(run_dir)!r}: not a hopper_mjx run directory")
+    try:
+        return config_from_dict(json.loads(path.read_text())["config"])
+    except (json.JSONDecodeError, KeyError, TypeError, ConfigError) as error:
+        raise ConfigError(f"{str(path)!r} is not a readable run config: {error}") from None

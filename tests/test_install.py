@@ -29,18 +29,27 @@ def test_mismatched_engine_is_named_with_its_fix():
     assert versions.check_versions() == versions.installed_versions()  # this environment's own pair matches
 
 
-@pytest.mark.parametrize("script", ["train.py", "eval.py"])
-def test_clis_refuse_a_mismatched_engine_in_one_line(script):
-    """The CLIs, with the installed metadata faked to report mujoco-mjx 3.17.0: exit 2, one line, no traceback."""
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["train.py", "--run-dir", "{tmp}/run", "--train.iterations", "1"],
+        ["eval.py", "--controller", "baseline", "--seeds", "1", "--duration-s", "0.1", "--out", "{tmp}/out"],
+    ],
+)
+def test_clis_refuse_a_mismatched_engine_in_one_line(argv, tmp_path):
+    """The CLIs, with the installed metadata faked to report mujoco-mjx 3.17.0: exit 2, one line, no traceback,
+    nothing written."""
+    argv = [a.format(tmp=tmp_path) for a in argv]
     fake = (
         "import importlib.metadata as m, runpy, sys; real = m.version; "
         "m.version = lambda name: '3.17.0' if name == 'mujoco-mjx' else real(name); "
-        f"sys.argv = ['{script}', '--help']; runpy.run_path('{script}', run_name='__main__')"
+        f"sys.argv = {argv!r}; runpy.run_path({argv[0]!r}, run_name='__main__')"
     )
     run = subprocess.run([sys.executable, "-c", fake], cwd=REPO, capture_output=True, text=True, timeout=120)
     lines = [line for line in run.stderr.splitlines() if line.strip()]
     assert run.returncode == 2, run.stderr
     assert len(lines) == 1 and "mujoco-mjx 3.17.0" in lines[0] and "pip install" in lines[0], run.stderr
+    assert not any(tmp_path.iterdir())
 
 
 def test_pins_are_exact_and_the_engine_pair_matches():

@@ -114,7 +114,7 @@ def test_bad_command_lines_fail_in_one_line(tmp_path):
         (["--env.reward", "nice"], "env.reward must be"),
         (["--resume", "--run-dir", str(tmp_path / "nothing")], "not a hopper_mjx run directory"),
         (["--devices", "0"], "--devices must be >= 1"),
-        (["--devices", "3", "--run-dir", str(tmp_path / "three")], "asked for 3 devices, but JAX sees 1"),
+        (["--devices", "3"], "train.lanes 128 must be a multiple of the 3 devices"),  # 3 CPU devices made for it
         (["--ddpg.actor-lr", "nan"], "ddpg.actor_lr must be a finite number, got nan"),
         (["--env.episode-s", "inf"], "env.episode_s must be a finite number, got inf"),
         (["--env.episode-s=-5"], "env.episode_s must be > 0, got -5.0"),
@@ -153,7 +153,6 @@ def test_killed_while_saving_leaves_the_previous_checkpoint(tmp_path):
         from hopper_mjx.training import checkpoint
         from hopper_mjx.config import Config, replace
         from hopper_mjx.training import make_train
-from hopper_mjx.versions import installed_versions
         cfg = replace(Config(), train={{"lanes": 8}}, ddpg={{"buffer_size": 3_000_000}})
         state = make_train(cfg).init(jax.random.PRNGKey(0))
         checkpoint.save_config({str(tmp_path)!r}, cfg, "test")
@@ -276,7 +275,11 @@ def test_init_from_starts_the_learner_from_another_run(straight_run, tmp_path):
         jax.tree.map(np.testing.assert_array_equal, getattr(started.ddpg, name), getattr(source.ddpg, name))
     fresh, _ = restored(straight_run, 1)  # a fresh start with the same seed differs
     assert not np.array_equal(jax.tree.leaves(fresh.ddpg.actor_params)[0], jax.tree.leaves(source.ddpg.actor_params)[0])
-    for bad, message in ((f"{straight_run}@x", "must be an integer"), (str(tmp_path / "none"), "not a hopper_mjx run")):
+    for bad, message in (
+        (f"{straight_run}@x", "must be an integer"),
+        (str(tmp_path / "none"), "not a hopper_mjx run"),
+        (f"{straight_run}@best", "records no validation"),  # trained without --train.eval-every
+    ):
         result = train_cli(
             "--run-dir", str(tmp_path / "bad"), "--train.iterations", "1", *TINY, "--train.init-from", bad
         )

@@ -12,7 +12,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from hopper_mjx.config import Config, ConfigError, config_from_dict, config_to_dict
+from hopper_mjx.config import Config, ConfigError, config_to_dict, load_run_config
 from hopper_mjx.ddpg.learner import deployed_actor
 from hopper_mjx.ddpg.networks import actor_layers
 from hopper_mjx.ddpg.normalizer import OBS_CLIP, NormalizerState
@@ -51,13 +51,10 @@ def save_config(run_dir: str | Path, cfg: Config, command: str) -> None:
 
 def load_config(run_dir: str | Path) -> Config:
     """The config a run was started with."""
-    path = Path(run_dir) / CONFIG_FILE
-    if not path.is_file():
-        raise CheckpointError(f"no {CONFIG_FILE} in {str(run_dir)!r}: not a hopper_mjx run directory")
     try:
-        return config_from_dict(json.loads(path.read_text())["config"])
-    except (json.JSONDecodeError, KeyError, TypeError, ConfigError) as error:
-        raise CheckpointError(f"{str(path)!r} is not a readable run config: {error}") from None
+        return load_run_config(run_dir)
+    except ConfigError as error:
+        raise CheckpointError(str(error)) from None
 
 
 def _pack(tree: Any) -> dict[str, Any]:

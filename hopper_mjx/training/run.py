@@ -220,10 +220,16 @@ def _best_validation(policy: Path) -> dict | None:
 
 
 def _learner_from(cfg: Config, source: str, fresh: Any) -> Any:
-    """The learner state of another run's checkpoint (RUN_DIR or RUN_DIR@STEP), placed like `fresh`."""
+    """The learner state of another run's checkpoint (RUN_DIR, RUN_DIR@STEP, or RUN_DIR@best: the checkpoint
+    that run validated best, as its policy.npz records), placed like `fresh`."""
     run_dir, _, step = source.partition("@")
+    if step == "best":
+        record = _best_validation(Path(run_dir) / POLICY_FILE)
+        if record is None:
+            raise ConfigError(f"train.init_from {source!r}: {run_dir}/{POLICY_FILE} records no validation")
+        step = str(record["iteration"])
     if step and not step.isdigit():
-        raise ConfigError(f"train.init_from {source!r}: the step after '@' must be an integer")
+        raise ConfigError(f"train.init_from {source!r}: the step after '@' must be an integer or 'best'")
     other, state, _ = checkpoint.restore_run(run_dir, int(step) if step else None)
     if (other.ddpg.actor_hidden, other.ddpg.critic_hidden, other.ddpg.twin_critics) != (
         cfg.ddpg.actor_hidden,

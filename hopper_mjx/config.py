@@ -431,6 +431,9 @@ class DDPGConfig:
     action_l2: float = 0.0
     """Weight of mean(action^2) added to the actor loss, in Q units (0 = plain DDPG; OpenAI's HER DDPG uses 1):
     keeps the tanh off its rails where the critic's action gradient is noise."""
+    actor_start: int = 0
+    """Critic updates before the actor first moves (its targets then follow): the critic first learns the values of
+    a warm-started actor (train.clone_steps) instead of steering it with a fresh critic's noise. 0 = from the start."""
     actor_average: float = 0.0
     """Polyak rate per update of a slow average of the actor, which is then what is validated and exported
     (0 = off: the online actor). DDPG's actor swings between updates; an average over ~1/rate updates does less."""
@@ -464,6 +467,7 @@ class DDPGConfig:
             "target_noise_clip": NON_NEGATIVE,
             "policy_delay": AT_LEAST_ONE,
             "actor_average": FRACTION,
+            "actor_start": NON_NEGATIVE,
         }
         validate_numbers(self, "ddpg", bounds)
         _check(
@@ -504,6 +508,12 @@ class TrainConfig:
     """The evaluation scenario validated on (hopper_mjx.evaluation.scenarios; not a sweep), e.g. 'push_random'."""
     eval_duration_s: float = 40.0
     """Validation episode length, s (the paper's flat test: 40)."""
+    clone_steps: int = 0
+    """Behaviour cloning of the classical controller (jump PD, baseline flight, stance arm PD) before DDPG, Adam steps
+    on its arm torques in every phase: a warm start from demonstrations for env.policy_in_all_phases (our
+    extension, as in DDPG from demonstrations); 0 = off (the paper's policies learn from scratch)."""
+    clone_demo_s: float = 20.0
+    """Seconds of demonstration per lane (train.lanes lanes, the run's disturbances) for the cloning."""
     init_from: str = ""
     """Start the learner (networks, targets, optimizers, normalizer) from this run directory's newest
     checkpoint, from RUN_DIR@STEP, or from RUN_DIR@best (the checkpoint it validated best) instead of fresh
@@ -521,6 +531,7 @@ class TrainConfig:
         bounds = {name: AT_LEAST_ONE for name in at_least_one}
         bounds |= {"updates_per_iter": NON_NEGATIVE, "warmup_iters": NON_NEGATIVE, "seed": Bounds(0, 2**32 - 1)}
         bounds |= {"eval_every": NON_NEGATIVE, "eval_seeds": AT_LEAST_ONE, "eval_duration_s": POSITIVE}
+        bounds |= {"clone_steps": NON_NEGATIVE, "clone_demo_s": Bounds(0.0, 600.0, lo_open=True)}
         validate_numbers(self, "train", bounds)
         _check(
             self.eval_every % self.log_every == 0,
@@ -565,6 +576,17 @@ def replace(cfg: Config, **sections: dict) -> Config:
     return dataclasses.replace(cfg, **updates)
 
 
+# The paper's split of work: the actor alone sets the flight arm torques (env.flight_controller="policy"). What
+# made that learn and hold (docs/learning.md): the 'steady' reward, observations in the torso's heading frame,
+# training starts at any heading with the arms up to 30 deg off, 20 s episodes, TD3's twin critics, target
+# smoothing and delayed actor, a slowly averaged actor as the deployed one, and validation-based selection.
+PURE_ENV = EnvConfig(reward="steady", obs_frame="heading", init_yaw_deg=180.0, init_arm_deg=30.0, episode_s=20.0)
+PURE_DDPG = DDPGConfig(twin_critics=True, target_noise=0.1, policy_delay=2, actor_average=0.002)
+C_ROBOT = RobotConfig(physics="mujoco-c")
+VALIDATED = {"eval_every": 100, "eval_seeds": 32, "eval_duration_s": 40.0, "log_every": 10, "checkpoint_every": 100}
+
+# Beyond the paper: pushes (15-40 N from any heading, 70% of episodes), ground drops (-2 to 4.5 cm) and tilts
+# (up to 4.5 deg) at hops 2-12 (30% each), randomized per lane and per episode.
 ROBUST_DISTURBANCES = DisturbanceConfig(
     push_prob=0.7,
     push_force_min=15.0,
@@ -583,15 +605,6 @@ ROBUST_DISTURBANCES = DisturbanceConfig(
     tilt_hop_max=12,
 )
 
-# The paper's split of work: the actor alone sets the flight arm torques (env.flight_controller="policy"). What
-# made that learn and hold (docs/learning.md): the 'steady' reward, observations in the torso's heading frame,
-# training starts at any heading with the arms up to 30 deg off, 20 s episodes, TD3's twin critics, target
-# smoothing and delayed actor, a slowly averaged actor as the deployed one, and validation-based selection.
-PURE_ENV = EnvConfig(reward="steady", obs_frame="heading", init_yaw_deg=180.0, init_arm_deg=30.0, episode_s=20.0)
-PURE_DDPG = DDPGConfig(twin_critics=True, target_noise=0.1, policy_delay=2, actor_average=0.002)
-C_ROBOT = RobotConfig(physics="mujoco-c")
-VALIDATED = {"eval_every": 100, "eval_seeds": 32, "eval_duration_s": 40.0, "log_every": 10, "checkpoint_every": 100}
-
 PRESETS: dict[str, Config] = {
     # The README's first command: the paper's setting on MJX, within ~10 minutes on a 2-core CPU; leaves
     # checkpoints, metrics and the best-validated policy.
@@ -603,6 +616,15 @@ PRESETS: dict[str, Config] = {
         env=PURE_ENV,
         ddpg=PURE_DDPG,
         train=TrainConfig(lanes=128, iterations=1200, keep_checkpoints=12, **VALIDATED),
+    ),
+    # policies/robust.npz: the paper's split of work trained with disturbances, from a paper run's best learner
+    # (--train.init-from runs/paper@best), validated on 32 N pushes from 8 headings.
+    "robust": Config(
+        robot=C_ROBOT,
+        env=PURE_ENV,
+        ddpg=PURE_DDPG,
+        disturbances=ROBUST_DISTURBANCES,
+        train=TrainConfig(lanes=128, iterations=1200, keep_checkpoints=12, eval_scenario="push32_dirs", **VALIDATED),
     ),
 }
 

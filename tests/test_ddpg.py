@@ -359,6 +359,30 @@ def test_actor_average_trails_the_actor_and_is_what_is_deployed():
     jax.tree.map(np.testing.assert_array_equal, plain.average_actor_params, state.average_actor_params)
 
 
+def test_actor_start_holds_the_actor_while_the_critic_and_its_target_learn():
+    """ddpg.actor_start = 2: the first two updates leave the actor and its target as they were but move the critic
+    and the critic's target by tau; the third moves the actor."""
+    cfg = dataclasses.replace(SMALL_CFG, actor_start=2)
+    ddpg = make_ddpg(OBS_DIM, ACTION_DIM, cfg)
+    update = jax.jit(ddpg.update)
+    states = [ddpg.init(jax.random.key(0))]
+    for k in range(3):
+        states.append(update(states[-1], _random_batch(jax.random.key(k + 1), 8))[0])
+    same = lambda a, b: all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))  # noqa: E731
+    for before, after in zip(states[:2], states[1:3], strict=True):
+        assert same(before.actor_params, after.actor_params) and same(
+            before.target_actor_params, after.target_actor_params
+        )
+        assert not same(before.critic_params, after.critic_params)
+        expected = jax.tree.map(
+            lambda t, o: (1 - cfg.tau) * t + cfg.tau * o, before.target_critic_params, after.critic_params
+        )
+        jax.tree.map(
+            lambda e, n: np.testing.assert_allclose(n, e, rtol=1e-5, atol=1e-7), expected, after.target_critic_params
+        )
+    assert not same(states[2].actor_params, states[3].actor_params)
+
+
 def test_td3_options_take_the_smaller_target_and_delay_the_actor():
     cfg = DDPGConfig(
         actor_hidden=(16,),

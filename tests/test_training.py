@@ -306,3 +306,26 @@ def test_validation_during_training_exports_the_best_policy(tmp_path):
     bad = train_cli("--run-dir", str(tmp_path / "bad"), *TINY, *validate, "--train.eval-scenario", "push_sweep")
     lines = [line for line in bad.stderr.splitlines() if line.strip()]
     assert bad.returncode == 2 and len(lines) == 1 and "train.eval_scenario must be one of" in lines[0], bad.stderr
+
+
+def test_cloning_the_classical_controller_fits_its_torques():
+    """train.clone_steps: demonstrations of the classical controller (flight: the baseline; stance: the arm PD)
+    and an actor fitted to them. The fit is at least twice as close as the fresh actor (which outputs ~0) and than the
+    demonstrations' own spread, and the cloned actor is also the target and the deployed average."""
+    from hopper_mjx.ddpg import normalize
+    from hopper_mjx.training import imitation
+
+    cfg = replace(tiny_config(), train={"clone_steps": 300, "clone_demo_s": 1.0}, env={"episode_s": 2.0})
+    trainer = make_train(cfg)
+    learner = trainer.init(jax.random.PRNGKey(0)).ddpg
+    obs, targets = imitation.demonstrations(cfg, jax.random.PRNGKey(1))
+    assert obs.shape == (targets.shape[0], 24) and targets.shape[0] > 8 * 50  # lanes x steps, ends left out
+    assert np.abs(targets).max() <= 1.0 and np.abs(targets).max() > 0.5  # saturating flight torques occur
+    cloned, error = imitation.clone_classical(learner, trainer.ddpg, cfg, jax.random.PRNGKey(1))
+    fitted = np.asarray(trainer.ddpg.actor.apply(cloned.actor_params, normalize(cloned.normalizer, obs)))
+    fresh = np.asarray(trainer.ddpg.actor.apply(learner.actor_params, normalize(cloned.normalizer, obs)))
+    mse = lambda a: float(np.mean(np.sum((a - targets) ** 2, axis=-1)))  # noqa: E731
+    assert mse(fitted) < 0.5 * mse(fresh) and mse(fitted) < 0.5 * float(np.sum(targets.var(axis=0)))
+    assert error == pytest.approx(mse(fitted), rel=0.5, abs=0.01)
+    for role in (cloned.target_actor_params, cloned.average_actor_params):
+        jax.tree.map(np.testing.assert_array_equal, role, cloned.actor_params)

@@ -181,13 +181,20 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
                 soft_update(state.target_critic_params, critic_params, cfg.tau),
             )
 
+        def move_critic_target_only() -> tuple:  # while the actor waits (ddpg.actor_start)
+            critic_target = soft_update(state.target_critic_params, critic_params, cfg.tau)
+            return state.actor_params, state.actor_opt_state, state.target_actor_params, critic_target
+
         def hold() -> tuple:
             return state.actor_params, state.actor_opt_state, state.target_actor_params, state.target_critic_params
 
-        if cfg.policy_delay == 1:
+        if cfg.policy_delay == 1 and cfg.actor_start == 0:  # static: plain DDPG moves everything every update
             moved = move_actor_and_targets()
         else:
-            moved = jax.lax.cond(state.update_count % cfg.policy_delay == 0, move_actor_and_targets, hold)
+            branch = jnp.where(
+                state.update_count % cfg.policy_delay != 0, 0, jnp.where(state.update_count < cfg.actor_start, 1, 2)
+            )
+            moved = jax.lax.switch(branch, (hold, move_critic_target_only, move_actor_and_targets))
         actor_params, actor_opt_state, target_actor_params, target_critic_params = moved
 
         average = state.average_actor_params

@@ -1,4 +1,5 @@
-"""Learning curves from runs' metrics.csv: mean return and hops per episode against env steps and wall-clock.
+"""Learning curves from runs' metrics.csv: mean return, hops per episode and validation survival against env
+steps and wall-clock (the wall-clock includes the validations).
 
 python -m hopper_mjx.evaluation.curves runs/quick runs/paper --out docs/
 -> docs/learning_curves_steps.png, docs/learning_curves_wallclock.png
@@ -19,7 +20,11 @@ from matplotlib.figure import Figure  # noqa: E402
 
 from hopper_mjx.evaluation.figures import FIG_DPI, FIG_INCHES  # noqa: E402
 
-PANELS = (("mean_return", "mean return per episode"), ("hops_per_episode", "hops per episode"))
+PANELS = (
+    ("mean_return", "mean return per episode"),
+    ("hops_per_episode", "hops per episode"),
+    ("val/survival", "validation survival"),  # runs trained with train.eval_every; others have no such line
+)
 AXES = (("env_steps", "control steps (all lanes)", "steps"), ("wall_s", "wall-clock, s", "wallclock"))
 
 
@@ -46,13 +51,14 @@ def learning_curves(run_dirs: list[str | Path], out_dir: str | Path) -> list[Pat
         axes = fig.subplots(len(PANELS), 1, sharex=True)
         for ax, (y_key, y_label) in zip(axes, PANELS, strict=True):
             for name, columns in runs.items():  # windows where no episode ended have no value: skip, do not break
-                points = [(x, y) for x, y in zip(columns[x_key], columns[y_key], strict=True) if math.isfinite(y)]
+                values = columns.get(y_key, [math.nan] * len(columns[x_key]))
+                points = [(x, y) for x, y in zip(columns[x_key], values, strict=True) if math.isfinite(y)]
                 ax.plot([x for x, _ in points], [y for _, y in points], marker=".", markersize=3, label=name)
             ax.set_ylabel(y_label)
             ax.grid(alpha=0.3)
         axes[0].legend()
         axes[-1].set_xlabel(x_label)
-        fig.suptitle("DDPG on the batched hopper: finished episodes per log window")
+        fig.suptitle("DDPG on the batched hopper: finished episodes per log window; validation every N")
         path = out / f"learning_curves_{suffix}.png"
         fig.savefig(path)
         written.append(path)

@@ -128,6 +128,14 @@ def train(
             state = state.replace(ddpg=_learner_from(cfg, cfg.train.init_from, state.ddpg))
             if is_writer:
                 print(f"learner initialized from {cfg.train.init_from}")
+        if cfg.train.clone_steps:
+            from hopper_mjx.training.imitation import clone_classical
+
+            key = jax.random.fold_in(jax.random.PRNGKey(cfg.train.seed), 1)
+            cloned, error = clone_classical(state.ddpg, trainer.ddpg, cfg, key)
+            state = state.replace(ddpg=jax.device_put(cloned, jax.tree.map(lambda x: x.sharding, state.ddpg)))
+            if is_writer:
+                print(f"actor cloned from the classical controller: mean squared error {error:.4f} (action units)")
         if is_writer:
             checkpoint.save_config(run_dir, cfg, command)
     start = int(state.iteration)

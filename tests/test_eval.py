@@ -292,3 +292,17 @@ def test_seeds_in_batches_equal_one_batch(baseline):
     for key, values in together.items():
         np.testing.assert_array_equal(values, np.concatenate([part[key] for part in apart]), err_msg=key)
     assert not together["fell"].all() and together["end_step"].max() > 0  # a real run, not an empty one
+
+
+def test_comparison_table_puts_controllers_side_by_side(baseline, tmp_path):
+    """python -m hopper_mjx.evaluation.compare: one row per scenario with the paper's outcome, a column per run."""
+    from hopper_mjx.evaluation.compare import comparison_table, main
+
+    flat, _ = baseline.run(sc.SCENARIOS["flat"], SEED)
+    dirs = baseline.run(sc.SCENARIOS["push32_dirs"], SEED)[0]
+    table = comparison_table({"baseline": [flat, dirs], "again": [flat]}).splitlines()
+    assert table[0] == f"| scenario | paper | baseline ({LANES} seeds) | again ({LANES} seeds) |"
+    assert table[2].startswith(f"| flat | survives | {flat['survival_rate']:.0%}, {flat['hops_mean']:.1f} hops, apex ")
+    assert table[3].startswith("| push32_dirs | - | ") and "worst heading" in table[3] and table[3].endswith("| - |")
+    ev.write_results([flat], tmp_path / "a")
+    assert main([f"a={tmp_path / 'a'}"]) == 0 and main([f"b={tmp_path / 'nothing'}"]) == 2

@@ -26,7 +26,8 @@ def write_results(results: list[dict], out_dir: str | Path) -> tuple[Path, Path]
     return json_path, csv_path
 
 
-def _fmt(value: float | None, spec: str) -> str:
+def fmt(value: float | None, spec: str) -> str:
+    """`value` formatted with `spec`, or '-' for a measure that does not exist (no fall, no apex)."""
     return "-" if value is None else format(value, spec)
 
 
@@ -45,13 +46,13 @@ def format_table(results: list[dict]) -> str:
         sat = f"{r['saturation_t2']:.2f},{r['saturation_t3']:.2f}"
         lines.append(
             f"{r['scenario']:<{w}}{r['paper_outcome']:>9}{r['outcome']:>9}{r['survival_rate']:>9.0%}"
-            f"{r['hops_mean']:>7.1f}{_fmt(r['fall_time_mean_s'], '.2f'):>9}{r['distance_m']:>8.2f}{apex:>13}"
+            f"{r['hops_mean']:>7.1f}{fmt(r['fall_time_mean_s'], '.2f'):>9}{r['distance_m']:>8.2f}{apex:>13}"
             f"{r['torque_rms_t1_nm']:>8.2f}{r['torque_rms_t2_nm']:>8.2f}{r['torque_rms_t3_nm']:>8.2f}{sat:>11}"
         )
         if r.get("max_survivable_force_n") is not None or r["scenario"] == "push_sweep":
             lines.append(
-                f"{'':<{w}}largest push every seed survived: {_fmt(r.get('max_survivable_force_n'), '.1f')} N; "
-                f"first failing: {_fmt(r.get('first_failing_force_n'), '.1f')} N"
+                f"{'':<{w}}largest push every seed survived: {fmt(r.get('max_survivable_force_n'), '.1f')} N; "
+                f"first failing: {fmt(r.get('first_failing_force_n'), '.1f')} N"
             )
         for g in r.get("groups", []) if r["params"]["kind"] == "directions" else []:
             lines.append(f"{'':<{w}}direction {g['direction_deg']:>5.0f} deg: survival {g['survival_rate']:.0%}")

@@ -121,9 +121,8 @@ def main(argv: list[str] | None = None) -> int:
         mesh = parallel.lane_mesh(devices) if devices > 1 else None
         where = f" on {devices} {jax.devices()[0].platform.upper()} devices" if mesh is not None else ""
         if parallel.is_main_process():
-            print(
-                f"preset {args.preset}: {cfg.train.lanes} lanes x {cfg.train.iterations} iterations{where} -> {run_dir}"
-            )
+            what = "resuming" if args.resume else f"preset {args.preset}:"
+            print(f"{what} {cfg.train.lanes} lanes x {cfg.train.iterations} iterations{where} -> {run_dir}")
         run.train(cfg, run_dir, command, resume=args.resume, show_progress=not args.no_progress, mesh=mesh)
     except (ConfigError, checkpoint.CheckpointError) as error:
         cli.fail(parser.prog, str(error))

@@ -83,6 +83,7 @@ def validate_numbers(obj: object, section: str, bounds: dict[str, Bounds]) -> No
 PHYSICS_BACKENDS = ("mjx", "mujoco-c")
 REWARDS = ("paper", "paper_fixed", "balance", "steady")
 OBS_FRAMES = ("world", "heading")
+TOE_HEIGHTS = ("world", "ground")
 MAX_EPISODE_STEPS = 2**31 - 1  # control steps: the env counts them in int32
 MAX_GROUND_STEP = 0.20  # m: a ground drop or rise beyond the leg's length is not a disturbance but a cliff
 MAX_TILT_DEG = 30.0  # deg: past this the toe's friction (0.8, ~39 deg) cannot hold any stance
@@ -328,6 +329,10 @@ class EnvConfig:
     obs_frame: str = "world"
     """Axes of the horizontal components of Table 1's velocities and leg angles (and of the stance PD's risky
     test): 'world' (as printed) or 'heading' (the torso's heading frame, so the policy need not see its yaw)."""
+    toe_height: str = "world"
+    """Table 1's toe height P_t_z measured from 'world' z = 0 (as printed) or from this lane's 'ground' under the
+    toe: with 'world' a policy trained on flat ground reads a 3 cm lower ground as a toe 3 cm lower than it has
+    ever seen (docs/learning.md)."""
     alive_bonus: float = 0.0
     """Ruling: added to every living step (inside Eq. 6's bracket, or to balance's alive term; 0 = as defined)."""
     policy_in_all_phases: bool = False
@@ -380,6 +385,10 @@ class EnvConfig:
         )
         _check(
             self.reward in REWARDS, f"env.reward must be one of {', '.join(map(repr, REWARDS))}, got {self.reward!r}"
+        )
+        _check(
+            self.toe_height in TOE_HEIGHTS,
+            f"env.toe_height must be one of {', '.join(map(repr, TOE_HEIGHTS))}, got {self.toe_height!r}",
         )
         _check(
             self.obs_frame in OBS_FRAMES,
@@ -577,10 +586,22 @@ def replace(cfg: Config, **sections: dict) -> Config:
 
 
 # The paper's split of work: the actor alone sets the flight arm torques (env.flight_controller="policy"). What
-# made that learn and hold (docs/learning.md): the 'steady' reward, observations in the torso's heading frame,
-# training starts at any heading with the arms up to 30 deg off, 20 s episodes, TD3's twin critics, target
+# made that learn and hold (docs/learning.md): the 'steady' reward, observations in the torso's heading frame
+# with the toe's height above its ground, training starts at any heading with the arms up to 30 deg off, tilted
+# up to 3 deg, moving up to 0.3 m/s, from 15-30 cm, 20 s episodes, TD3's twin critics, target
 # smoothing and delayed actor, a slowly averaged actor as the deployed one, and validation-based selection.
-PURE_ENV = EnvConfig(reward="steady", obs_frame="heading", init_yaw_deg=180.0, init_arm_deg=30.0, episode_s=20.0)
+PURE_ENV = EnvConfig(
+    reward="steady",
+    obs_frame="heading",
+    toe_height="ground",
+    init_yaw_deg=180.0,
+    init_arm_deg=30.0,
+    init_tilt_deg=3.0,
+    init_speed=0.3,
+    drop_height_min=0.15,
+    drop_height_max=0.30,
+    episode_s=20.0,
+)
 PURE_DDPG = DDPGConfig(twin_critics=True, target_noise=0.1, policy_delay=2, actor_average=0.002)
 C_ROBOT = RobotConfig(physics="mujoco-c")
 VALIDATED = {"eval_every": 100, "eval_seeds": 32, "eval_duration_s": 40.0, "log_every": 10, "checkpoint_every": 100}
@@ -617,14 +638,15 @@ PRESETS: dict[str, Config] = {
         ddpg=PURE_DDPG,
         train=TrainConfig(lanes=128, iterations=1200, keep_checkpoints=12, **VALIDATED),
     ),
-    # policies/robust.npz: the paper's split of work trained with disturbances, from a paper run's best learner
-    # (--train.init-from runs/paper@best), validated on 32 N pushes from 8 headings.
+    # policies/robust.npz: the paper's split of work trained with disturbances from scratch (starting from a paper
+    # run's learner, --train.init-from runs/paper@best, collapsed first and did worse: docs/learning.md),
+    # validated on 32 N pushes from 8 headings.
     "robust": Config(
         robot=C_ROBOT,
         env=PURE_ENV,
         ddpg=PURE_DDPG,
         disturbances=ROBUST_DISTURBANCES,
-        train=TrainConfig(lanes=128, iterations=1200, keep_checkpoints=12, eval_scenario="push32_dirs", **VALIDATED),
+        train=TrainConfig(lanes=128, iterations=2000, keep_checkpoints=20, eval_scenario="push32_dirs", **VALIDATED),
     ),
 }
 

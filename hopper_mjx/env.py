@@ -132,7 +132,7 @@ class HopperEnv:
         )
         data = self._fresh_data(qpos, qvel, ground_pos, ground_quat)
         torques = jnp.zeros(3)
-        obs = observation(self._in_obs_frame(read_signals(ids, data)), torques)
+        obs = self._observe(read_signals(ids, data), torques, ground_pos, ground_quat)
         return LaneState(
             data=data,
             obs=obs,
@@ -231,8 +231,17 @@ class HopperEnv:
     # ----- step -----
 
     def _in_obs_frame(self, s: Signals) -> Signals:
-        """The signals as the policy sees them: world axes (Table 1 as printed) or the torso's heading frame."""
+        """The signals in env.obs_frame's axes: world axes (Table 1 as printed) or the torso's heading frame."""
         return s.in_heading_frame() if self.cfg.env.obs_frame == "heading" else s
+
+    def _observe(self, s: Signals, torques: jax.Array, ground_pos: jax.Array, ground_quat: jax.Array) -> jax.Array:
+        """Table 1's 24 observations as the policy sees them: in env.obs_frame, with the toe's height measured
+        from the world's z = 0 or, with env.toe_height = 'ground', from this lane's ground under the toe."""
+        seen = self._in_obs_frame(s)
+        if self.cfg.env.toe_height == "ground":
+            height = dist.height_above_ground(s.toe_position, ground_pos, ground_quat)
+            seen = seen.replace(toe_position=seen.toe_position.at[2].set(height))
+        return observation(seen, torques)
 
     def _arm_torques(self, s: Signals, seen: Signals, action: jax.Array, phase: jax.Array) -> jax.Array:
         """(T2, T3): the flight controller's in flight, the stance PD's in contact (N*m).
@@ -340,7 +349,7 @@ class HopperEnv:
         reward, terms = self.step_reward(s, torques, action, phase, toe_force_sum / self.n_substeps, steps)
         fell = self.has_fallen(s, ground_pos, ground_quat)
         # A non-finite lane ends as terminated with a zeroed observation and reward: never learned from.
-        obs = observation(self._in_obs_frame(s), torques)
+        obs = self._observe(s, torques, ground_pos, ground_quat)
         obs = jnp.where(finite & jnp.all(jnp.isfinite(obs)), obs, 0.0)
         reward = jnp.where(finite & jnp.isfinite(reward), reward, 0.0)
         terminated = fell | ~finite

@@ -36,6 +36,7 @@ TINY = [
     "--ddpg.actor-hidden", "32,32",
     "--ddpg.critic-hidden", "32,32",
     "--env.episode-s", "0.05",
+    "--train.eval-every", "0",  # the quick preset validates on 32 seeds x 40 s: not in a unit test
 ]  # fmt: skip
 
 

@@ -26,6 +26,7 @@ ENV_FIELDS_FROM_POLICY = (
     "control_dt",
     "reward",
     "obs_frame",
+    "toe_height",
     "policy_in_all_phases",
     "max_leg_tilt",
     "min_torso_height",

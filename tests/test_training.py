@@ -20,6 +20,7 @@ from hopper_mjx import evaluation
 from hopper_mjx.config import MODEL_PATH, Config, replace
 from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError
 from hopper_mjx.training import checkpoint, make_train
+from hopper_mjx.training.run import MetricsLog
 from hopper_mjx.versions import installed_versions
 
 REPO = Path(__file__).resolve().parent.parent
@@ -105,6 +106,21 @@ def test_resume_in_a_fresh_process_continues_exactly(straight_run, tmp_path):
     ):
         assert np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True), jax.tree_util.keystr(path)
     assert int(a.replay.size) == 3 * 8 * 5
+    rows = list(csv.DictReader((resumed / "metrics.csv").open()))
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
+    assert float(rows[2]["wall_s"]) > float(rows[1]["wall_s"])  # the wall-clock goes on, it does not restart
+
+
+def test_resume_drops_the_log_rows_after_its_checkpoint(tmp_path):
+    """A run killed after logging past its last checkpoint: resuming keeps the rows up to the checkpoint only
+    and hands back their wall-clock, so metrics.csv has each iteration once, in order."""
+    (tmp_path / "metrics.csv").write_text("iteration,env_steps,wall_s\n10,100,5.0\n20,200,9.5\n30,300,14.0\n")
+    log = MetricsLog(tmp_path)
+    assert log.truncate_after(20) == 9.5
+    log.write({"iteration": 30, "env_steps": 300, "wall_s": 16.0})
+    log.close()
+    rows = list(csv.DictReader((tmp_path / "metrics.csv").open()))
+    assert [(r["iteration"], r["wall_s"]) for r in rows] == [("10", "5.0"), ("20", "9.5"), ("30", "16.0")]
 
 
 def test_bad_command_lines_fail_in_one_line(tmp_path):

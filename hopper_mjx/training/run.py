@@ -52,6 +52,19 @@ class MetricsLog:
                 self.writer.add_scalar(name, value, int(row["env_steps"]))
         self.writer.flush()
 
+    def truncate_after(self, iteration: int) -> float:
+        """On resume from checkpoint `iteration`: drop the rows logged after it (the run logs them again) and
+        return the last kept row's wall_s (s), so the wall-clock goes on from there instead of from 0."""
+        if not self.enabled or not self.path.is_file() or self.columns is None:
+            return 0.0
+        with self.path.open(newline="") as f:
+            kept = [row for row in csv.DictReader(f) if int(row["iteration"]) <= iteration]
+        with self.path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=self.columns)
+            writer.writeheader()
+            writer.writerows(kept)
+        return float(kept[-1]["wall_s"]) if kept else 0.0
+
     def close(self) -> None:
         if self.writer is not None:
             self.writer.close()
@@ -144,7 +157,8 @@ def train(
     iteration = parallel.compile_in_step(trainer.iteration, state)
     total = cfg.train.iterations
     best = _best_validation(run_dir / POLICY_FILE) if resume and validate else None
-    window, started, last = Window(), time.time(), None
+    wall_before = log.truncate_after(start) if resume else 0.0  # s spent before this process
+    window, started, last = Window(), time.time() - wall_before, None
     progress = _progress(show_progress and is_writer)
 
     def export(path: Path, extra: dict) -> Path:

@@ -176,6 +176,39 @@ def test_push_changes_momentum_by_force_times_duration(baseline_env, baseline_st
         assert np.linalg.norm(change - expected) < 0.02 * np.linalg.norm(expected), change
 
 
+def test_toe_height_is_read_above_the_lanes_own_ground(baseline_env):
+    """env.toe_height='ground': P_t_z is the toe's height above this lane's ground plane (the same number as
+    'world' on the flat ground at z = 0; 3 cm more on a ground 3 cm lower; on a 4 deg tilt about y, the
+    distance along the plane's normal), and no other observation changes."""
+    model, ids = baseline_env.robot.mj_model, baseline_env.robot.ids
+    by_height = {
+        frame: HopperEnv(replace(Config(), env={"toe_height": frame}), baseline_env.robot)
+        for frame in ("world", "ground")
+    }
+    qpos, qvel = np.array(model.qpos0), np.zeros(model.nv)
+    qpos[:3] = [0.05, -0.02, 0.5]
+    tilt = np.deg2rad(4.0)
+    grounds = {
+        "flat": (jnp.zeros(3), jnp.array([1.0, 0, 0, 0])),
+        "lower": (jnp.array([0.0, 0.0, -0.03]), jnp.array([1.0, 0, 0, 0])),
+        "tilted": (jnp.zeros(3), jnp.array([np.cos(tilt / 2), 0.0, np.sin(tilt / 2), 0.0])),
+    }
+    z = OBS_NAMES.index("P_t_z")
+    for name, ground in grounds.items():
+        data = baseline_env._fresh_data(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32), *ground)
+        s = read_signals(ids, data)
+        world, above = (np.asarray(env._observe(s, jnp.zeros(3), *ground)) for env in by_height.values())
+        toe = np.asarray(s.toe_position)
+        expected = {
+            "flat": toe[2],
+            "lower": toe[2] + 0.03,
+            "tilted": toe[0] * np.sin(tilt) + toe[2] * np.cos(tilt),  # normal (sin, 0, cos) through the origin
+        }[name]
+        assert world[z] == pytest.approx(toe[2], abs=1e-6), name
+        assert above[z] == pytest.approx(expected, abs=1e-5), name
+        np.testing.assert_array_equal(np.delete(above, z), np.delete(world, z), err_msg=name)
+
+
 def test_ground_moves_at_each_lanes_hop_only(baseline_env, baseline_step):
     hop_of_lane = np.array([2, 3, 0, 5])  # lane 2 has no drop
     one = dist.fixed_schedule(ENV_LANES, drop=0.03, drop_hop=2)

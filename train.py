@@ -5,12 +5,13 @@ python train.py --preset paper --run-dir runs/paper
 python train.py --preset robust --train.lanes 1024 --ddpg.actor-lr 1e-4
 python train.py --resume --run-dir runs/paper
 python train.py --export runs/paper      # newest checkpoint -> runs/paper/policy.npz
-XLA_FLAGS=--xla_force_host_platform_device_count=2 python train.py --devices 2   # lanes split over 2 CPU devices
+python train.py --devices 1              # MJX on one CPU device (the default splits over one per core)
 python train.py --distributed --coordinator host0:1234 --num-processes 2 --process-id 0   # one per host
 """
 
 from __future__ import annotations
 
+import argparse
 import shlex
 import sys
 from pathlib import Path
@@ -18,10 +19,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent
 
 
-def build_parser() -> object:
+def build_parser() -> argparse.ArgumentParser:
     """The command line: run options, then one --section.field flag per config field (config-only imports)."""
-    import argparse
-
     from hopper_mjx import cli
     from hopper_mjx.config import PRESETS
 
@@ -117,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.export:
             print(f"exported {run.export_from_checkpoint(args.export, None, command)}")
             return 0
-        devices = args.devices or cpu_devices or jax.device_count()
+        devices = cli.training_devices(args.devices, cpu_devices, jax.default_backend(), jax.device_count())
         mesh = parallel.lane_mesh(devices) if devices > 1 else None
         where = f" on {devices} {jax.devices()[0].platform.upper()} devices" if mesh is not None else ""
         if parallel.is_main_process():

@@ -141,3 +141,10 @@ def split_over_cpu_cores(cfg: Config, asked: int | None) -> int | None:
     if wanted > 1:
         os.environ["XLA_FLAGS"] = f"{flags} {DEVICE_COUNT_FLAG}={wanted}".strip()
     return wanted
+
+
+def training_devices(asked: int | None, cpu_split: int | None, backend: str, available: int) -> int:
+    """The devices to split the lanes over, once JAX runs: --devices if given; else the CPU split that
+    `split_over_cpu_cores` set up, but only when JAX really runs on the CPU (on a GPU or TPU the host's
+    device count says nothing about the accelerators); else every device JAX sees."""
+    return asked or (cpu_split if backend == "cpu" else None) or available

@@ -87,6 +87,21 @@ def test_out_of_range_values_are_refused_by_name(section, name, value):
     assert f"{section}.{name}" in str(error.value) and str(value) in str(error.value)
 
 
+@pytest.mark.parametrize(
+    ("section", "name"),
+    [
+        ("robot", "physics"),
+        ("env", "reward"),
+        ("env", "obs_frame"),
+        ("env", "toe_height"),
+        ("env", "flight_controller"),
+    ],
+)
+def test_unknown_choices_are_refused_by_name(section, name):
+    with pytest.raises(cf.ConfigError, match=rf"{section}\.{name} must be .*'nonsense'"):
+        SECTIONS[section](**{name: "nonsense"})
+
+
 def test_defaults_and_presets_are_valid():
     for preset in cf.PRESETS.values():
         assert cf.replace(preset) == preset  # rebuilt through every __post_init__

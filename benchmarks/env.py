@@ -11,36 +11,23 @@ of a shared machine (overhead_pct_best, min over min, is the cross-check).
 
 The goal being measured: the env step costs at most 15% over bare physics (overhead_pct <= 15).
 
-    python benchmarks/env.py --quick --json /tmp/e.json    # N = 256, smoke run
-    python benchmarks/env.py                               # N = 1024, 4096
+    python -m benchmarks.env --quick --json /tmp/e.json    # N = 256, smoke run
+    python -m benchmarks.env                               # N = 1024, 4096
 
 Each lane count runs in a child process; one that stops making progress is killed and reported as a hang.
 """
 
 from __future__ import annotations
 
-import json
+import argparse
 import statistics
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
-_HERE = Path(__file__).resolve().parent
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]  # keep this file from shadowing modules
-sys.path.insert(0, str(_HERE.parent))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from benchmarks.common import (  # noqa: E402
-    enable_compilation_cache,
-    make_parser,
-    print_summary,
-    progress,
-    report_child_result,
-    run_isolated,
-    write_results,
-)
+from benchmarks.harness import Benchmark, Case, Plan, enable_compilation_cache, main, progress
 
 CONTROL_STEPS = 10  # control steps per timed scan
 GOAL_PCT = 15.0
@@ -156,46 +143,47 @@ def case(lanes: int, reps: int, warmup_scans: int, seed: int, physics: str = "mj
     }
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = make_parser(__doc__)
+def measure(spec: dict[str, Any]) -> dict[str, Any]:
+    return case(spec["lanes"], spec["reps"], spec["warmup_scans"], spec["seed"], spec["physics"])
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lanes", type=int, nargs="+", metavar="N", help="lane counts (default 1024 4096; quick 256)")
     parser.add_argument("--reps", type=int, help=f"timed scans of each kind (default {FULL_REPS}, quick {QUICK_REPS})")
     parser.add_argument(
         "--physics", nargs="+", default=["mjx", "mujoco-c"], help="backends (robot.physics; default mjx mujoco-c)"
     )
-    args = parser.parse_args(argv)
-    if args.case:
-        spec = json.loads(args.case)
-        report_child_result(case(spec["lanes"], spec["reps"], spec["warmup_scans"], spec["seed"], spec["physics"]))
-        return 0
+
+
+def plan(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Plan:
     from hopper_mjx.config import PHYSICS_BACKENDS  # light: no JAX work in the parent
 
     if set(args.physics) - set(PHYSICS_BACKENDS):
         parser.error(
             f"unknown --physics {sorted(set(args.physics) - set(PHYSICS_BACKENDS))}; choose from {PHYSICS_BACKENDS}"
         )
-
     lanes_list = args.lanes or (QUICK_LANES if args.quick else FULL_LANES)
     reps = args.reps or (QUICK_REPS if args.quick else FULL_REPS)
-    results = []
+    cases = []
     for lanes in lanes_list:
         for physics in args.physics:
             spec = {"lanes": lanes, "reps": reps, "warmup_scans": WARMUP_SCANS, "seed": 0, "physics": physics}
             stall = 180.0 + 0.15 * lanes  # one scan at 4096 lanes is ~1 min here; a deadlock is forever
             first = 400.0 + 0.15 * lanes  # cold compile of the env scan (~1 min) plus the first run
             total = first + stall * (WARMUP_SCANS + 2 * reps + 2)
-            print(f"-- physics={physics} lanes={lanes}", flush=True)
-            argv_child = [str(Path(__file__).resolve()), "--case", json.dumps(spec)]
-            label = {"physics": physics, "lanes": lanes}
-            result = run_isolated(argv_child, label, stall_s=stall, first_stall_s=first, total_s=total)
-            keys = ("physics_steps_per_s", "env_steps_per_s", "overhead_pct", "hang", "error")
-            print("   " + ", ".join(f"{k}={result[k]}" for k in keys if k in result), flush=True)
-            results.append(result)
+            cases.append(Case({"physics": physics, "lanes": lanes}, spec, stall, first, total))
+    return Plan(cases, {"goal_overhead_pct": GOAL_PCT})
 
-    name = "env_quick" if args.quick else "env"
-    extra = {"mode": "quick" if args.quick else "full", "goal_overhead_pct": GOAL_PCT}
-    path = write_results(name, results, args.json, extra)
-    columns = [
+
+BENCHMARK = Benchmark(
+    name="env",
+    module="benchmarks.env",
+    doc=__doc__ or "",
+    plan=plan,
+    measure=measure,
+    add_arguments=add_arguments,
+    short=("physics_steps_per_s", "env_steps_per_s", "overhead_pct", "hang", "error"),
+    columns=(
         ("physics", "backend"),
         ("lanes", "lanes"),
         ("physics_steps_per_s", "physics steps/s"),
@@ -206,10 +194,8 @@ def main(argv: list[str] | None = None) -> int:
         ("env_compile_s", "env compile s"),
         ("peak_rss_mb", "peak RSS MiB"),
         ("hang", "hang"),
-    ]
-    print_summary(results, columns, path, args.json)
-    return 0
-
+    ),
+)
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(BENCHMARK))

@@ -37,37 +37,24 @@ with another sharding), which adds one evaluator compile to SAC's and PPO's comp
 
 The goal being measured: our DDPG's env steps/s >= Brax SAC's at equal lanes and updates per step.
 
-    python benchmarks/peers.py --quick                     # smoke: 16 lanes, 4,800 steps; numbers mean nothing
-    python benchmarks/peers.py                             # 128 lanes, 768,000 steps (the quick preset's run)
-    python benchmarks/peers.py --agents ddpg sac --budget 2000000 --threshold 600
-    python benchmarks/peers.py --physics mujoco-c          # every agent on MuJoCo's C engine instead of MJX
+    python -m benchmarks.peers --quick                     # smoke: 16 lanes, 4,800 steps; numbers mean nothing
+    python -m benchmarks.peers                             # 128 lanes, 768,000 steps (the quick preset's run)
+    python -m benchmarks.peers --agents ddpg sac --budget 2000000 --threshold 600
+    python -m benchmarks.peers --physics mujoco-c          # every agent on MuJoCo's C engine instead of MJX
 
 Each agent runs in a child process; one that stops making progress is killed and reported as a hang.
 """
 
 from __future__ import annotations
 
+import argparse
 import functools
-import json
 import math
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
-_HERE = Path(__file__).resolve().parent
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]  # keep this file from shadowing modules
-sys.path.insert(0, str(_HERE.parent))
-
-from benchmarks.common import (  # noqa: E402
-    enable_compilation_cache,
-    make_parser,
-    print_summary,
-    progress,
-    report_child_result,
-    run_isolated,
-    write_results,
-)
+from benchmarks.harness import Benchmark, Case, Plan, enable_compilation_cache, main, progress
 
 AGENTS = ("ddpg", "sac", "ppo")
 DEFAULT_LANES, QUICK_LANES = 128, 16
@@ -433,8 +420,13 @@ CASES = {"ddpg": case_ddpg, "sac": case_sac, "ppo": case_ppo}
 # ----- parent -----
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = make_parser(__doc__)
+def measure(spec: dict[str, Any]) -> dict[str, Any]:
+    import hopper_mjx  # noqa: F401  # first: it quiets mujoco.mjx's "Failed to import warp" that brax would print
+
+    return CASES[spec["agent"]](spec)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--agents", nargs="+", choices=AGENTS, default=list(AGENTS), help="default: all three")
     parser.add_argument("--preset", default="quick", help="config preset for the env and our DDPG (default quick)")
     parser.add_argument("--lanes", type=int, help=f"parallel lanes, every agent (default {DEFAULT_LANES})")
@@ -459,14 +451,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--cold", action="store_true", help="no persistent compilation cache: compile_s is real")
     parser.add_argument("--stall-s", type=float, default=1800.0, help="kill a child silent this long (hang)")
-    args = parser.parse_args(argv)
-    if args.case:
-        import hopper_mjx  # noqa: F401  # first: it quiets mujoco.mjx's "Failed to import warp" that brax would print
 
-        spec = json.loads(args.case)
-        report_child_result(CASES[spec["agent"]](spec))
-        return 0
 
+def plan(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Plan:
     from hopper_mjx.config import PRESETS, ConfigError, replace  # light: no JAX work in the parent
 
     if args.preset not in PRESETS:
@@ -495,60 +482,69 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--budget {budget} must exceed the warm-up ({tcfg.warmup_iters} iterations = {warmup_steps})")
     if evals < 2:
         parser.error("--evals must be >= 2: steps/s is measured on the chunks after the first (which compiles)")
-
-    results = []
-    for agent in args.agents:
-        spec = {
-            "agent": agent,
-            "preset": args.preset,
-            "lanes": lanes,
-            "budget": budget,
-            "evals": evals,
-            "eval_envs": eval_envs,
-            "threshold": args.threshold,
-            "env_steps_per_iter": args.env_steps_per_iter,
-            "updates_per_iter": args.updates_per_iter,
-            "sac_lr": args.sac_lr,
-            "ppo_lr": args.ppo_lr,
-            "ppo_entropy": args.ppo_entropy,
-            "ppo_minibatches": args.ppo_minibatches,
-            "ppo_epochs": args.ppo_epochs,
-            "physics": args.physics,
-            "seed": args.seed,
-            "cold": args.cold,
-        }
-        print(f"-- agent={agent} lanes={lanes} budget={budget:,} env steps", flush=True)
-        argv_child = [str(Path(__file__).resolve()), "--case", json.dumps(spec)]
-        label = {"agent": agent, "lanes": lanes, "budget": budget}
-        total = args.stall_s * (evals + 2)
-        result = run_isolated(argv_child, label, stall_s=args.stall_s, first_stall_s=args.stall_s, total_s=total)
-        keys = ("steps_per_s", "compile_s", "train_s", "final_return", "train_s_to_threshold", "hang", "error")
-        print("   " + ", ".join(f"{key}={result[key]}" for key in keys if key in result), flush=True)
-        results.append(result)
-
-    by_agent = {r["agent"]: r for r in results}
-    goal = None
-    if "ddpg" in by_agent and "sac" in by_agent:
-        ours, sac = by_agent["ddpg"].get("steps_per_s"), by_agent["sac"].get("steps_per_s")
-        if ours and sac:
-            goal = {"ddpg_over_sac_steps_per_s": round(ours / sac, 3), "meets_goal": ours >= sac}
-            print(
-                f"\nour DDPG / Brax SAC env steps/s: {ours / sac:.3f} ({'meets' if ours >= sac else 'misses'} the goal)"
-            )
-    name = "peers_quick" if args.quick else "peers"
+    shared = {
+        "preset": args.preset,
+        "lanes": lanes,
+        "budget": budget,
+        "evals": evals,
+        "eval_envs": eval_envs,
+        "threshold": args.threshold,
+        "env_steps_per_iter": args.env_steps_per_iter,
+        "updates_per_iter": args.updates_per_iter,
+        "sac_lr": args.sac_lr,
+        "ppo_lr": args.ppo_lr,
+        "ppo_entropy": args.ppo_entropy,
+        "ppo_minibatches": args.ppo_minibatches,
+        "ppo_epochs": args.ppo_epochs,
+        "physics": args.physics,
+        "seed": args.seed,
+        "cold": args.cold,
+    }
+    total = args.stall_s * (evals + 2)
+    cases = [
+        Case(
+            {"agent": agent, "lanes": lanes, "budget": budget},
+            {"agent": agent, **shared},
+            args.stall_s,
+            args.stall_s,
+            total,
+        )
+        for agent in args.agents
+    ]
     extra = {
-        "mode": "quick" if args.quick else "full",
         "preset": args.preset,
         "physics": args.physics or PRESETS[args.preset].robot.physics,
         "lanes": lanes,
         "budget_env_steps": budget,
         "evals": evals,
         "eval_envs": eval_envs,
+        "threshold": args.threshold,
         "goal": "our DDPG's env steps/s >= Brax SAC's at equal lanes and updates per env step",
-        "goal_result": goal,
     }
-    path = write_results(name, results, args.json, extra)
-    columns = [
+    return Plan(cases, extra)
+
+
+def finish(results: list[dict[str, Any]], args: argparse.Namespace) -> dict[str, Any]:
+    """The goal: our env steps/s over Brax SAC's, both measured in this run."""
+    by_agent = {r["agent"]: r for r in results}
+    ours = by_agent.get("ddpg", {}).get("steps_per_s")
+    sac = by_agent.get("sac", {}).get("steps_per_s")
+    if not (ours and sac):
+        return {"goal_result": None}
+    print(f"\nour DDPG / Brax SAC env steps/s: {ours / sac:.3f} ({'meets' if ours >= sac else 'misses'} the goal)")
+    return {"goal_result": {"ddpg_over_sac_steps_per_s": round(ours / sac, 3), "meets_goal": ours >= sac}}
+
+
+BENCHMARK = Benchmark(
+    name="peers",
+    module="benchmarks.peers",
+    doc=__doc__ or "",
+    plan=plan,
+    measure=measure,
+    add_arguments=add_arguments,
+    finish=finish,
+    short=("steps_per_s", "compile_s", "train_s", "final_return", "train_s_to_threshold", "hang", "error"),
+    columns=(
         ("agent", "agent"),
         ("lanes", "lanes"),
         ("env_steps", "env steps"),
@@ -559,13 +555,11 @@ def main(argv: list[str] | None = None) -> int:
         ("wall_s", "wall s"),
         ("final_return", "final return"),
         ("best_return", "best return"),
-        ("train_s_to_threshold", f"train s to {args.threshold:g}"),
-        ("env_steps_to_threshold", f"steps to {args.threshold:g}"),
+        ("train_s_to_threshold", "train s to threshold"),
+        ("env_steps_to_threshold", "steps to threshold"),
         ("hang", "hang"),
-    ]
-    print_summary(results, columns, path, args.json)
-    return 0
-
+    ),
+)
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(BENCHMARK))

@@ -7,9 +7,11 @@ call = one control period of `n_substeps` physics steps. Reported: physics steps
 lanes, simulated lane-seconds per wall second, compile time, peak RSS, and lanes that went non-finite
 (for MuJoCo C also the lanes its instability check silently reset).
 
-    python benchmarks/physics.py --quick --json /tmp/p.json      # smoke run, ~2 minutes on 2 cores
-    python benchmarks/physics.py                                 # N = 256, 1024, 4096
-    python benchmarks/physics.py --options                       # solver settings at N = 1024, 10 s simulated
+    python -m benchmarks.physics --quick --json /tmp/p.json     # smoke run, ~2 minutes on 2 cores
+    python -m benchmarks.physics                                # N = 256, 1024, 4096
+    python -m benchmarks.physics --lanes 1024 --warmup-calls 30 # one size, timed after the lanes land
+
+(`python -m benchmarks.solver` times MJX's solver settings with this module's cases.)
 
 Each case runs in a child process; one that stops making progress (the batched-Cholesky deadlock of
 shared/design/platform.md) is killed and recorded as "hang": true.
@@ -17,29 +19,15 @@ shared/design/platform.md) is killed and recorded as "hang": true.
 
 from __future__ import annotations
 
-import json
+import argparse
 import math
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
-_HERE = Path(__file__).resolve().parent
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]  # keep this file from shadowing modules
-sys.path.insert(0, str(_HERE.parent))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from benchmarks.common import (  # noqa: E402
-    enable_compilation_cache,
-    make_parser,
-    print_summary,
-    progress,
-    report_child_result,
-    run_isolated,
-    time_calls,
-    write_results,
-)
+from benchmarks.harness import Benchmark, Case, Plan, enable_compilation_cache, main, progress, time_calls
 
 N_SUBSTEPS = 5
 LIFT = 0.2  # m above the rest pose
@@ -48,10 +36,6 @@ FULL_LANES = (256, 1024, 4096)
 QUICK_LANES = (256, 1024)
 FULL_CALLS, QUICK_CALLS = 20, 10
 SINGLE_CALLS_FULL, SINGLE_CALLS_QUICK = 10000, 2000  # the loop is fast: run it long enough to time
-OPTION_SETTINGS = ((4, 4), (8, 6), (15, 10), (100, 50))  # (solver iterations, line-search iterations)
-OPTION_LANES = 1024
-OPTION_SIM_S_FULL, OPTION_SIM_S_QUICK = 10.0, 2.0
-OPTION_BUDGET_FULL, OPTION_BUDGET_QUICK = 900.0, 15.0  # wall s of timed calls per setting before giving up
 
 
 # ----- inputs shared by every backend -----
@@ -335,6 +319,11 @@ def case_c_single(case: dict[str, Any]) -> dict[str, Any]:
 CASES = {"mjx": case_mjx, "c_batch": case_c_batch, "c_single": case_c_single}
 
 
+def measure(case: dict[str, Any]) -> dict[str, Any]:
+    """The child's side: one case, by its kind."""
+    return CASES[case["kind"]](case)
+
+
 # ----- parent -----
 
 
@@ -348,101 +337,66 @@ def warp_available() -> str | None:
     return None
 
 
-def run_case(case: dict[str, Any], label: dict[str, Any], timeout_scale: float = 1.0) -> dict[str, Any]:
-    """Run `case` in a child process with the hang guard; stall limits grow with the lane count."""
-    lanes = case.get("lanes", 1)
+def physics_case(spec: dict[str, Any], label: dict[str, Any], timeout_scale: float = 1.0) -> Case:
+    """A case of this module's child, with stall limits that grow with the lane count."""
+    lanes = spec.get("lanes", 1)
     stall = 120.0 + 0.1 * lanes * timeout_scale  # one call at 4096 lanes is ~10-30 s here; a deadlock is forever
     first = 300.0 + 0.1 * lanes * timeout_scale  # includes a cold compile (30-60 s; warp builds kernels ~45 s)
-    total = first + stall * case.get("calls", 1)
-    argv = [str(Path(__file__).resolve()), "--case", json.dumps(case)]
-    print(f"-- {label}", flush=True)
-    result = run_isolated(argv, label, stall_s=stall, first_stall_s=first, total_s=total)
-    print(f"   {_short(result)}", flush=True)
-    return result
+    total = first + stall * spec.get("calls", 1)
+    return Case(label, spec, stall, first, total, module="benchmarks.physics")
 
 
-def _short(result: dict[str, Any]) -> str:
-    keys = ("steps_per_s", "sim_lane_s_per_s", "compile_s", "nonfinite_lanes", "peak_rss_mb", "hang", "error")
-    return ", ".join(f"{k}={result[k]}" for k in keys if k in result)
+def c_batch_case(lanes: int, calls: int, warmup: int, nthread: int = 2) -> Case:
+    """MuJoCo's own C batch stepping at `lanes`: the baseline every other benchmark divides by."""
+    spec = {"kind": "c_batch", "nthread": nthread, "lanes": lanes, "calls": calls, "seed": 0, "warmup": warmup}
+    return physics_case(spec, {"backend": "mujoco-c", "lanes": lanes})
 
 
-def throughput(quick: bool, warmup: int, lanes_list: list[int] | None = None) -> list[dict[str, Any]]:
-    """All backends at each lane count."""
-    lanes_list = lanes_list or (QUICK_LANES if quick else FULL_LANES)
-    calls = QUICK_CALLS if quick else FULL_CALLS
+def plan(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Plan:
+    """All backends at each lane count, then one MjData in a Python loop."""
+    lanes_list = args.lanes or (QUICK_LANES if args.quick else FULL_LANES)
+    calls = QUICK_CALLS if args.quick else FULL_CALLS
     warp_missing = warp_available()
-    results: list[dict[str, Any]] = []
+    cases: list[Case] = []
     for lanes in lanes_list:
-        base = {"lanes": lanes, "calls": calls, "seed": 0, "warmup": warmup}
-        results.append(run_case({"kind": "mjx", "impl": "jax", **base}, {"backend": "mjx-jax", "lanes": lanes}))
+        base = {"lanes": lanes, "calls": calls, "seed": 0, "warmup": args.warmup_calls}
+        cases.append(physics_case({"kind": "mjx", "impl": "jax", **base}, {"backend": "mjx-jax", "lanes": lanes}))
+        label = {"backend": "mjx-warp", "lanes": lanes}
         if warp_missing:
-            results.append({"backend": "mjx-warp", "lanes": lanes, "skipped": True, "reason": warp_missing})
+            cases.append(Case(label, skip=warp_missing))
         else:
-            label = {"backend": "mjx-warp", "lanes": lanes}
-            results.append(run_case({"kind": "mjx", "impl": "warp", **base}, label))
+            cases.append(physics_case({"kind": "mjx", "impl": "warp", **base}, label))
         label = {"backend": "jax+mujoco-c", "lanes": lanes}  # physics='mujoco-c': C steps inside the jitted step
-        results.append(run_case({"kind": "mjx", "impl": "jax", "physics": "mujoco-c", **base}, label))
-        label = {"backend": "mujoco-c", "lanes": lanes}
-        results.append(run_case({"kind": "c_batch", "nthread": 2, **base}, label))
-    single = SINGLE_CALLS_QUICK if quick else SINGLE_CALLS_FULL
-    label = {"backend": "mujoco-c-single", "lanes": 1}
-    results.append(run_case({"kind": "c_single", "calls": single, "seed": 0}, label))
-    return results
-
-
-def solver_options(
-    quick: bool, budget_s: float | None, lanes: int = OPTION_LANES, settings: list[tuple[int, int]] | None = None
-) -> list[dict[str, Any]]:
-    """mjx-jax at N = 1024 for each solver setting, long enough to see which settings blow up."""
-    sim_s = OPTION_SIM_S_QUICK if quick else OPTION_SIM_S_FULL
-    from hopper_mjx.config import RobotConfig
-
-    calls = round(sim_s / (N_SUBSTEPS * RobotConfig().timestep)) - 1  # the compile call is the first period
-    budget = budget_s or (OPTION_BUDGET_QUICK if quick else OPTION_BUDGET_FULL)
-    results = []
-    for iterations, ls_iterations in settings or OPTION_SETTINGS:
-        case = {
-            "kind": "mjx",
-            "impl": "jax",
-            "lanes": lanes,
-            "calls": calls,
-            "seed": 0,
-            "solver_iterations": iterations,
-            "ls_iterations": ls_iterations,
-            "budget_s": budget,
-        }
-        label = {"backend": "mjx-jax", "lanes": lanes, "option": f"iterations={iterations} ls={ls_iterations}"}
-        results.append(run_case(case, label))
-    return results
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = make_parser(__doc__)
-    parser.add_argument(
-        "--options",
-        action="store_true",
-        help="time mjx-jax at N=1024 for several (iterations, ls_iterations) settings over 10 s simulated (quick: 2 s)",
+        cases.append(physics_case({"kind": "mjx", "impl": "jax", "physics": "mujoco-c", **base}, label))
+        cases.append(c_batch_case(lanes, calls, args.warmup_calls))
+    single = SINGLE_CALLS_QUICK if args.quick else SINGLE_CALLS_FULL
+    cases.append(
+        physics_case({"kind": "c_single", "calls": single, "seed": 0}, {"backend": "mujoco-c-single", "lanes": 1})
     )
-    parser.add_argument(
-        "--budget",
-        type=float,
-        metavar="S",
-        help="--options: wall seconds of timed calls per setting before stopping early "
-        f"(default {OPTION_BUDGET_FULL:.0f}, quick {OPTION_BUDGET_QUICK:.0f}); the result says how far it got",
-    )
+    extra = {
+        "n_substeps": N_SUBSTEPS,
+        "warmup_calls": args.warmup_calls,
+        "torque_bounds_nm": {"T1": T1_MAX, "T2": ARM_MAX, "T3": ARM_MAX},
+    }
+    return Plan(cases, extra)
+
+
+def finish(results: list[dict[str, Any]], args: argparse.Namespace) -> dict[str, Any]:
+    """Each backend's ratio to MuJoCo's C batch stepping at the same lanes (measured in this run)."""
+    c_rate = {r["lanes"]: r.get("steps_per_s") for r in results if r.get("backend") == "mujoco-c"}
+    for r in results:
+        if r.get("steps_per_s") and c_rate.get(r["lanes"]):
+            r["ratio_to_c_batch"] = round(r["steps_per_s"] / c_rate[r["lanes"]], 3)
+    return {}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--lanes",
         type=int,
         nargs="+",
         metavar="N",
-        help=f"lane counts (default {' '.join(map(str, FULL_LANES))}; quick {' '.join(map(str, QUICK_LANES))}; "
-        f"--options: the first one, default {OPTION_LANES})",
-    )
-    parser.add_argument(
-        "--settings",
-        nargs="+",
-        metavar="I,L",
-        help="--options: only these (iterations, ls_iterations) pairs, e.g. 8,6 (default: all of them)",
+        help=f"lane counts (default {' '.join(map(str, FULL_LANES))}; quick {' '.join(map(str, QUICK_LANES))})",
     )
     parser.add_argument(
         "--warmup-calls",
@@ -452,55 +406,31 @@ def main(argv: list[str] | None = None) -> int:
         help="untimed calls before the timed ones (default 0). The lanes start 0.2 m up and land after ~21 "
         "calls, so the default 20 timed calls are mostly flight; K = 30 times them in contact",
     )
-    args = parser.parse_args(argv)
-    if args.case:
-        case = json.loads(args.case)
-        report_child_result(CASES[case["kind"]](case))
-        return 0
 
-    if args.options:
-        name = "physics_options"
-        lanes = args.lanes[0] if args.lanes else OPTION_LANES
-        settings = [tuple(int(v) for v in pair.split(",")) for pair in args.settings] if args.settings else None
-        results = solver_options(args.quick, args.budget, lanes, settings)
-        columns = [
-            ("option", "solver"),
-            ("steps_per_s", "steps/s"),
-            ("sim_lane_s_per_s", "lane-s/s"),
-            ("sim_s", "simulated s"),
-            ("completed", "completed"),
-            ("nonfinite_lanes", "non-finite lanes"),
-            ("toe_sunk_lanes", "toe > 1 cm deep"),
-            ("max_toe_depth_m", "max toe depth m"),
-            ("fallen_lanes", "fallen lanes"),
-            ("compile_s", "compile s"),
-            ("hang", "hang"),
-        ]
-    else:
-        name = "physics"
-        results = throughput(args.quick, args.warmup_calls, args.lanes)
-        columns = [
-            ("backend", "backend"),
-            ("lanes", "lanes"),
-            ("steps_per_s", "steps/s"),
-            ("sim_lane_s_per_s", "lane-s/s"),
-            ("compile_s", "compile s"),
-            ("peak_rss_mb", "peak RSS MiB"),
-            ("nonfinite_lanes", "non-finite lanes"),
-            ("hang", "hang"),
-            ("reason", "skipped"),
-        ]
-    if args.quick:
-        name += "_quick"
-    extra = {
-        "mode": "quick" if args.quick else "full",
-        "n_substeps": N_SUBSTEPS,
-        "torque_bounds_nm": {"T1": T1_MAX, "T2": ARM_MAX, "T3": ARM_MAX},
-    }
-    path = write_results(name, results, args.json, extra)
-    print_summary(results, columns, path, args.json)
-    return 0
 
+SHORT = ("steps_per_s", "sim_lane_s_per_s", "compile_s", "nonfinite_lanes", "peak_rss_mb", "hang", "error")
+BENCHMARK = Benchmark(
+    name="physics",
+    module="benchmarks.physics",
+    doc=__doc__ or "",
+    plan=plan,
+    measure=measure,
+    add_arguments=add_arguments,
+    finish=finish,
+    short=SHORT,
+    columns=(
+        ("backend", "backend"),
+        ("lanes", "lanes"),
+        ("steps_per_s", "steps/s"),
+        ("ratio_to_c_batch", "/ C batch"),
+        ("sim_lane_s_per_s", "lane-s/s"),
+        ("compile_s", "compile s"),
+        ("peak_rss_mb", "peak RSS MiB"),
+        ("nonfinite_lanes", "non-finite lanes"),
+        ("hang", "hang"),
+        ("reason", "skipped"),
+    ),
+)
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(BENCHMARK))

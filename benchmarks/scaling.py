@@ -8,33 +8,22 @@ Both are counted in control steps per second (lanes * K / s). The scaling effici
 (steps/s on 2 devices) / (2 * steps/s on 1 device): 1.0 would be perfect; on a 2-core machine the one-device
 program already uses both cores for part of its work, so less than 1 is expected.
 
-    python benchmarks/scaling.py                    # quick preset at 256 lanes
-    python benchmarks/scaling.py --lanes 128 512 --json /tmp/s.json
+    python -m benchmarks.scaling                    # quick preset at 256 lanes
+    python -m benchmarks.scaling --lanes 128 512 --json /tmp/s.json
+
+The parent sets XLA_FLAGS for the children only (the forced device count must be set before JAX starts).
 """
 
 from __future__ import annotations
 
-import json
+import argparse
 import os
 import statistics
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
-_HERE = Path(__file__).resolve().parent
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]  # keep this file from shadowing modules
-sys.path.insert(0, str(_HERE.parent))
-
-from benchmarks.common import (  # noqa: E402
-    enable_compilation_cache,
-    make_parser,
-    print_summary,
-    progress,
-    report_child_result,
-    run_isolated,
-    write_results,
-)
+from benchmarks.harness import Benchmark, Case, Plan, enable_compilation_cache, main, progress
 
 DEVICE_FLAG = "--xla_force_host_platform_device_count=2"
 DEFAULT_LANES = (256,)
@@ -109,26 +98,35 @@ def case(lanes: int, reps: int) -> dict[str, Any]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = make_parser(__doc__)
+def measure(spec: dict[str, Any]) -> dict[str, Any]:
+    return case(spec["lanes"], spec["reps"])
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lanes", type=int, nargs="+", default=list(DEFAULT_LANES), metavar="N", help="total lanes")
-    args = parser.parse_args(argv)
-    reps = QUICK_REPS if args.quick else REPS
-    if args.case:
-        spec = json.loads(args.case)
-        report_child_result(case(spec["lanes"], spec["reps"]))
-        return 0
+
+
+def plan(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Plan:
     if any(n % 2 for n in args.lanes):
         parser.error("--lanes must be even (they are split over 2 devices)")
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + DEVICE_FLAG).strip()
-    results = []
-    for lanes in args.lanes:
-        print(f"-- lanes={lanes} on 1 and 2 CPU devices", flush=True)
-        argv_child = [str(Path(__file__).resolve()), "--case", json.dumps({"lanes": lanes, "reps": reps})]
-        result = run_isolated(argv_child, {"lanes": lanes}, stall_s=600.0, first_stall_s=900.0, total_s=3600.0)
-        results.append(result)
-    path = write_results("scaling_quick" if args.quick else "scaling", results, args.json, {"xla_flags": DEVICE_FLAG})
-    columns = [
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + DEVICE_FLAG).strip()  # inherited by children
+    reps = QUICK_REPS if args.quick else REPS
+    cases = [
+        Case({"lanes": n}, {"lanes": n, "reps": reps}, stall_s=600.0, first_stall_s=900.0, total_s=3600.0)
+        for n in args.lanes
+    ]
+    return Plan(cases, {"xla_flags": DEVICE_FLAG})
+
+
+BENCHMARK = Benchmark(
+    name="scaling",
+    module="benchmarks.scaling",
+    doc=__doc__ or "",
+    plan=plan,
+    measure=measure,
+    add_arguments=add_arguments,
+    short=("env_scaling_efficiency", "train_scaling_efficiency", "hang", "error"),
+    columns=(
         ("lanes", "lanes"),
         ("env_steps_per_s_1dev", "env 1 dev"),
         ("env_steps_per_s_2dev", "env 2 dev"),
@@ -137,10 +135,8 @@ def main(argv: list[str] | None = None) -> int:
         ("train_steps_per_s_2dev", "train 2 dev"),
         ("train_scaling_efficiency", "train eff."),
         ("hang", "hang"),
-    ]
-    print_summary(results, columns, path, args.json)
-    return 0
-
+    ),
+)
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(BENCHMARK))

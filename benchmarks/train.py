@@ -24,50 +24,36 @@ and `paper` presets; and (issue 6) training on the fastest backend reaches at le
 batch stepping (mujoco.batch, 2 threads, same MJCF and lanes, timed in the same run: ratio_to_c >= 0.5).
 Every case runs on each --physics backend (default mjx and mujoco-c).
 
-    python benchmarks/train.py --quick --json /tmp/t.json   # lanes 64: a smoke run, ~3 min cold cache
-    python benchmarks/train.py                              # quick at 128 lanes, paper at 512 (their own)
-    python benchmarks/train.py --presets paper --lanes 256 1024
+    python -m benchmarks.train --quick --json /tmp/t.json   # lanes 64: a smoke run, ~3 min cold cache
+    python -m benchmarks.train                              # quick at 128 lanes, paper at 512 (their own)
+    python -m benchmarks.train --presets paper --lanes 256 1024
 
 Each (preset, lanes) runs in a child process; one that stops making progress is killed and reported as a hang.
 """
 
 from __future__ import annotations
 
-import json
+import argparse
 import statistics
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
-_HERE = Path(__file__).resolve().parent
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]  # keep this file from shadowing modules
-sys.path.insert(0, str(_HERE.parent))
-
-from benchmarks.common import (  # noqa: E402
+from benchmarks.harness import (
     CACHE_DIR,
+    Benchmark,
+    Case,
+    Plan,
     enable_compilation_cache,
-    make_parser,
+    main,
     peak_rss_mb,
-    print_summary,
     progress,
-    report_child_result,
-    run_isolated,
-    write_results,
 )
+from benchmarks.physics import c_batch_case
 
 GOAL_RATIO = 0.6
 GOAL_RATIO_TO_C = 0.5  # issue 6: training >= 50% of MuJoCo's C batch stepping (2 threads), same lanes
 C_CALLS, C_WARMUP = 60, 30  # control periods timed / untimed (the lanes land after ~21)
-
-
-def c_reference(lanes: int) -> float | None:
-    """MuJoCo's own C batch stepping (mujoco.batch, 2 threads) at `lanes`, in control steps/s (benchmarks/physics.py)."""
-    from benchmarks.physics import N_SUBSTEPS, run_case
-
-    spec = {"kind": "c_batch", "nthread": 2, "lanes": lanes, "calls": C_CALLS, "seed": 0, "warmup": C_WARMUP}
-    result = run_case(spec, {"backend": "mujoco-c", "lanes": lanes})
-    return round(result["steps_per_s"] / N_SUBSTEPS, 1) if "steps_per_s" in result else None
 
 
 DEFAULT_PRESETS = ("quick", "paper")
@@ -254,8 +240,11 @@ def case(preset: str, lanes: int, reps: int, warmup: int, seed: int, physics: st
     }
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = make_parser(__doc__)
+def measure(spec: dict[str, Any]) -> dict[str, Any]:
+    return case(spec["preset"], spec["lanes"], spec["reps"], spec["warmup"], spec["seed"], spec["physics"])
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--presets", nargs="+", default=list(DEFAULT_PRESETS), help="presets (default quick paper)")
     parser.add_argument(
         "--lanes",
@@ -271,13 +260,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--no-c-reference", action="store_true", help="skip timing MuJoCo's own C batch stepping at each lane count"
     )
-    args = parser.parse_args(argv)
-    if args.case:
-        spec = json.loads(args.case)
-        result = case(spec["preset"], spec["lanes"], spec["reps"], spec["warmup"], spec["seed"], spec["physics"])
-        report_child_result(result)
-        return 0
 
+
+def plan(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Plan:
     from hopper_mjx.config import PHYSICS_BACKENDS, PRESETS  # light: no JAX work in the parent
 
     unknown = sorted(set(args.presets) - set(PRESETS))
@@ -289,40 +274,44 @@ def main(argv: list[str] | None = None) -> int:
         )
     reps = args.reps or (QUICK_REPS if args.quick else FULL_REPS)
     warmup = QUICK_WARMUP if args.quick else FULL_WARMUP
-    results = []
+    cases, references = [], set()
     for preset in args.presets:
-        lanes_list = args.lanes or [QUICK_LANES if args.quick else PRESETS[preset].train.lanes]
-        for lanes in lanes_list:
-            c_rate = None if args.no_c_reference else c_reference(lanes)
+        for lanes in args.lanes or [QUICK_LANES if args.quick else PRESETS[preset].train.lanes]:
+            if not args.no_c_reference and lanes not in references:
+                references.add(lanes)
+                cases.append(c_batch_case(lanes, C_CALLS, C_WARMUP))  # the C baseline, once per lane count
             for physics in args.physics:
                 spec = {"preset": preset, "lanes": lanes, "reps": reps, "warmup": warmup, "seed": 0, "physics": physics}
                 stall = 300.0 + 0.2 * lanes  # the longest gap is a cold compile (~1-2 min here); a deadlock is forever
                 first = 600.0 + 0.2 * lanes  # cold compile of the training iteration plus its first run
                 total = first + stall * (warmup + reps + 3)
-                print(f"-- preset={preset} physics={physics} lanes={lanes}", flush=True)
-                argv_child = [str(Path(__file__).resolve()), "--case", json.dumps(spec)]
-                label = {"preset": preset, "physics": physics, "lanes": lanes}
-                result = run_isolated(argv_child, label, stall_s=stall, first_stall_s=first, total_s=total)
-                if c_rate and "train_steps_per_s" in result:
-                    result["c_batch_control_steps_per_s"] = c_rate
-                    result["ratio_to_c"] = round(result["train_steps_per_s"] / c_rate, 3)
-                    result["meets_c_goal"] = result["ratio_to_c"] >= GOAL_RATIO_TO_C
-                keys = (
-                    "env_only_steps_per_s",
-                    "train_steps_per_s",
-                    "ratio",
-                    "ratio_to_c",
-                    "compile_s",
-                    "hang",
-                    "error",
-                )
-                print("   " + ", ".join(f"{k}={result[k]}" for k in keys if k in result), flush=True)
-                results.append(result)
+                cases.append(Case({"preset": preset, "physics": physics, "lanes": lanes}, spec, stall, first, total))
+    return Plan(cases, {"goal_ratio": GOAL_RATIO, "goal_ratio_to_c": GOAL_RATIO_TO_C})
 
-    name = "train_quick" if args.quick else "train"
-    extra = {"mode": "quick" if args.quick else "full", "goal_ratio": GOAL_RATIO, "goal_ratio_to_c": GOAL_RATIO_TO_C}
-    path = write_results(name, results, args.json, extra)
-    columns = [
+
+def finish(results: list[dict[str, Any]], args: argparse.Namespace) -> dict[str, Any]:
+    """Training's ratio to the C batch stepping measured at the same lanes (in control steps of N_SUBSTEPS)."""
+    from benchmarks.physics import N_SUBSTEPS
+
+    c_rate = {r["lanes"]: r["steps_per_s"] / N_SUBSTEPS for r in results if r.get("steps_per_s")}
+    for r in results:
+        if "train_steps_per_s" in r and c_rate.get(r["lanes"]):
+            r["c_batch_control_steps_per_s"] = round(c_rate[r["lanes"]], 1)
+            r["ratio_to_c"] = round(r["train_steps_per_s"] / c_rate[r["lanes"]], 3)
+            r["meets_c_goal"] = r["ratio_to_c"] >= GOAL_RATIO_TO_C
+    return {}
+
+
+BENCHMARK = Benchmark(
+    name="train",
+    module="benchmarks.train",
+    doc=__doc__ or "",
+    plan=plan,
+    measure=measure,
+    add_arguments=add_arguments,
+    finish=finish,
+    short=("steps_per_s", "env_only_steps_per_s", "train_steps_per_s", "ratio", "compile_s", "hang", "error"),
+    columns=(
         ("preset", "preset"),
         ("physics", "backend"),
         ("lanes", "lanes"),
@@ -339,10 +328,8 @@ def main(argv: list[str] | None = None) -> int:
         ("compile_s", "compile s"),
         ("peak_rss_mb", "peak RSS MiB"),
         ("hang", "hang"),
-    ]
-    print_summary(results, columns, path, args.json)
-    return 0
-
+    ),
+)
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(BENCHMARK))

@@ -1,8 +1,11 @@
-"""Shared benchmark plumbing: compilation cache, timing, memory, machine info, JSON output, hang-safe child runs.
+"""The one harness every benchmark runs on: a child process per case, timing, machine info, JSON, printing.
 
-Every benchmark case runs in its own child process (`run_isolated`) so that a deadlocked XLA call (see
-shared/design/platform.md: batched LAPACK Cholesky on 2 cores) is reported as a hang instead of blocking the
-whole run, and so that each case's peak RSS is its own.
+A benchmark module says only what it measures: a `Benchmark` (its name, its flags, the cases a run is made of,
+how one case is measured in the child, the columns of its table) and `main(BENCHMARK)`. The harness does the
+rest. Every case runs in its own child process (`python -m <module> --case JSON`), so a deadlocked XLA call
+(see shared/design/platform.md: batched LAPACK Cholesky on 2 cores) is reported as a hang instead of blocking
+the whole run, and each case's peak RSS is its own. Every results file records the machine, the package
+versions, the MJCF's sha256 and the commit it was measured on.
 """
 
 from __future__ import annotations
@@ -62,8 +65,28 @@ def _version(module: str) -> str | None:
         return None
 
 
+def _mjcf_sha256() -> str | None:
+    from hopper_mjx.config import MODEL_PATH  # light: no MuJoCo or JAX
+    from hopper_mjx.sim.robot import model_sha256
+
+    return model_sha256(MODEL_PATH)
+
+
+def _commit() -> str | None:
+    """HEAD, with "+dirty" when tracked files differ from it: a result measured on uncommitted code says so."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO,
+                               capture_output=True, text=True)  # fmt: skip
+    except OSError:
+        return None
+    if head.returncode != 0:
+        return None
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
 def machine_info() -> dict[str, Any]:
-    """What the numbers depend on: cores (and how many this process may use), load, library versions."""
+    """What the numbers depend on: cores (and how many this process may use), load, versions, model, commit."""
     info: dict[str, Any] = {
         "cpu_count": os.cpu_count(),
         "python": platform.python_version(),
@@ -79,6 +102,8 @@ def machine_info() -> dict[str, Any]:
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "loadavg_at_start": [round(x, 2) for x in os.getloadavg()],
         "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "mjcf_sha256": _mjcf_sha256(),
+        "commit": _commit(),
     }
     if hasattr(os, "sched_getaffinity"):
         info["usable_cpus"] = len(os.sched_getaffinity(0))
@@ -171,7 +196,7 @@ def run_isolated(
     first_stall_s: float,
     total_s: float,
 ) -> dict[str, Any]:
-    """Run one case as `python argv...`; return its result, or `label` + hang/error fields.
+    """Run one case as `python argv...` in the repository; return its result, or `label` + hang/error fields.
 
     A hang is declared when the child prints no heartbeat for `stall_s` (or `first_stall_s` before its
     first call, which includes compilation), or runs longer than `total_s`. A signal.alarm in-process would
@@ -223,14 +248,9 @@ def run_isolated(
     return {**label, "hang": False, **result, "wall_s": wall}
 
 
-def write_results(
-    name: str, results: list[dict[str, Any]], json_path: str | None, extra: dict[str, Any] | None = None
-) -> Path:
-    """Write {"machine", "results"} to benchmarks/results/<name>.json and, if given, to `json_path`."""
-    payload: dict[str, Any] = {"benchmark": name, "machine": machine_info()}
-    if extra:
-        payload.update(extra)
-    payload["results"] = results
+def write_results(name: str, payload: dict[str, Any], json_path: str | None = None) -> Path:
+    """Write `payload` (with the machine info first) to benchmarks/results/<name>.json and, if given, `json_path`."""
+    payload = {"benchmark": name, "machine": machine_info(), **payload}
     text = json.dumps(payload, indent=2, default=_json_default) + "\n"
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
     copy = RESULTS_DIR / f"{name}.json"
@@ -247,17 +267,6 @@ def _json_default(value: Any) -> Any:
     if hasattr(value, "__dataclass_fields__"):
         return asdict(value)
     return str(value)
-
-
-def make_parser(description: str) -> argparse.ArgumentParser:
-    """An argument parser with the options every benchmark shares (--json, --quick, the hidden --case)."""
-    parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--json", metavar="PATH", help="also write the results JSON here")
-    parser.add_argument(
-        "--quick", action="store_true", help="small sizes and few repetitions (a smoke run, not for quoting)"
-    )
-    parser.add_argument("--case", help=argparse.SUPPRESS)  # internal: run one case in this (child) process
-    return parser
 
 
 def markdown_table(rows: list[dict[str, Any]], columns: list[tuple[str, str]]) -> str:
@@ -277,10 +286,95 @@ def markdown_table(rows: list[dict[str, Any]], columns: list[tuple[str, str]]) -
     return "\n".join(lines)
 
 
-def print_summary(
-    results: list[dict[str, Any]], columns: list[tuple[str, str]], path: Path, json_path: str | None
-) -> None:
-    """The markdown table of a run and where its JSON went (every benchmark script ends with this)."""
+# ----- what a benchmark module declares, and the one main loop that runs it -----
+
+
+@dataclass(frozen=True)
+class Case:
+    """One row of a run: what it is (`label`), what its child measures (`spec`), and when it counts as hung.
+
+    `module` names another benchmark whose child measures it (the training benchmark times MuJoCo's C batch
+    stepping with the physics benchmark's case); `skip` records a row that cannot run here, and why.
+    """
+
+    label: dict[str, Any]
+    spec: dict[str, Any] = field(default_factory=dict)
+    stall_s: float = 300.0  # no heartbeat for this long after the first one: hung
+    first_stall_s: float = 600.0  # before the first heartbeat (a cold compile included)
+    total_s: float = 3600.0  # the whole case, s
+    module: str | None = None
+    skip: str | None = None
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What the parent runs: the cases in order, and the fields the results file records beside them."""
+
+    cases: list[Case]
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Benchmark:
+    """A benchmark, declared: everything else (children, hang guard, JSON, table) is the harness's.
+
+    `plan(args, parser)` runs in the parent without JAX and may call `parser.error`; `measure(spec)` runs in
+    the child and returns the case's figures; `finish(results, args)` may add fields across rows (ratios
+    between cases, goals) and returns extra fields for the file; `short` are the keys printed after a case.
+    """
+
+    name: str  # results/<name>.json, results/<name>_quick.json for --quick
+    module: str  # e.g. "benchmarks.physics": the children run `python -m <module> --case JSON`
+    doc: str
+    plan: Callable[[argparse.Namespace, argparse.ArgumentParser], Plan]
+    measure: Callable[[dict[str, Any]], dict[str, Any]]
+    columns: Sequence[tuple[str, str]]
+    add_arguments: Callable[[argparse.ArgumentParser], None] = lambda parser: None
+    finish: Callable[[list[dict[str, Any]], argparse.Namespace], dict[str, Any]] | None = None
+    short: Sequence[str] = ("hang", "error")
+
+
+def make_parser(bench: Benchmark) -> argparse.ArgumentParser:
+    """The benchmark's flags after the ones every benchmark shares (--json, --quick, the hidden --case)."""
+    parser = argparse.ArgumentParser(
+        prog=f"python -m {bench.module}", description=bench.doc, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--json", metavar="PATH", help="also write the results JSON here")
+    parser.add_argument(
+        "--quick", action="store_true", help="small sizes and few repetitions (a smoke run, not for quoting)"
+    )
+    parser.add_argument("--case", help=argparse.SUPPRESS)  # internal: measure one case in this (child) process
+    bench.add_arguments(parser)
+    return parser
+
+
+def run_case(case: Case, default_module: str) -> dict[str, Any]:
+    """One case in its own child process, with the hang guard; a skipped case becomes its label and reason."""
+    if case.skip:
+        return {**case.label, "skipped": True, "reason": case.skip}
+    argv = ["-m", case.module or default_module, "--case", json.dumps(case.spec)]
+    return run_isolated(argv, case.label, case.stall_s, case.first_stall_s, case.total_s)
+
+
+def main(bench: Benchmark, argv: list[str] | None = None) -> int:
+    """Parse the flags; in a child, measure one case; in the parent, run the plan, write the JSON, print the table."""
+    parser = make_parser(bench)
+    args = parser.parse_args(argv)
+    if args.case:
+        report_child_result(bench.measure(json.loads(args.case)))
+        return 0
+    plan = bench.plan(args, parser)
+    results = []
+    for case in plan.cases:
+        print(f"-- {bench.name}: " + ", ".join(f"{k}={v}" for k, v in case.label.items()), flush=True)
+        result = run_case(case, bench.module)
+        print("   " + ", ".join(f"{k}={result[k]}" for k in (*bench.short, "reason") if k in result), flush=True)
+        results.append(result)
+    extra = bench.finish(results, args) if bench.finish else {}
+    name = bench.name + ("_quick" if args.quick else "")
+    payload = {"mode": "quick" if args.quick else "full", **plan.extra, **extra, "results": results}
+    path = write_results(name, payload, args.json)
     print()
-    print(markdown_table(results, columns))
-    print(f"\nwrote {path}" + (f" and {json_path}" if json_path else ""))
+    print(markdown_table(results, list(bench.columns)))
+    print(f"\nwrote {path.relative_to(REPO)}" + (f" and {args.json}" if args.json else ""))
+    return 0 if all(not r.get("hang") and "error" not in r for r in results) else 1

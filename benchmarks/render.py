@@ -1,0 +1,259 @@
+"""The tables of docs/ rendered from benchmarks/results/*.json, so that no measured figure is typed by hand.
+
+A table in a docs page is a block between `<!-- table:NAME -->` and `<!-- /table -->`; this script replaces
+what is between them with the table rendered from `benchmarks/results/<file>.json` and a line saying where,
+when and on what (versions, MJCF sha256, commit) it was measured.
+
+    python -m benchmarks.render            # rewrite the tables in docs/*.md
+    python -m benchmarks.render --check    # exit 1 if a table differs from its JSON (the tests run this)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from benchmarks.harness import REPO, RESULTS_DIR
+
+DOCS = REPO / "docs"
+BLOCK = re.compile(r"(<!-- table:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /table -->)", re.DOTALL)
+
+
+def number(value: Any, digits: int = 0) -> str:
+    """A figure as a table shows it: thousands separated, `digits` decimals, '-' when there is none."""
+    if value is None or value == "":
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, int | float):
+        return f"{value:,.{digits}f}"
+    return str(value)
+
+
+def table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
+
+
+def provenance(payload: dict[str, Any], file: str) -> str:
+    """Where, when and on what a table was measured: one line under it."""
+    m = payload["machine"]
+    sha = (m.get("mjcf_sha256") or "unknown")[:12]
+    return (
+        f"_`benchmarks/results/{file}.json`, {m['date_utc'][:10]}: {m.get('usable_cpus', m['cpu_count'])} cores, "
+        f"mujoco {m['mujoco']} / mujoco-mjx {m['mujoco_mjx']}, jax {m['jax']}, MJCF sha256 {sha}..., "
+        f"commit {m.get('commit') or 'unknown'}._"
+    )
+
+
+def _rows(payload: dict[str, Any], **match: Any) -> list[dict[str, Any]]:
+    return [r for r in payload["results"] if all(r.get(k) == v for k, v in match.items())]
+
+
+def _one(payload: dict[str, Any], **match: Any) -> dict[str, Any]:
+    rows = _rows(payload, **match)
+    return rows[0] if rows else {}
+
+
+def _ratio(a: Any, b: Any) -> str:
+    return f"{a / b:.2f}" if a and b else "-"
+
+
+def physics(p: dict[str, Any]) -> str:
+    lanes = sorted({r["lanes"] for r in p["results"] if r["lanes"] > 1})
+    warp = any(r["backend"] == "mjx-warp" and not r.get("skipped") for r in p["results"])
+    header = ["lanes", 'MJX `impl="jax"`'] + (['MJX `impl="warp"`'] if warp else [])
+    header += ['`physics="mujoco-c"` (jitted)', "MuJoCo C `mujoco.batch`, 2 threads", "MJX / C"]
+    header += (["MJX-Warp / C"] if warp else []) + ["jitted C / C"]
+    rows = []
+    for n in lanes:
+        mjx, wrp = _one(p, backend="mjx-jax", lanes=n), _one(p, backend="mjx-warp", lanes=n)
+        jc, c = _one(p, backend="jax+mujoco-c", lanes=n), _one(p, backend="mujoco-c", lanes=n)
+        rate = [number(mjx.get("steps_per_s"))] + ([number(wrp.get("steps_per_s"))] if warp else [])
+        rate += [number(jc.get("steps_per_s")), number(c.get("steps_per_s"))]
+        ratios = [_ratio(mjx.get("steps_per_s"), c.get("steps_per_s"))]
+        ratios += [_ratio(wrp.get("steps_per_s"), c.get("steps_per_s"))] if warp else []
+        rows.append([str(n), *rate, *ratios, _ratio(jc.get("steps_per_s"), c.get("steps_per_s"))])
+    single = _one(p, backend="mujoco-c-single")
+    bad = sum(r.get("nonfinite_lanes") or 0 for r in p["results"])
+    hung = [f"{r['backend']} at {r['lanes']}" for r in p["results"] if r.get("hang")]
+    skipped = sorted({r["backend"] for r in p["results"] if r.get("skipped")})
+    notes = f"One `MjData` in a Python loop: {number(single.get('steps_per_s'))} steps/s. Non-finite lanes: {bad}."
+    notes += f" Hung: {', '.join(hung) if hung else 'none'}."
+    if skipped:
+        notes += f" Not installed here, skipped: {', '.join(skipped)}."
+    return table(header, rows) + "\n\n" + notes
+
+
+def solver(p: dict[str, Any]) -> str:
+    rows = []
+    for r in p["results"]:
+        depth = r.get("max_toe_depth_m")
+        rows.append(
+            [
+                r["option"].replace("iterations=", "").replace(" ls=", " / "),
+                number(r.get("steps_per_s")),
+                f"{r['sim_s']:g} s" if r.get("sim_s") is not None else "-",
+                number(r.get("nonfinite_lanes")),
+                number(r.get("toe_sunk_lanes")),
+                f"{1000 * depth:.1f} mm" if depth is not None else "-",
+            ]
+        )
+    header = [
+        "CG iterations / line search",
+        "steps/s",
+        "simulated",
+        "non-finite lanes",
+        "toe > 1 cm deep",
+        "deepest toe",
+    ]
+    return table(header, rows)
+
+
+def env(p: dict[str, Any]) -> str:
+    rows = [
+        [
+            r["physics"],
+            str(r["lanes"]),
+            number(r.get("physics_steps_per_s")),
+            number(r.get("env_steps_per_s")),
+            f"{r['overhead_pct']:+.1f}%" if r.get("overhead_pct") is not None else "-",
+        ]
+        for r in p["results"]
+    ]
+    return table(["backend", "lanes", "bare physics", "env step", "overhead"], rows)
+
+
+def train(p: dict[str, Any]) -> str:
+    rows = []
+    for r in p["results"]:
+        if "preset" not in r:
+            continue  # the C baseline rows; their rate is in each training row
+        share = [f"{100 * r[k]:.0f}%" if r.get(k) is not None else "-" for k in ("share_physics",
+                 "share_env_beyond_physics", "share_updates")]  # fmt: skip
+        to_c = f"{r['ratio_to_c']:.3f} (C: {number(r['c_batch_control_steps_per_s'])})" if "ratio_to_c" in r else "-"
+        rows.append(
+            [
+                r["physics"],
+                str(r["lanes"]),
+                number(r.get("env_only_steps_per_s")),
+                number(r.get("train_steps_per_s")),
+                f"{r['ratio']:.2f}" if r.get("ratio") is not None else "-",
+                to_c,
+                *share,
+            ]
+        )
+    header = ["backend", "lanes", "env only", "training", "training / env only", "training / C batch"]
+    return table(header + ["physics", "env + actor", "updates"], rows)
+
+
+def scaling(p: dict[str, Any]) -> str:
+    rows = [
+        [str(r["lanes"])]
+        + [
+            number(r.get(k), 2 if "efficiency" in k else 0)
+            for k in (
+                "env_steps_per_s_1dev",
+                "env_steps_per_s_2dev",
+                "env_scaling_efficiency",
+                "train_steps_per_s_1dev",
+                "train_steps_per_s_2dev",
+                "train_scaling_efficiency",
+            )
+        ]
+        for r in p["results"]
+    ]
+    header = ["lanes", "env 1 device", "env 2 devices", "efficiency", "train 1 device", "train 2 devices", "efficiency"]
+    return table(header, rows)
+
+
+def peers(p: dict[str, Any]) -> str:
+    names = {"ddpg": "our DDPG", "sac": "Brax SAC", "ppo": "Brax PPO"}
+    threshold = p.get("threshold") or (p["results"][0].get("threshold") if p["results"] else None)
+    rows = []
+    for r in p["results"]:
+        if r.get("hang") or "error" in r:
+            rows.append([names[r["agent"]], "hung" if r.get("hang") else r["error"], "-", "-", "-", "-"])
+            continue
+        reached = r.get("train_s_to_threshold")
+        to_goal = f"{reached:.0f} ({r['env_steps_to_threshold'] / 1000:,.0f} k steps)" if reached else "not reached"
+        returns = f"{r['final_return']:.0f} / {r['best_return']:.0f}"
+        rows.append(
+            [
+                names[r["agent"]],
+                number(r.get("steps_per_s")),
+                number(r.get("compile_s")),
+                number(r.get("train_s")),
+                returns,
+                to_goal,
+            ]  # fmt: skip
+        )
+    header = ["agent", "env steps/s", "compile s", "training s", "final / best eval return"]
+    text = table(header + [f"training s to return {threshold:g}"], rows)
+    goal = p.get("goal_result")
+    if goal:
+        verdict = "met" if goal["meets_goal"] else "not met"
+        text += f"\n\nOur env steps/s over Brax SAC's: {goal['ddpg_over_sac_steps_per_s']:.2f}x ({verdict})."
+    return text
+
+
+# table name -> (results file, renderer)
+TABLES: dict[str, tuple[str, Callable[[dict[str, Any]], str]]] = {
+    "physics": ("physics", physics),
+    "solver": ("solver", solver),
+    "env": ("env", env),
+    "train": ("train", train),
+    "scaling": ("scaling", scaling),
+    "peers": ("peers", peers),
+}
+
+
+def render_table(name: str, results_dir: Path = RESULTS_DIR) -> str:
+    """The block's new body: the table, then its provenance line."""
+    if name not in TABLES:
+        raise KeyError(f"no table named {name!r}; known: {', '.join(TABLES)}")
+    file, renderer = TABLES[name]
+    payload = json.loads((results_dir / f"{file}.json").read_text())
+    return renderer(payload) + "\n\n" + provenance(payload, file) + "\n"
+
+
+def render_text(text: str, results_dir: Path = RESULTS_DIR) -> str:
+    """`text` with every table block re-rendered."""
+    return BLOCK.sub(lambda m: m.group(1) + render_table(m.group("name"), results_dir) + m.group(4), text)
+
+
+def render_docs(check: bool = False, docs: Path = DOCS, results_dir: Path = RESULTS_DIR) -> list[Path]:
+    """Rewrite (or with `check`, only compare) every docs page that has table blocks; the pages that differ."""
+    changed = []
+    for page in sorted(docs.glob("*.md")):
+        text = page.read_text()
+        new = render_text(text, results_dir)
+        if new != text:
+            changed.append(page)
+            if not check:
+                page.write_text(new)
+    return changed
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.render", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    parser.add_argument("--check", action="store_true", help="change nothing; exit 1 if a table is stale")
+    args = parser.parse_args(argv)
+    changed = render_docs(check=args.check)
+    for page in changed:
+        verb = "differs from its results JSON" if args.check else "re-rendered"
+        print(f"{page.relative_to(REPO)}: {verb}")
+    if args.check and changed:
+        print("run: python -m benchmarks.render", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

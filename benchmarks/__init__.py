@@ -6,6 +6,7 @@
     train     the training iteration against collection alone and against C batch stepping
     scaling   lanes on one CPU device against two
     peers     our DDPG against Brax's SAC and PPO on the same env, lanes and budget
+    time_to_target  training seconds to a policy that balances, ours against Brax's PPO and SAC
 
 `python -m benchmarks --full` runs them all and renders the tables of docs/ from benchmarks/results/*.json.
 """

@@ -24,7 +24,8 @@ FULL_RUNS: dict[str, tuple[list[str], int]] = {
     "env": ([], 6),
     "train": (["--presets", "quick", "--lanes", "128", "1024"], 10),
     "scaling": (["--lanes", "256", "1024"], 6),
-    "peers": ([], 22),
+    "peers": (["--budget", "768000"], 13),  # 300 of the default preset's iterations, each agent
+    "time_to_target": ([], 60),
 }
 
 

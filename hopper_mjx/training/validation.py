@@ -69,8 +69,12 @@ class Validator:
             raise ConfigError(f"train.eval_scenario must be one of {choices}, got {tcfg.eval_scenario!r}")
 
     def __call__(self, learner: DDPGState, iteration: int) -> Validation:
+        return self.run(learner_policy_params(learner, self.ddpg), iteration)
+
+    def run(self, params: tuple, iteration: int) -> Validation:
+        """Validate any actor given as the rollout's policy parameters (layers, obs mean, obs var, obs clip):
+        benchmarks/time_to_target.py validates Brax's PPO and SAC actors with the same seeds and rollout."""
         start = time.perf_counter()
-        params = learner_policy_params(learner, self.ddpg)
         evaluator = ev.Evaluator(self.cfg, self.seeds, params, record=1, batch=self.seeds)  # compiles once
         acc = evaluator.run_plan(self.scenario, VALIDATION_SEED)["acc"]
         end = np.where(acc["fell"], acc["end_step"], evaluator.rollout.steps) * self.cfg.env.control_dt

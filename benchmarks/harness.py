@@ -72,11 +72,15 @@ def _mjcf_sha256() -> str | None:
     return model_sha256(MODEL_PATH)
 
 
+CODE = ("hopper_mjx", "benchmarks/*.py", "models", "pyproject.toml")  # what a measurement depends on
+
+
 def _commit() -> str | None:
-    """HEAD, with "+dirty" when tracked files differ from it: a result measured on uncommitted code says so."""
+    """HEAD, with "+dirty" when the code differs from it: a result measured on uncommitted code says so
+    (edits to docs or results do not count)."""
     try:
         head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO,
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", *CODE], cwd=REPO,
                                capture_output=True, text=True)  # fmt: skip
     except OSError:
         return None

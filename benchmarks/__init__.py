@@ -7,6 +7,7 @@
     scaling   lanes on one CPU device against two
     peers     our DDPG against Brax's SAC and PPO on the same env, lanes and budget
     time_to_target  training seconds to a policy that balances, ours against Brax's PPO and SAC
+    evaluation      eval.py on the results table's columns (none, baseline, the committed policies)
 
-`python -m benchmarks --full` runs them all and renders the tables of docs/ from benchmarks/results/*.json.
+`python -m benchmarks --full` runs them all and renders the tables of README.md and docs/ from benchmarks/results/*.json.
 """

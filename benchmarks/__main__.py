@@ -1,6 +1,6 @@
-"""Rerun every benchmark, then render the tables in docs/ from the results they wrote.
+"""Rerun every benchmark and the results table's evaluations, then render the tables of README.md and docs/.
 
-    python -m benchmarks --full                   # every benchmark as docs/ quotes it (~1 h on 2 cores)
+    python -m benchmarks --full                   # every benchmark as docs/ quotes it (~2.5 h on 2 cores)
     python -m benchmarks --quick                  # a smoke run of each: *_quick.json, docs/ untouched
     python -m benchmarks --full --only physics env
 
@@ -26,6 +26,7 @@ FULL_RUNS: dict[str, tuple[list[str], int]] = {
     "scaling": (["--lanes", "256", "1024"], 6),
     "peers": (["--budget", "768000"], 13),  # 300 of the default preset's iterations, each agent
     "time_to_target": ([], 60),
+    "evaluation": ([], 40),  # eval.py on the results table's four columns, 100 seeds each
 }
 
 
@@ -52,10 +53,12 @@ def main(argv: list[str] | None = None) -> int:
         if rc:
             failed.append(name)
     if args.full:
-        from benchmarks.render import render_docs
+        from benchmarks.render import plot_time_to_target, render_docs
 
         for path in render_docs():
             print(f"rendered the tables of {path.relative_to(REPO)}")
+        if figure := plot_time_to_target():
+            print(f"drew {figure.relative_to(REPO)}")
     if failed:
         print(f"failed or hung: {', '.join(failed)} (their rows say which case and why)", file=sys.stderr)
     return 1 if failed else 0

@@ -252,9 +252,12 @@ def run_isolated(
     return {**label, "hang": False, **result, "wall_s": wall}
 
 
-def write_results(name: str, payload: dict[str, Any], json_path: str | None = None) -> Path:
-    """Write `payload` (with the machine info first) to benchmarks/results/<name>.json and, if given, `json_path`."""
-    payload = {"benchmark": name, "machine": machine_info(), **payload}
+def write_results(
+    name: str, payload: dict[str, Any], json_path: str | None = None, machine: dict[str, Any] | None = None
+) -> Path:
+    """Write `payload` to benchmarks/results/<name>.json (and `json_path`), after the machine info: `machine`,
+    taken when the run started (its commit and load), or read now."""
+    payload = {"benchmark": name, "machine": machine or machine_info(), **payload}
     text = json.dumps(payload, indent=2, default=_json_default) + "\n"
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
     copy = RESULTS_DIR / f"{name}.json"
@@ -368,6 +371,7 @@ def main(bench: Benchmark, argv: list[str] | None = None) -> int:
         report_child_result(bench.measure(json.loads(args.case)))
         return 0
     plan = bench.plan(args, parser)
+    machine = machine_info()  # at the start: the commit measured and the load it started under
     results = []
     for case in plan.cases:
         print(f"-- {bench.name}: " + ", ".join(f"{k}={v}" for k, v in case.label.items()), flush=True)
@@ -377,7 +381,7 @@ def main(bench: Benchmark, argv: list[str] | None = None) -> int:
     extra = bench.finish(results, args) if bench.finish else {}
     name = bench.name + ("_quick" if args.quick else "")
     payload = {"mode": "quick" if args.quick else "full", **plan.extra, **extra, "results": results}
-    path = write_results(name, payload, args.json)
+    path = write_results(name, payload, args.json, machine)
     print()
     print(markdown_table(results, list(bench.columns)))
     print(f"\nwrote {path.relative_to(REPO)}" + (f" and {args.json}" if args.json else ""))

@@ -1,10 +1,10 @@
-"""The tables of docs/ rendered from benchmarks/results/*.json, so that no measured figure is typed by hand.
+"""The tables of README.md and docs/ rendered from benchmarks/results/*.json: no measured figure is typed.
 
-A table in a docs page is a block between `<!-- table:NAME -->` and `<!-- /table -->`; this script replaces
+A table in a page is a block between `<!-- table:NAME -->` and `<!-- /table -->`; this script replaces
 what is between them with the table rendered from `benchmarks/results/<file>.json` and a line saying where,
 when and on what (versions, MJCF sha256, commit) it was measured.
 
-    python -m benchmarks.render            # rewrite the tables in docs/*.md
+    python -m benchmarks.render            # rewrite the tables in README.md and docs/*.md
     python -m benchmarks.render --check    # exit 1 if a table differs from its JSON (the tests run this)
 """
 
@@ -40,14 +40,23 @@ def table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
 
 
-def provenance(payload: dict[str, Any], file: str) -> str:
-    """Where, when and on what a table was measured: one line under it."""
+def provenance(payloads: list[dict[str, Any]], files: tuple[str, ...]) -> str:
+    """Where, when and on what a table was measured: a line under it (one per differing file)."""
+    lines: dict[str, list[str]] = {}
+    for payload, file in zip(payloads, files, strict=True):
+        lines.setdefault(_measured(payload), []).append(f"`benchmarks/results/{file}.json`")
+    return "\n".join(f"_{', '.join(names)}: {said}_" for said, names in lines.items())
+
+
+def _measured(payload: dict[str, Any]) -> str:
     m = payload["machine"]
     sha = (m.get("mjcf_sha256") or "unknown")[:12]
+    when = f"{m['date_utc'][:10]}, commit {m.get('commit') or 'unknown'}"
+    if "results_written_utc" in payload:  # eval.py's results kept afterwards (benchmarks.evaluation --from)
+        when = f"eval.py results of {payload['results_written_utc'][:10]}, kept at commit {m.get('commit')}"
     return (
-        f"_`benchmarks/results/{file}.json`, {m['date_utc'][:10]}: {m.get('usable_cpus', m['cpu_count'])} cores, "
-        f"mujoco {m['mujoco']} / mujoco-mjx {m['mujoco_mjx']}, jax {m['jax']}, MJCF sha256 {sha}..., "
-        f"commit {m.get('commit') or 'unknown'}._"
+        f"{when}; {m.get('usable_cpus', m['cpu_count'])} cores, mujoco {m['mujoco']} / mujoco-mjx "
+        f"{m['mujoco_mjx']}, jax {m['jax']}, MJCF sha256 {sha}..."
     )
 
 
@@ -202,24 +211,111 @@ def peers(p: dict[str, Any]) -> str:
     return text
 
 
-# table name -> (results file, renderer)
-TABLES: dict[str, tuple[str, Callable[[dict[str, Any]], str]]] = {
-    "physics": ("physics", physics),
-    "solver": ("solver", solver),
-    "env": ("env", env),
-    "train": ("train", train),
-    "scaling": ("scaling", scaling),
-    "peers": ("peers", peers),
+AGENT_NAMES = {
+    "ddpg": "our DDPG (MJX)",
+    "ddpg-c": "our DDPG (mujoco-c)",
+    "ppo": "Brax PPO",
+    "sac": "Brax SAC",
+}
+
+
+def time_to_target(p: dict[str, Any]) -> str:
+    target = p.get("target", 0.9)
+    rows = []
+    for r in p["results"]:
+        name = AGENT_NAMES.get(r["agent"], r["agent"])
+        if r.get("hang") or "error" in r:
+            rows.append([name, "hung" if r.get("hang") else r["error"], "-", "-"])
+            continue
+        steps = f"{r['env_steps_to_target'] / 1000:,.0f} k steps" if r.get("reached") else None
+        if r.get("reached"):
+            when = f"{r['train_s_to_target']:.0f} ({steps})"
+        else:
+            when = f"not reached in {r['train_s']:.0f} s ({r['env_steps'] / 1000:,.0f} k steps)"
+        rows.append([name, when, f"{100 * r['best_survival']:.0f}%", number(r.get("wall_s"))])
+    header = ["agent", f"training s to {100 * target:.0f}% survival", "best survival", "wall s (with validations)"]
+    text = table(header, rows)
+    goal = p.get("goal_result")
+    if goal:
+        ratio = goal["ours_over_fastest_peer"]
+        said = f"at most {ratio:.2f}x (no peer reached the target)" if goal["upper_bound"] else f"{ratio:.2f}x"
+        verdict = "met" if goal["meets_goal"] else "not met"
+        text += f"\n\nOur time over the fastest peer's: {said}; goal <= 0.5x: {verdict}."
+    return text
+
+
+def headline(train_payload: dict[str, Any], physics_payload: dict[str, Any]) -> str:
+    """The README's: training throughput per backend and its ratio to C batch stepping, and raw physics."""
+    rows = [r for r in train_payload["results"] if "preset" in r and "train_steps_per_s" in r]
+    lanes = sorted({r["lanes"] for r in rows})
+    header = ["training, control steps/s"] + [f"{n} lanes" for n in lanes] + [f"/ C batch, {n}" for n in lanes]
+    body = []
+    for backend in dict.fromkeys(r["physics"] for r in rows):
+        at = {r["lanes"]: r for r in rows if r["physics"] == backend}
+        rates = [number(at.get(n, {}).get("train_steps_per_s")) for n in lanes]
+        ratios = [f"{at[n]['ratio_to_c']:.2f}" if "ratio_to_c" in at.get(n, {}) else "-" for n in lanes]
+        body.append([f"`{backend}`", *rates, *ratios])
+    c_rates = {r["lanes"]: r.get("c_batch_control_steps_per_s") for r in rows}
+    body.append(["MuJoCo's own C batch (2 threads)", *(number(c_rates.get(n)) for n in lanes), *("1" for _ in lanes)])
+    at_1024 = {r["backend"]: r.get("steps_per_s") for r in physics_payload["results"] if r["lanes"] in (1, 1024)}
+    line = (
+        f"Physics alone at 1024 lanes, steps/s: MJX {number(at_1024.get('mjx-jax'))}, MuJoCo C inside the jitted "
+        f"step {number(at_1024.get('jax+mujoco-c'))}, MuJoCo's C batch {number(at_1024.get('mujoco-c'))}; "
+        f"one `MjData` in a Python loop {number(at_1024.get('mujoco-c-single'))}."
+    )
+    return table(header, body) + "\n\n" + line
+
+
+EVALUATIONS = ("eval_none", "eval_baseline", "eval_paper", "eval_robust")
+
+
+def results(*payloads: dict[str, Any]) -> str:
+    """The results table: every scenario, the paper's outcome, one column per controller (eval.py's own)."""
+    from hopper_mjx.evaluation.compare import comparison_table
+
+    return comparison_table({p["column"]: p["results"] for p in payloads})
+
+
+def headings(*payloads: dict[str, Any]) -> str:
+    """Survival per push heading (0, 45, ..., 315 deg) of the scenarios that push from several."""
+
+    def by_heading(r: dict[str, Any]) -> bool:
+        return r["params"]["kind"] == "directions"
+
+    runs = [p for p in payloads if any(by_heading(r) for r in p["results"])]
+    scenarios = list(dict.fromkeys(r["scenario"] for p in runs for r in p["results"] if by_heading(r)))
+    rows = []
+    for scenario in scenarios:
+        cells = []
+        for p in runs:
+            r = next((r for r in p["results"] if r["scenario"] == scenario), None)
+            cells.append(" / ".join(f"{g['survival_rate']:.0%}" for g in r["groups"]) if r else "-")
+        rows.append([scenario, *cells])
+    return table(["scenario", *(p["column"] for p in runs)], rows)
+
+
+# table name -> (results files, renderer of their payloads)
+TABLES: dict[str, tuple[tuple[str, ...], Callable[..., str]]] = {
+    "physics": (("physics",), physics),
+    "solver": (("solver",), solver),
+    "env": (("env",), env),
+    "train": (("train",), train),
+    "scaling": (("scaling",), scaling),
+    "peers": (("peers",), peers),
+    "time_to_target": (("time_to_target",), time_to_target),
+    "headline": (("train", "physics"), headline),
+    "results": (EVALUATIONS, results),
+    "headings": (EVALUATIONS, headings),
 }
 
 
 def render_table(name: str, results_dir: Path = RESULTS_DIR) -> str:
-    """The block's new body: the table, then its provenance line."""
+    """The block's new body: the table, then where each of its files was measured."""
     if name not in TABLES:
         raise KeyError(f"no table named {name!r}; known: {', '.join(TABLES)}")
-    file, renderer = TABLES[name]
-    payload = json.loads((results_dir / f"{file}.json").read_text())
-    return renderer(payload) + "\n\n" + provenance(payload, file) + "\n"
+    files, renderer = TABLES[name]
+    payloads = [json.loads((results_dir / f"{file}.json").read_text()) for file in files]
+    return renderer(*payloads) + "\n\n" + provenance(payloads, files) + "\n"
 
 
 def render_text(text: str, results_dir: Path = RESULTS_DIR) -> str:
@@ -228,9 +324,9 @@ def render_text(text: str, results_dir: Path = RESULTS_DIR) -> str:
 
 
 def render_docs(check: bool = False, docs: Path = DOCS, results_dir: Path = RESULTS_DIR) -> list[Path]:
-    """Rewrite (or with `check`, only compare) every docs page that has table blocks; the pages that differ."""
+    """Rewrite (or with `check`, only compare) README.md and every docs page; the pages that differ."""
     changed = []
-    for page in sorted(docs.glob("*.md")):
+    for page in [docs.parent / "README.md", *sorted(docs.glob("*.md"))]:
         text = page.read_text()
         new = render_text(text, results_dir)
         if new != text:
@@ -238,6 +334,36 @@ def render_docs(check: bool = False, docs: Path = DOCS, results_dir: Path = RESU
             if not check:
                 page.write_text(new)
     return changed
+
+
+def plot_time_to_target(results_dir: Path = RESULTS_DIR, out: Path = DOCS / "time_to_target.png") -> Path | None:
+    """Validation survival against training seconds, one line per agent (None without the results file)."""
+    source = results_dir / "time_to_target.json"
+    if not source.is_file():
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    payload = json.loads(source.read_text())
+    fig, ax = plt.subplots(figsize=(7.0, 3.6), dpi=110)
+    for r in payload["results"]:
+        curve = r.get("curve") or []
+        seconds = [point["train_s"] for point in curve]
+        ax.plot(seconds, [100 * point["survival"] for point in curve], marker="o", ms=3,
+                label=AGENT_NAMES.get(r["agent"], r["agent"]))  # fmt: skip
+    ax.axhline(100 * payload.get("target", 0.9), color="0.5", ls="--", lw=1, label="target")
+    ax.set_xlabel("training seconds (compiles included, validations excluded)")
+    ax.set_ylabel("validation survival, %")
+    ax.set_title("flat ground for 40 s, 32 validation seeds, 128 lanes, 2-core CPU", fontsize=9)
+    ax.set_ylim(-3, 103)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="center right")
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -249,6 +375,8 @@ def main(argv: list[str] | None = None) -> int:
     for page in changed:
         verb = "differs from its results JSON" if args.check else "re-rendered"
         print(f"{page.relative_to(REPO)}: {verb}")
+    if not args.check and (figure := plot_time_to_target()):
+        print(f"drew {figure.relative_to(REPO)}")
     if args.check and changed:
         print("run: python -m benchmarks.render", file=sys.stderr)
         return 1

@@ -1,0 +1,150 @@
+"""The benchmark harness and the docs tables: hangs are caught, results are read back, tables match their JSON."""
+
+from __future__ import annotations
+
+import copy
+import json
+import subprocess
+import sys
+
+import pytest
+
+from benchmarks import harness, render
+from hopper_mjx.config import MODEL_PATH
+from hopper_mjx.sim.robot import model_sha256
+
+
+def test_a_silent_child_is_reported_as_a_hang_and_killed() -> None:
+    result = harness.run_isolated(["-c", "import time; time.sleep(60)"], {"case": "sleeper"}, 1.0, 2.0, 30.0)
+    assert result["hang"] is True and result["case"] == "sleeper"
+    assert result["hang_reason"] == "no progress for 2 s"
+    assert result["wall_s"] < 20
+
+
+def test_a_child_result_is_read_back_and_a_crash_is_an_error() -> None:
+    report = (
+        "from benchmarks.harness import progress, report_child_result; progress(0, 1); report_child_result({'x': 3})"
+    )
+    result = harness.run_isolated(["-c", report], {"case": "ok"}, 30.0, 30.0, 60.0)
+    assert result["x"] == 3 and result["hang"] is False and result["peak_rss_mb"] > 0
+    crash = harness.run_isolated(["-c", "raise SystemExit(4)"], {"case": "crash"}, 30.0, 30.0, 60.0)
+    assert crash["error"] == "child exited with code 4 and no result"
+
+
+def test_results_record_the_model_the_versions_and_the_commit() -> None:
+    info = harness.machine_info()
+    assert info["mjcf_sha256"] == model_sha256(MODEL_PATH)
+    assert info["mujoco"] and info["mujoco_mjx"] and info["jax"]
+    assert info["commit"] is None or len(info["commit"].split("+")[0]) >= 7
+
+
+def test_the_docs_tables_are_the_ones_their_results_json_renders() -> None:
+    """A table typed by hand, or a JSON rerun without `python -m benchmarks.render`, fails here."""
+    pages = [p for p in render.DOCS.glob("*.md") if render.BLOCK.search(p.read_text())]
+    assert pages, "no docs page has a rendered table"
+    assert render.render_docs(check=True) == []
+
+
+def _physics_payload() -> dict:
+    machine = {"date_utc": "2026-12-17T00:00:00Z", "cpu_count": 2, "usable_cpus": 2, "mujoco": "4.1.0",
+               "mujoco_mjx": "4.1.0", "jax": "0.10.2", "mjcf_sha256": "ab" * 32, "commit": "abc1234"}  # fmt: skip
+    rows = [
+        {"backend": "mjx-jax", "lanes": 1024, "steps_per_s": 50_000.0, "nonfinite_lanes": 0},
+        {"backend": "mjx-warp", "lanes": 1024, "skipped": True, "reason": "not installed"},
+        {"backend": "jax+mujoco-c", "lanes": 1024, "steps_per_s": 150_000.0, "nonfinite_lanes": 0},
+        {"backend": "mujoco-c", "lanes": 1024, "steps_per_s": 200_000.0, "nonfinite_lanes": 1},
+        {"backend": "mujoco-c-single", "lanes": 1, "steps_per_s": 70_000.0, "nonfinite_lanes": 0},
+    ]
+    return {"benchmark": "physics", "machine": machine, "results": rows}
+
+
+def test_the_physics_table_divides_by_the_c_batch_of_the_same_run(tmp_path) -> None:
+    (tmp_path / "physics.json").write_text(json.dumps(_physics_payload()))
+    text = render.render_table("physics", tmp_path)
+    assert "| 1024 | 50,000 | 150,000 | 200,000 | 0.25 | 0.75 |" in text  # 50k / 200k, 150k / 200k
+    assert "70,000 steps/s" in text and "Non-finite lanes: 1." in text and "skipped: mjx-warp" in text
+    assert "MJCF sha256 abababababab..." in text and "commit abc1234" in text
+
+
+def test_a_table_block_is_rewritten_in_place_and_only_there(tmp_path) -> None:
+    (tmp_path / "physics.json").write_text(json.dumps(_physics_payload()))
+    page = "intro\n<!-- table:physics -->\nstale figures\n<!-- /table -->\nprose after\n"
+    new = render.render_text(page, tmp_path)
+    assert new.startswith("intro\n<!-- table:physics -->\n| lanes |") and new.endswith("<!-- /table -->\nprose after\n")
+    assert "stale figures" not in new
+    assert render.render_text(new, tmp_path) == new  # rendering is idempotent
+    with pytest.raises(KeyError, match="no table named 'nope'"):
+        render.render_text("<!-- table:nope -->\n<!-- /table -->\n", tmp_path)
+
+
+def test_the_peers_and_time_to_target_tables_say_when_nothing_reached() -> None:
+    payload = {
+        "machine": _physics_payload()["machine"],
+        "target": 0.9,
+        "results": [
+            {
+                "agent": "ddpg",
+                "reached": True,
+                "train_s_to_target": 300.0,
+                "env_steps_to_target": 768_000,
+                "best_survival": 1.0,
+                "train_s": 300.0,
+                "env_steps": 768_000,
+                "budget_s": 900.0,
+            },
+            {
+                "agent": "ppo",
+                "reached": False,
+                "train_s_to_target": None,
+                "env_steps_to_target": None,
+                "best_survival": 0.1,
+                "train_s": 905.0,
+                "env_steps": 3_000_000,
+                "budget_s": 900.0,
+            },
+        ],  # fmt: skip
+        "goal_result": {"ours_over_fastest_peer": 0.333, "upper_bound": True, "meets_goal": True},
+    }
+    text = render.time_to_target(copy.deepcopy(payload))
+    assert "| our DDPG (MJX) | 300 (768 k steps) | 100% |" in text
+    assert "| Brax PPO | not reached in 905 s (3,000 k steps) | 10% |" in text
+    assert "at most 0.33x" in text
+
+
+def test_python_m_benchmarks_asks_for_full_or_quick() -> None:
+    out = subprocess.run([sys.executable, "-m", "benchmarks"], cwd=harness.REPO, capture_output=True, text=True)
+    assert out.returncode == 2 and "one of the arguments --full --quick is required" in out.stderr
+
+
+def test_brax_actors_convert_to_the_validation_rollout_exactly() -> None:
+    """time_to_target validates Brax's PPO and SAC actors with our rollout: the conversion must be exact."""
+    pytest.importorskip("brax")
+    import functools
+
+    import jax
+    from brax.training.acme import running_statistics, specs
+    from brax.training.agents.ppo import networks as ppo_networks
+    from flax import linen
+
+    from benchmarks.time_to_target import _brax_params_to_rollout, _conversion_error
+
+    obs_dim, act_dim = 24, 2
+    clipped = functools.partial(running_statistics.normalize, max_abs_value=10.0)
+
+    def networks(activation):
+        return ppo_networks.make_ppo_networks(
+            obs_dim, act_dim, clipped, policy_hidden_layer_sizes=(16, 8), activation=activation
+        )
+
+    nets = networks(linen.relu)
+    normalizer = running_statistics.init_state(specs.Array((obs_dim,), jax.numpy.float32))
+    batch = jax.random.normal(jax.random.PRNGKey(1), (64, obs_dim)) * 2.0 + 1.0
+    normalizer = running_statistics.update(normalizer, batch)  # a mean and std that are not 0 and 1
+    policy = nets.policy_network.init(jax.random.PRNGKey(2))
+    params = (normalizer, policy)
+    converted = _brax_params_to_rollout(normalizer, policy, act_dim)
+    assert [k.shape for k, _ in converted[0]] == [(obs_dim, 16), (16, 8), (8, act_dim)]
+    assert _conversion_error(ppo_networks.make_inference_fn(nets), params, converted, obs_dim) < 1e-5
+    # Brax's default activation (swish) is not what the rollout computes: the check must say so.
+    swish = ppo_networks.make_inference_fn(networks(linen.swish))
+    assert _conversion_error(swish, params, converted, obs_dim) > 1e-3

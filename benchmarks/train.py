@@ -20,8 +20,9 @@ peak_rss_mb is the child's peak RSS after compiling and warming up training only
 update programs exist; a cold compile peaks about 1 GiB above a cache load); peak_rss_mb_case is the whole case's.
 
 The goals being measured: training keeps at least 60% of env-only throughput (ratio >= 0.6) on the `quick`
-and `paper` presets; and (issue 6) training on the fastest backend reaches at least 50% of MuJoCo's own C
-batch stepping (mujoco.batch, 2 threads, same MJCF and lanes, timed in the same run: ratio_to_c >= 0.5).
+and `paper` presets; and (issue 17) training on the fastest backend reaches at least 0.6 of MuJoCo's own C
+batch stepping at 128 lanes and 0.75 at 1024 (mujoco.batch, 2 threads, same MJCF and lanes, timed in the
+same run: ratio_to_c).
 Every case runs on each --physics backend (default mjx and mujoco-c).
 
     python -m benchmarks.train --quick --json /tmp/t.json   # lanes 64: a smoke run, ~3 min cold cache
@@ -52,7 +53,7 @@ from benchmarks.harness import (
 from benchmarks.physics import c_batch_case
 
 GOAL_RATIO = 0.6
-GOAL_RATIO_TO_C = 0.5  # issue 6: training >= 50% of MuJoCo's C batch stepping (2 threads), same lanes
+GOALS_TO_C = {128: 0.6, 1024: 0.75}  # issue 17: training / MuJoCo's C batch stepping (2 threads), same lanes
 C_CALLS, C_WARMUP = 60, 30  # control periods timed / untimed (the lanes land after ~21)
 
 
@@ -286,7 +287,7 @@ def plan(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Plan:
                 first = 600.0 + 0.2 * lanes  # cold compile of the training iteration plus its first run
                 total = first + stall * (warmup + reps + 3)
                 cases.append(Case({"preset": preset, "physics": physics, "lanes": lanes}, spec, stall, first, total))
-    return Plan(cases, {"goal_ratio": GOAL_RATIO, "goal_ratio_to_c": GOAL_RATIO_TO_C})
+    return Plan(cases, {"goal_ratio": GOAL_RATIO, "goals_ratio_to_c": GOALS_TO_C})
 
 
 def finish(results: list[dict[str, Any]], args: argparse.Namespace) -> dict[str, Any]:
@@ -298,7 +299,8 @@ def finish(results: list[dict[str, Any]], args: argparse.Namespace) -> dict[str,
         if "train_steps_per_s" in r and c_rate.get(r["lanes"]):
             r["c_batch_control_steps_per_s"] = round(c_rate[r["lanes"]], 1)
             r["ratio_to_c"] = round(r["train_steps_per_s"] / c_rate[r["lanes"]], 3)
-            r["meets_c_goal"] = r["ratio_to_c"] >= GOAL_RATIO_TO_C
+            if r["lanes"] in GOALS_TO_C:
+                r["meets_c_goal"] = r["ratio_to_c"] >= GOALS_TO_C[r["lanes"]]
     return {}
 
 

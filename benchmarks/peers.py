@@ -60,7 +60,7 @@ AGENTS = ("ddpg", "sac", "ppo")
 DEFAULT_LANES, QUICK_LANES = 128, 16
 QUICK_BUDGET, QUICK_EVALS, QUICK_EVAL_ENVS = 4_800, 2, 4
 DEFAULT_EVALS, DEFAULT_EVAL_ENVS = 10, 64
-DEFAULT_THRESHOLD = 500.0  # eval return; 'balance' pays 0.2-1 per living step, so 1,000 at most in 10 s
+DEFAULT_THRESHOLD = 500.0  # eval return; 'balance' and 'steady' pay 0.2-1 per living step (2,000 at most in 20 s)
 OBS_CLIP = 10.0  # our normalizer's clip (hopper_mjx.ddpg.normalizer.normalize), given to Brax's too
 
 

@@ -309,11 +309,21 @@ TABLES: dict[str, tuple[tuple[str, ...], Callable[..., str]]] = {
 }
 
 
+def _rerun(file: str) -> str:
+    """The command that writes a results file."""
+    if file.startswith("eval_"):
+        return f"python -m benchmarks.evaluation --only {file.removeprefix('eval_')}"
+    return f"python -m benchmarks.{file}"
+
+
 def render_table(name: str, results_dir: Path = RESULTS_DIR) -> str:
     """The block's new body: the table, then where each of its files was measured."""
     if name not in TABLES:
         raise KeyError(f"no table named {name!r}; known: {', '.join(TABLES)}")
     files, renderer = TABLES[name]
+    missing = [f for f in files if not (results_dir / f"{f}.json").is_file()]
+    if missing:
+        raise FileNotFoundError(f"table {name!r} needs benchmarks/results/{missing[0]}.json: {_rerun(missing[0])}")
     payloads = [json.loads((results_dir / f"{file}.json").read_text()) for file in files]
     return renderer(*payloads) + "\n\n" + provenance(payloads, files) + "\n"
 

@@ -75,6 +75,8 @@ def test_a_table_block_is_rewritten_in_place_and_only_there(tmp_path) -> None:
     assert render.render_text(new, tmp_path) == new  # rendering is idempotent
     with pytest.raises(KeyError, match="no table named 'nope'"):
         render.render_text("<!-- table:nope -->\n<!-- /table -->\n", tmp_path)
+    with pytest.raises(FileNotFoundError, match="needs benchmarks/results/env.json: python -m benchmarks.env"):
+        render.render_text("<!-- table:env -->\n<!-- /table -->\n", tmp_path)
 
 
 def test_the_peers_and_time_to_target_tables_say_when_nothing_reached() -> None:

@@ -227,20 +227,30 @@ def time_to_target(p: dict[str, Any]) -> str:
         if r.get("hang") or "error" in r:
             rows.append([name, "hung" if r.get("hang") else r["error"], "-", "-"])
             continue
-        steps = f"{r['env_steps_to_target'] / 1000:,.0f} k steps" if r.get("reached") else None
         if r.get("reached"):
-            when = f"{r['train_s_to_target']:.0f} ({steps})"
+            when = f"{number(r['train_s_to_target'])} ({r['env_steps_to_target'] / 1000:,.0f} k steps)"
         else:
-            when = f"not reached in {r['train_s']:.0f} s ({r['env_steps'] / 1000:,.0f} k steps)"
+            when = f"not reached in {number(r['train_s'])} s ({r['env_steps'] / 1000:,.0f} k steps)"
         rows.append([name, when, f"{100 * r['best_survival']:.0f}%", number(r.get("wall_s"))])
     header = ["agent", f"training s to {100 * target:.0f}% survival", "best survival", "wall s (with validations)"]
     text = table(header, rows)
-    goal = p.get("goal_result")
-    if goal:
-        ratio = goal["ours_over_fastest_peer"]
-        said = f"at most {ratio:.2f}x (no peer reached the target)" if goal["upper_bound"] else f"{ratio:.2f}x"
-        verdict = "met" if goal["meets_goal"] else "not met"
-        text += f"\n\nOur time over the fastest peer's: {said}; goal <= 0.5x: {verdict}."
+    # The goal, per backend of ours: our time over the fastest peer's (a peer that never reached counts its
+    # training seconds, which makes the ratio an upper bound).
+    peers = [r for r in p["results"] if r["agent"] in ("ppo", "sac") and "checks" in r]
+    ours = [r for r in p["results"] if r["agent"].startswith("ddpg") and r.get("reached")]
+    if peers and ours:
+        fastest = min(peers, key=lambda r: r["train_s_to_target"] or r["train_s"])
+        seconds = fastest["train_s_to_target"] or fastest["train_s"]
+        bound = "" if fastest.get("reached") else "at most "
+        ratios = ", ".join(
+            f"{AGENT_NAMES.get(r['agent'])} {bound}{r['train_s_to_target'] / seconds:.2f}x" for r in ours
+        )
+        met = [AGENT_NAMES.get(r["agent"]) for r in ours if r["train_s_to_target"] / seconds <= 0.5]
+        verdict = f"met by {', '.join(met)}" if met else "not met"
+        text += (
+            f"\n\nOurs over the fastest peer ({AGENT_NAMES.get(fastest['agent'])}, {number(seconds)} s): {ratios}; "
+            f"goal <= 0.5x: {verdict}."
+        )
     return text
 
 

@@ -110,7 +110,8 @@ def test_the_peers_and_time_to_target_tables_say_when_nothing_reached() -> None:
     text = render.time_to_target(copy.deepcopy(payload))
     assert "| our DDPG (MJX) | 300 (768 k steps) | 100% |" in text
     assert "| Brax PPO | not reached in 905 s (3,000 k steps) | 10% |" in text
-    assert "at most 0.33x" in text
+    assert "Ours over the fastest peer (Brax PPO, 905 s): our DDPG (MJX) at most 0.33x" in text  # 300 / 905
+    assert "goal <= 0.5x: met by our DDPG (MJX)." in text
 
 
 def test_python_m_benchmarks_asks_for_full_or_quick() -> None:

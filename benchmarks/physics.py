@@ -143,7 +143,7 @@ def case_mjx(case: dict[str, Any]) -> dict[str, Any]:
     ground_pos = jnp.zeros((lanes, 3))
     ground_quat = jnp.tile(jnp.array([1.0, 0.0, 0.0, 0.0]), (lanes, 1))
     if impl == "warp":  # MJX-Warp's contact buffer is shared by all lanes; its default silently drops contacts
-        template = mjx.make_data(robot.mjx_model, impl="warp", naconmax=2 * lanes)
+        template = mjx.make_data(robot.mj_model, impl="warp", naconmax=2 * lanes)  # warp: from the MjModel
     else:
         template = mjx.make_data(robot.mjx_model)
     data = jax.vmap(lambda q, v: template.replace(qpos=q, qvel=v))(

@@ -236,7 +236,7 @@ def time_to_target(p: dict[str, Any]) -> str:
     text = table(header, rows)
     # The goal, per backend of ours: our time over the fastest peer's (a peer that never reached counts its
     # training seconds, which makes the ratio an upper bound).
-    peers = [r for r in p["results"] if r["agent"] in ("ppo", "sac") and "checks" in r]
+    peers = [r for r in p["results"] if r["agent"] in ("ppo", "sac") and r.get("train_s") is not None]
     ours = [r for r in p["results"] if r["agent"].startswith("ddpg") and r.get("reached")]
     if peers and ours:
         fastest = min(peers, key=lambda r: r["train_s_to_target"] or r["train_s"])

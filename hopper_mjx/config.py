@@ -137,7 +137,7 @@ class RobotConfig:
     """Physics backend: 'mjx' (MJX under jit/vmap; any device) or 'mujoco-c' (MuJoCo's C engine for all lanes
     per step via mujoco.batch, called from the jitted step; CPU, one JAX device; fastest on a CPU)."""
     impl: str = "jax"
-    """MJX implementation when physics='mjx': 'jax' (default) or 'warp' (needs the `warp` extra)."""
+    """MJX implementation when physics='mjx': 'jax' (default) or 'warp' (the `warp` extra; HopperEnv does not run it yet)."""
     c_threads: int = 0
     """Threads of MuJoCo's C engine when physics='mujoco-c'; 0 = one per CPU core."""
 

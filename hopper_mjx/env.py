@@ -84,6 +84,11 @@ class HopperEnv:
 
     def __init__(self, cfg: Config | None = None, robot: Robot | None = None) -> None:
         self.cfg = cfg or Config()
+        if self.cfg.robot.impl == "warp":  # mjx.make_data for warp needs the MjModel and a contact buffer sized
+            raise ConfigError(  # for all lanes at once, which reset(key, lanes) would have to build: not done yet
+                "robot.impl='warp': HopperEnv does not run MJX-Warp yet (use impl='jax' or physics='mujoco-c'); "
+                "`python -m benchmarks.physics` measures MJX-Warp's physics step alone"
+            )
         self.robot = robot or load_robot(self.cfg.robot)
         self.n_substeps = self.cfg.n_substeps
         self.episode_steps = self.cfg.episode_steps

@@ -287,3 +287,9 @@ def test_residual_charges_the_policy_only_for_what_it_adds():
     assert flight_terms and stance_terms
     np.testing.assert_allclose(flight_terms, -0.1 * 0.15 / limit, rtol=1e-5)
     np.testing.assert_allclose(stance_terms, 0.0)
+
+
+def test_the_env_refuses_mjx_warp_with_a_clear_error() -> None:
+    """mujoco 4.1's make_data for warp needs the MjModel and an all-lanes contact buffer: not built yet."""
+    with pytest.raises(ConfigError, match="HopperEnv does not run MJX-Warp yet"):
+        HopperEnv(replace(Config(), robot={"impl": "warp"}))

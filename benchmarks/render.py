@@ -45,7 +45,7 @@ def provenance(payloads: list[dict[str, Any]], files: tuple[str, ...]) -> str:
     lines: dict[str, list[str]] = {}
     for payload, file in zip(payloads, files, strict=True):
         lines.setdefault(_measured(payload), []).append(f"`benchmarks/results/{file}.json`")
-    return "\n".join(f"_{', '.join(names)}: {said}_" for said, names in lines.items())
+    return "\n\n".join(f"_{', '.join(names)}: {said}_" for said, names in lines.items())  # a paragraph each
 
 
 def _measured(payload: dict[str, Any]) -> str:

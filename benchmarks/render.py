@@ -234,22 +234,19 @@ def time_to_target(p: dict[str, Any]) -> str:
         rows.append([name, when, f"{100 * r['best_survival']:.0f}%", number(r.get("wall_s"))])
     header = ["agent", f"training s to {100 * target:.0f}% survival", "best survival", "wall s (with validations)"]
     text = table(header, rows)
-    # The goal, per backend of ours: our time over the fastest peer's (a peer that never reached counts its
-    # training seconds, which makes the ratio an upper bound).
-    peers = [r for r in p["results"] if r["agent"] in ("ppo", "sac") and r.get("train_s") is not None]
-    ours = [r for r in p["results"] if r["agent"].startswith("ddpg") and r.get("reached")]
-    if peers and ours:
-        fastest = min(peers, key=lambda r: r["train_s_to_target"] or r["train_s"])
-        seconds = fastest["train_s_to_target"] or fastest["train_s"]
-        bound = "" if fastest.get("reached") else "at most "
+    from benchmarks.time_to_target import goal  # light: no JAX at import
+
+    result = goal(p["results"])  # from the rows, so every results file renders the same way
+    if result:
+        bound = "at most " if result["upper_bound"] else ""
         ratios = ", ".join(
-            f"{AGENT_NAMES.get(r['agent'])} {bound}{r['train_s_to_target'] / seconds:.2f}x" for r in ours
+            f"{AGENT_NAMES.get(a, a)} {bound}{x:.2f}x" for a, x in result["ours_over_fastest_peer"].items()
         )
-        met = [AGENT_NAMES.get(r["agent"]) for r in ours if r["train_s_to_target"] / seconds <= 0.5]
-        verdict = f"met by {', '.join(met)}" if met else "not met"
+        met = ", ".join(AGENT_NAMES.get(a, a) for a in result["met_by"])
+        peer = AGENT_NAMES.get(result["fastest_peer"], result["fastest_peer"])
         text += (
-            f"\n\nOurs over the fastest peer ({AGENT_NAMES.get(fastest['agent'])}, {number(seconds)} s): {ratios}; "
-            f"goal <= 0.5x: {verdict}."
+            f"\n\nOurs over the fastest peer ({peer}, {number(result['fastest_peer_s'])} s): {ratios}; "
+            f"goal <= 0.5x: {'met by ' + met if met else 'not met'}."
         )
     return text
 

@@ -307,18 +307,28 @@ def plan(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Plan:
     return Plan(cases, {"target": args.target, "lanes": LANES, "check_steps": check_steps, "budget_s": budget})
 
 
-def finish(results: list[dict[str, Any]], args: argparse.Namespace) -> dict[str, Any]:
-    """The goal: our time to the target <= 0.5x the fastest peer's (a peer that never reached counts its budget)."""
-    ours = [r["train_s_to_target"] for r in results if r["agent"].startswith("ddpg") and r.get("train_s_to_target")]
-    peers = [r for r in results if r["agent"] in ("ppo", "sac") and "checks" in r]
-    if not ours or not peers:
-        return {"goal_result": None}
-    fastest = min(r["train_s_to_target"] or r["budget_s"] for r in peers)
-    bound = all(not r["reached"] for r in peers)  # no peer reached: the ratio is an upper bound
-    ratio = min(ours) / fastest
+def goal(results: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The goal, per backend of ours: our training seconds to the target over the fastest peer's, <= 0.5.
+
+    A peer that never reached counts its training seconds, which makes every ratio an upper bound."""
+    peers = [r for r in results if r["agent"] in ("ppo", "sac") and r.get("train_s") is not None]
+    ours = [r for r in results if r["agent"].startswith("ddpg") and r.get("reached")]
+    if not peers or not ours:
+        return None
+    fastest = min(peers, key=lambda r: r["train_s_to_target"] or r["train_s"])
+    seconds = fastest["train_s_to_target"] or fastest["train_s"]
+    ratios = {r["agent"]: round(r["train_s_to_target"] / seconds, 3) for r in ours}
     return {
-        "goal_result": {"ours_over_fastest_peer": round(ratio, 3), "upper_bound": bound, "meets_goal": ratio <= 0.5}
+        "fastest_peer": fastest["agent"],
+        "fastest_peer_s": seconds,
+        "upper_bound": not fastest.get("reached"),
+        "ours_over_fastest_peer": ratios,
+        "met_by": [agent for agent, ratio in ratios.items() if ratio <= 0.5],
     }
+
+
+def finish(results: list[dict[str, Any]], args: argparse.Namespace) -> dict[str, Any]:
+    return {"goal_result": goal(results)}
 
 
 BENCHMARK = Benchmark(

@@ -3,7 +3,9 @@
 `CStep(model, threads)(data)` takes one lane's mjx.Data (or a vmapped batch of them) and returns it one
 physics step later, like `mjx.step`. The lanes cross to the host in one `jax.pure_callback` per physics
 step (vmapped with `broadcast_all`, so a batch of lanes is one call), and `mujoco.batch.Batch` steps them
-on a pool of C threads. Everything else (controllers, disturbances, reward, learner) stays in JAX, and
+on a pool of C threads. The fields cross packed, one float32 array each way: JAX's callback machinery
+costs ~50 us per array on this 2-core CPU, whatever its size, so 9 arrays in and 6 out cost more per
+physics step than MuJoCo's own step of 128 lanes (docs/performance.md). Everything else (controllers, disturbances, reward, learner) stays in JAX, and
 the whole state stays in the JAX pytree, so jit, vmap, scan, checkpoints and resets work as with MJX.
 
 What crosses: time, qpos, qvel, act and the solver warm start in; the inputs (ctrl, xfrc_applied,
@@ -18,6 +20,7 @@ env's non-finite check resets and counts it instead of silently keeping MuJoCo's
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 
@@ -53,10 +56,17 @@ class CStep:
 
     def __call__(self, data: mjx.Data) -> mjx.Data:
         """One physics step with the controls, applied forces and mocap poses held in `data`."""
-        outputs = tuple(jax.ShapeDtypeStruct(getattr(data, f).shape, jnp.float32) for f in OUTPUT_FIELDS)
-        inputs = tuple(getattr(data, f) for f in STATE_FIELDS + INPUT_FIELDS)
-        stepped = jax.pure_callback(self.host_step, outputs, *inputs, vmap_method="broadcast_all")
-        return data.replace(**dict(zip(OUTPUT_FIELDS, stepped, strict=True)))
+        lead = data.qpos.shape[:-1]  # () for one lane (inside vmap), else the batch shape
+        inputs = [getattr(data, f) for f in STATE_FIELDS + INPUT_FIELDS]
+        packed = jnp.concatenate([jnp.reshape(x, lead + (-1,)).astype(jnp.float32) for x in inputs], axis=-1)
+        shapes = [getattr(data, f).shape[len(lead) :] for f in OUTPUT_FIELDS]
+        sizes = [math.prod(shape) for shape in shapes]
+        out = jax.ShapeDtypeStruct(lead + (sum(sizes),), jnp.float32)
+        stepped = jax.pure_callback(self.host_step, out, packed, vmap_method="broadcast_all")
+        parts = jnp.split(stepped, np.cumsum(sizes)[:-1], axis=-1)
+        return data.replace(
+            **{f: jnp.reshape(x, lead + shape) for f, x, shape in zip(OUTPUT_FIELDS, parts, shapes, strict=True)}
+        )
 
     def _batch(self, n: int) -> tuple[Batch, dict[str, np.ndarray]]:
         if n not in self._batches:
@@ -65,14 +75,21 @@ class CStep:
             self._batches[n] = (batch, fields)
         return self._batches[n]
 
-    def host_step(self, *arrays: np.ndarray) -> tuple[np.ndarray, ...]:
-        """NumPy in (STATE_FIELDS + INPUT_FIELDS, any leading batch shape), NumPy out (OUTPUT_FIELDS)."""
-        batch_shape = arrays[1].shape[:-1]  # qpos is (..., nq)
+    def host_step(self, packed: np.ndarray) -> np.ndarray:
+        """Packed STATE_FIELDS + INPUT_FIELDS (..., n_in) in, packed OUTPUT_FIELDS (..., n_out) out, float32."""
+        packed = np.asarray(packed)  # the callback gets a jax.Array: every op on it would be a JAX dispatch
+        batch_shape = packed.shape[:-1]
         n = int(np.prod(batch_shape))
+        packed = packed.reshape(n, -1)
         with self._lock:
             batch, fields = self._batch(n)
-            for name, value in zip(STATE_FIELDS + INPUT_FIELDS, arrays, strict=True):
-                fields[name][...] = np.reshape(value, fields[name].shape)
+            start = 0
+            for name in STATE_FIELDS + INPUT_FIELDS:
+                field = fields[name]
+                width = field.size // n
+                if width:
+                    field[...] = packed[:, start : start + width].reshape(field.shape)
+                start += width
             time_before = fields["time"].copy()
             try:
                 batch.step(nstep=1)
@@ -80,10 +97,9 @@ class CStep:
             except SimulationError as error:  # those lanes kept their old state
                 failed = np.isin(np.arange(n), np.asarray(error.ids, int))
             failed |= fields["time"] <= time_before  # mj_step's instability check reset the lane to qpos0
-            out = [fields[name].astype(np.float32) for name in OUTPUT_FIELDS]
-        for value in out[1:]:
-            value[failed] = np.nan
-        return tuple(value.reshape(batch_shape + value.shape[1:]) for value in out)
+            out = np.concatenate([fields[name].reshape(n, -1) for name in OUTPUT_FIELDS], axis=1, dtype=np.float32)
+        out[failed, 1:] = np.nan  # all but the time
+        return out.reshape(batch_shape + out.shape[1:])
 
 
 _STEPPERS: dict[tuple[int, int], CStep] = {}

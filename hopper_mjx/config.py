@@ -362,9 +362,14 @@ class EnvConfig:
     keeps 0)."""
     init_arm_deg: float = 0.0
     """Initial arm joint angles drawn uniformly in +-this, deg (ruling for training, as init_yaw_deg)."""
+    reset_chunk: int = 32
+    """Lanes that ended are reset in passes of this many lanes, as many passes as needed (0: every lane in one
+    pass). A reset costs MJX kinematics per lane it touches, so one pass over all 1,024 lanes for the one or
+    two that ended cost ~14% of a mujoco-c step; the result is the same either way (per-lane keys)."""
 
     def __post_init__(self) -> None:
         bounds = {
+            "reset_chunk": NON_NEGATIVE,
             "control_dt": Bounds(0.0, 1.0, lo_open=True),  # s
             "episode_s": POSITIVE,
             "action_scale": POSITIVE,

@@ -388,11 +388,7 @@ class HopperEnv:
             )
         stepped, info = jax.vmap(self.step_lane)(state.lanes, action)
         done = stepped.terminated | stepped.truncated
-        lanes_after = jax.lax.cond(
-            jnp.any(done),
-            lambda: self._reset_done(stepped, done, state.ranges),
-            lambda: stepped,
-        )
+        lanes_after = self._reset_done(stepped, done, state.ranges)
         donef = done.astype(jnp.float32)
         metrics = {k: jnp.mean(v) for k, v in info.items() if k.startswith("reward/")}
         metrics.update(
@@ -408,15 +404,35 @@ class HopperEnv:
         return state.replace(lanes=lanes_after, metrics=metrics)
 
     def _reset_done(self, stepped: LaneState, done: jax.Array, ranges: dist.DisturbanceRanges) -> LaneState:
-        fresh = jax.vmap(self.reset_lane, in_axes=(0, None))(stepped.key, ranges)
-        fresh = fresh.replace(
-            final_obs=stepped.final_obs,
-            reward=stepped.reward,
-            terminated=stepped.terminated,
-            truncated=stepped.truncated,
-            nonfinite=stepped.nonfinite,
+        """The lanes that ended, reset from their own keys: all lanes in one pass, or (env.reset_chunk) only the
+        ended ones, `chunk` at a time, so a step where two of 1,024 lanes end resets two, not 1,024."""
+        lanes, chunk = done.shape[0], self.cfg.env.reset_chunk
+        if chunk == 0 or chunk >= lanes:
+            return jax.lax.cond(
+                jnp.any(done),
+                lambda: jax.tree.map(partial(_select, done), self._fresh_lanes(stepped, ranges), stepped),
+                lambda: stepped,
+            )
+
+        def one_pass(carry: tuple[LaneState, jax.Array]) -> tuple[LaneState, jax.Array]:
+            current, pending = carry
+            (picked,) = jnp.nonzero(pending, size=chunk, fill_value=lanes)  # past the end: padding, dropped below
+            fresh = self._fresh_lanes(jax.tree.map(lambda x: x.at[picked].get(mode="clip"), current), ranges)
+            current = jax.tree.map(lambda x, f: x.at[picked].set(f, mode="drop"), current, fresh)
+            return current, pending.at[picked].set(False, mode="drop")
+
+        return jax.lax.while_loop(lambda carry: jnp.any(carry[1]), one_pass, (stepped, done))[0]
+
+    def _fresh_lanes(self, ended: LaneState, ranges: dist.DisturbanceRanges) -> LaneState:
+        """New episodes for lanes (batched) that ended; what ended them (final_obs, reward, flags) is kept."""
+        fresh = jax.vmap(self.reset_lane, in_axes=(0, None))(ended.key, ranges)
+        return fresh.replace(
+            final_obs=ended.final_obs,
+            reward=ended.reward,
+            terminated=ended.terminated,
+            truncated=ended.truncated,
+            nonfinite=ended.nonfinite,
         )
-        return jax.tree.map(partial(_select, done), fresh, stepped)
 
 
 def _select(mask: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:

@@ -293,3 +293,34 @@ def test_the_env_refuses_mjx_warp_with_a_clear_error() -> None:
     """mujoco 4.1's make_data for warp needs the MjModel and an all-lanes contact buffer: not built yet."""
     with pytest.raises(ConfigError, match="HopperEnv does not run MJX-Warp yet"):
         HopperEnv(replace(Config(), robot={"impl": "warp"}))
+
+
+def test_resets_in_chunks_equal_one_pass_over_all_lanes() -> None:
+    """env.reset_chunk resets only the lanes that ended, a few per pass: the same lanes as the one pass over
+    every lane (each lane resets from its own key; floats to XLA's rounding at another batch size), also when
+    more lanes end than one pass takes."""
+    robot = load_robot(Config().robot.__class__(physics="mujoco-c"))
+    lanes, steps = 12, 9
+    envs = {
+        chunk: HopperEnv(
+            replace(Config(), robot={"physics": "mujoco-c"}, env={"episode_s": 0.04, "reset_chunk": chunk}), robot
+        )
+        for chunk in (0, 5)
+    }
+    actions = jax.random.uniform(jax.random.PRNGKey(0), (steps, lanes, 2), minval=-1.0, maxval=1.0)
+    finals = {}
+    for chunk, env in envs.items():
+        state = env.reset(jax.random.PRNGKey(1), lanes)
+        step = jax.jit(env.step)
+        ended = []
+        for action in actions:
+            state = step(state, action)
+            ended.append(int(np.sum(np.asarray(state.done))))
+        finals[chunk] = jax.device_get(state.lanes)
+    assert max(ended) == lanes, "every lane times out at once at step 4 and 8: three passes of 5"
+    for a, b in zip(jax.tree.leaves(finals[0]), jax.tree.leaves(finals[5]), strict=True):
+        if np.issubdtype(a.dtype, np.floating):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+        else:
+            np.testing.assert_array_equal(a, b)
+    assert np.all(finals[0].steps == 1), "all lanes were reset at step 8 and stepped once since"

@@ -21,8 +21,10 @@ update programs exist; a cold compile peaks about 1 GiB above a cache load); pea
 
 The goals being measured: training keeps at least 60% of env-only throughput (ratio >= 0.6) on the `quick`
 and `paper` presets; and (issue 17) training on the fastest backend reaches at least 0.6 of MuJoCo's own C
-batch stepping at 128 lanes and 0.75 at 1024 (mujoco.batch, 2 threads, same MJCF and lanes, timed in the
-same run: ratio_to_c).
+batch stepping at 128 lanes and 0.75 at 1024 (ratio_to_c). The C reference is timed in the same child and
+the same rounds as training: `mujoco.batch.Batch` (one thread per core, same MJCF and lanes) stepping the
+K * n_substeps physics steps of an iteration from the warmed-up training lanes' own states, so ratio_to_c
+(the median of per-round ratios) does not see the +-25% this machine drifts by between processes.
 Every case runs on each --physics backend (default mjx and mujoco-c).
 
     python -m benchmarks.train --quick --json /tmp/t.json   # lanes 64: a smoke run, ~3 min cold cache
@@ -35,6 +37,7 @@ Each (preset, lanes) runs in a child process; one that stops making progress is 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -50,11 +53,9 @@ from benchmarks.harness import (
     peak_rss_mb,
     progress,
 )
-from benchmarks.physics import c_batch_case
 
 GOAL_RATIO = 0.6
 GOALS_TO_C = {128: 0.6, 1024: 0.75}  # issue 17: training / MuJoCo's C batch stepping (2 threads), same lanes
-C_CALLS, C_WARMUP = 60, 30  # control periods timed / untimed (the lanes land after ~21)
 
 
 DEFAULT_PRESETS = ("quick", "paper")
@@ -84,6 +85,34 @@ def _timed(call: Any, *args: Any) -> tuple[Any, float]:
     start = time.perf_counter()
     out = jax.block_until_ready(call(*args))
     return out, time.perf_counter() - start
+
+
+def _c_batch(env: Any, data: Any, ground_pos: Any, ground_quat: Any) -> Any:
+    """step(n) -> seconds: MuJoCo's own C batch stepping of these lanes, n physics steps from their state."""
+    import numpy as np
+    from mujoco.batch import Batch
+
+    lanes = data.qpos.shape[0]
+    batch = Batch(env.robot.mj_model, nsim=lanes, nthread=os.cpu_count() or 1)
+    mocap = env.robot.ids.ground_mocap
+    start = {
+        "qpos": data.qpos,
+        "qvel": data.qvel,
+        "qacc_warmstart": data.qacc_warmstart,
+        "mocap_pos": data.mocap_pos.at[:, mocap].set(ground_pos),
+        "mocap_quat": data.mocap_quat.at[:, mocap].set(ground_quat),
+    }
+    start = {name: np.asarray(value, np.float64) for name, value in start.items()}
+    fields = {name: batch.bind(name) for name in start}
+
+    def step(n: int) -> float:
+        for name, value in start.items():  # the same states every round: the same contacts
+            fields[name][...] = value.reshape(fields[name].shape)
+        begin = time.perf_counter()
+        batch.step(nstep=n)
+        return time.perf_counter() - begin
+
+    return step
 
 
 def case(preset: str, lanes: int, reps: int, warmup: int, seed: int, physics: str = "mjx") -> dict[str, Any]:
@@ -168,9 +197,12 @@ def case(preset: str, lanes: int, reps: int, warmup: int, seed: int, physics: st
     physics_args = copy((lanes_now.data, lanes_now.ground_pos, lanes_now.ground_quat))
     physics_call, _, _ = _compile(jax.jit(physics_only), "physics_only", *physics_args)
     _timed(physics_call, *physics_args)
+    c_batch = _c_batch(env, lanes_now.data, lanes_now.ground_pos, lanes_now.ground_quat)
+    physics_steps = k_steps * env.n_substeps
+    c_batch(physics_steps)
 
     # --- timed rounds: train, env-only, updates, bare physics, back to back ---
-    train_s, env_s, updates_s, physics_s, episodes, train_episodes = [], [], [], [], 0, 0
+    train_s, env_s, updates_s, physics_s, c_s, episodes, train_episodes = [], [], [], [], [], 0, 0
     for i in range(reps):
         (state, metrics), t = _timed(train_call, state)
         train_s.append(t)
@@ -182,6 +214,7 @@ def case(preset: str, lanes: int, reps: int, warmup: int, seed: int, physics: st
         updates_s.append(t)
         _, t = _timed(physics_call, *physics_args)  # always from the same states: same contacts each round
         physics_s.append(t)
+        c_s.append(c_batch(physics_steps))
         progress(i + 1, reps)
 
     steps = lanes * k_steps
@@ -190,6 +223,8 @@ def case(preset: str, lanes: int, reps: int, warmup: int, seed: int, physics: st
     )
     train_rate, env_rate = steps / train_med, steps / env_med
     paired = statistics.median([e / t for e, t in zip(env_s, train_s, strict=True)])
+    c_med = statistics.median(c_s)
+    to_c = statistics.median([c / t for c, t in zip(c_s, train_s, strict=True)])
     update_count = int(state.ddpg.update_count)
     critic_loss = float(metrics["learn/critic_loss"])
     return {
@@ -202,6 +237,11 @@ def case(preset: str, lanes: int, reps: int, warmup: int, seed: int, physics: st
         "ratio_paired": round(paired, 3),
         "ratio_best": round(min(env_s) / min(train_s), 3),
         "meets_goal": train_rate / env_rate >= GOAL_RATIO,
+        "c_batch_control_steps_per_s": round(steps / c_med, 1),
+        "c_batch_s": [round(x, 4) for x in c_s],
+        "ratio_to_c": round(to_c, 3),  # median of per-round C / train seconds
+        "ratio_to_c_medians": round(c_med / train_med, 3),
+        "meets_c_goal": to_c >= GOALS_TO_C[lanes] if lanes in GOALS_TO_C else None,
         "compile_s": round(compile_s, 2),
         "compile_cached": train_cached,
         "peak_rss_mb": train_peak_rss,
@@ -258,9 +298,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--physics", nargs="+", default=["mjx", "mujoco-c"], help="backends (robot.physics; default mjx mujoco-c)"
     )
-    parser.add_argument(
-        "--no-c-reference", action="store_true", help="skip timing MuJoCo's own C batch stepping at each lane count"
-    )
 
 
 def plan(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Plan:
@@ -275,12 +312,9 @@ def plan(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Plan:
         )
     reps = args.reps or (QUICK_REPS if args.quick else FULL_REPS)
     warmup = QUICK_WARMUP if args.quick else FULL_WARMUP
-    cases, references = [], set()
+    cases = []
     for preset in args.presets:
         for lanes in args.lanes or [QUICK_LANES if args.quick else PRESETS[preset].train.lanes]:
-            if not args.no_c_reference and lanes not in references:
-                references.add(lanes)
-                cases.append(c_batch_case(lanes, C_CALLS, C_WARMUP))  # the C baseline, once per lane count
             for physics in args.physics:
                 spec = {"preset": preset, "lanes": lanes, "reps": reps, "warmup": warmup, "seed": 0, "physics": physics}
                 stall = 300.0 + 0.2 * lanes  # the longest gap is a cold compile (~1-2 min here); a deadlock is forever
@@ -290,20 +324,6 @@ def plan(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Plan:
     return Plan(cases, {"goal_ratio": GOAL_RATIO, "goals_ratio_to_c": GOALS_TO_C})
 
 
-def finish(results: list[dict[str, Any]], args: argparse.Namespace) -> dict[str, Any]:
-    """Training's ratio to the C batch stepping measured at the same lanes (in control steps of N_SUBSTEPS)."""
-    from benchmarks.physics import N_SUBSTEPS
-
-    c_rate = {r["lanes"]: r["steps_per_s"] / N_SUBSTEPS for r in results if r.get("steps_per_s")}
-    for r in results:
-        if "train_steps_per_s" in r and c_rate.get(r["lanes"]):
-            r["c_batch_control_steps_per_s"] = round(c_rate[r["lanes"]], 1)
-            r["ratio_to_c"] = round(r["train_steps_per_s"] / c_rate[r["lanes"]], 3)
-            if r["lanes"] in GOALS_TO_C:
-                r["meets_c_goal"] = r["ratio_to_c"] >= GOALS_TO_C[r["lanes"]]
-    return {}
-
-
 BENCHMARK = Benchmark(
     name="train",
     module="benchmarks.train",
@@ -311,7 +331,6 @@ BENCHMARK = Benchmark(
     plan=plan,
     measure=measure,
     add_arguments=add_arguments,
-    finish=finish,
     short=("steps_per_s", "env_only_steps_per_s", "train_steps_per_s", "ratio", "compile_s", "hang", "error"),
     columns=(
         ("preset", "preset"),

@@ -4,6 +4,7 @@
     solver          MJX's solver settings: speed against contact quality
     env             the env step against bare physics
     train           the training iteration against collection alone and against C batch stepping
+    substep         where one mujoco-c physics substep goes: MuJoCo's step, the host copies, the rest
     scaling         lanes on one CPU device against two
     peers           our DDPG against Brax's SAC and PPO on the same env, lanes and budget
     time_to_target  training seconds to a policy that balances, ours against Brax's PPO and SAC

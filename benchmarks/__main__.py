@@ -23,6 +23,7 @@ FULL_RUNS: dict[str, tuple[list[str], int]] = {
     "solver": ([], 10),
     "env": ([], 6),
     "train": (["--presets", "quick", "--lanes", "128", "1024"], 10),
+    "substep": ([], 4),
     "scaling": (["--lanes", "256", "1024"], 6),
     "peers": (["--budget", "768000"], 13),  # 300 of the default preset's iterations, each agent
     "time_to_target": ([], 60),

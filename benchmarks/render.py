@@ -138,11 +138,35 @@ def env(p: dict[str, Any]) -> str:
     return table(["backend", "lanes", "bare physics", "env step", "overhead"], rows)
 
 
+def substep(p: dict[str, Any]) -> str:
+    """Per physics substep of mujoco-c, ms: MuJoCo's step inside the env, the host copies, the rest."""
+    rows = []
+    for r in p["results"]:
+        if r.get("env_total_ms") is None:
+            continue
+        rows.append(
+            [
+                str(r["lanes"]),
+                f"{r['c_alone_ms']:.3f}",
+                f"{r['env_total_ms']:.3f}",
+                f"{r['env_c_step_ms']:.3f}",
+                f"{r['env_copy_in_ms'] + r['env_copy_out_ms']:.3f}",
+                f"{r['env_outside_ms']:.3f}",
+                f"{r['physics_total_ms']:.3f}",
+                f"{r['physics_outside_ms']:.3f}",
+                f"{r['env_to_c_alone']:.2f}",
+            ]
+        )
+    header = ["lanes", "C batch alone", "env step", "its C step", "host copies", "outside the callback",
+              "bare physics", "its outside", "env speed / C"]  # fmt: skip
+    return table(header, rows)
+
+
 def train(p: dict[str, Any]) -> str:
     rows = []
     for r in p["results"]:
         if "preset" not in r:
-            continue  # the C baseline rows; their rate is in each training row
+            continue  # a failed case
         share = [f"{100 * r[k]:.0f}%" if r.get(k) is not None else "-" for k in ("share_physics",
                  "share_env_beyond_physics", "share_updates")]  # fmt: skip
         to_c = f"{r['ratio_to_c']:.3f} (C: {number(r['c_batch_control_steps_per_s'])})" if "ratio_to_c" in r else "-"
@@ -307,6 +331,7 @@ TABLES: dict[str, tuple[tuple[str, ...], Callable[..., str]]] = {
     "solver": (("solver",), solver),
     "env": (("env",), env),
     "train": (("train",), train),
+    "substep": (("substep",), substep),
     "scaling": (("scaling",), scaling),
     "peers": (("peers",), peers),
     "time_to_target": (("time_to_target",), time_to_target),

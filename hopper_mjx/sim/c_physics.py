@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 import os
 import threading
+import time
 
 import jax
 import jax.numpy as jnp
@@ -53,6 +54,7 @@ class CStep:
         self.threads = threads or os.cpu_count() or 1
         self._batches: dict[int, tuple[Batch, dict[str, np.ndarray]]] = {}
         self._lock = threading.Lock()  # a Batch must not be used from two threads at once
+        self.timings: dict[str, float] | None = None  # a profiler's dict: seconds summed per part of host_step
 
     def __call__(self, data: mjx.Data) -> mjx.Data:
         """One physics step with the controls, applied forces and mocap poses held in `data`."""
@@ -77,6 +79,7 @@ class CStep:
 
     def host_step(self, packed: np.ndarray) -> np.ndarray:
         """Packed STATE_FIELDS + INPUT_FIELDS (..., n_in) in, packed OUTPUT_FIELDS (..., n_out) out, float32."""
+        begin = time.perf_counter()
         packed = np.asarray(packed)  # the callback gets a jax.Array: every op on it would be a JAX dispatch
         batch_shape = packed.shape[:-1]
         n = int(np.prod(batch_shape))
@@ -91,14 +94,21 @@ class CStep:
                     field[...] = packed[:, start : start + width].reshape(field.shape)
                 start += width
             time_before = fields["time"].copy()
+            loaded = time.perf_counter()
             try:
                 batch.step(nstep=1)
                 failed = np.zeros(n, bool)
             except SimulationError as error:  # those lanes kept their old state
                 failed = np.isin(np.arange(n), np.asarray(error.ids, int))
+            stepped = time.perf_counter()
             failed |= fields["time"] <= time_before  # mj_step's instability check reset the lane to qpos0
             out = np.concatenate([fields[name].reshape(n, -1) for name in OUTPUT_FIELDS], axis=1, dtype=np.float32)
         out[failed, 1:] = np.nan  # all but the time
+        if self.timings is not None:
+            for part, seconds in (("copy_in", loaded - begin), ("c_step", stepped - loaded)):
+                self.timings[part] = self.timings.get(part, 0.0) + seconds
+            self.timings["copy_out"] = self.timings.get("copy_out", 0.0) + time.perf_counter() - stepped
+            self.timings["calls"] = self.timings.get("calls", 0.0) + 1
         return out.reshape(batch_shape + out.shape[1:])
 
 

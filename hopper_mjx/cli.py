@@ -87,7 +87,7 @@ def add_config_flags(parser: argparse.ArgumentParser) -> None:
                 type=_parser_for(field_hints[f.name], flag),
                 default=argparse.SUPPRESS,
                 metavar=type(default).__name__.upper() if default is not None else "VALUE",
-                help=f"{docs.get(f.name, '')} [default: {default}]",
+                help=f"{docs.get(f.name, '')} [default: {default}]".replace("%", "%%"),  # argparse formats help with %
             )
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import os
 import signal
@@ -121,6 +122,16 @@ def test_resume_drops_the_log_rows_after_its_checkpoint(tmp_path):
     log.close()
     rows = list(csv.DictReader((tmp_path / "metrics.csv").open()))
     assert [(r["iteration"], r["wall_s"]) for r in rows] == [("10", "5.0"), ("20", "9.5"), ("30", "16.0")]
+
+
+def test_help_lists_every_config_flag() -> None:
+    """--help renders every field's docstring (a '%' in one once crashed argparse's help formatting)."""
+    result = train_cli("--help", timeout=120)
+    assert result.returncode == 0, result.stderr
+    for section in dataclasses.fields(Config):
+        for f in dataclasses.fields(getattr(Config(), section.name)):
+            assert f"--{section.name}.{f.name.replace('_', '-')}" in result.stdout, f.name
+    assert "~14% of a mujoco-c step" in result.stdout
 
 
 def test_bad_command_lines_fail_in_one_line(tmp_path):

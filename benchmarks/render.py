@@ -287,13 +287,23 @@ def headline(train_payload: dict[str, Any], physics_payload: dict[str, Any]) -> 
         ratios = [f"{at[n]['ratio_to_c']:.2f}" if "ratio_to_c" in at.get(n, {}) else "-" for n in lanes]
         body.append([f"`{backend}`", *rates, *ratios])
     c_rates = {r["lanes"]: r.get("c_batch_control_steps_per_s") for r in rows}
-    body.append(["MuJoCo's own C batch (2 threads)", *(number(c_rates.get(n)) for n in lanes), *("1" for _ in lanes)])
+    body.append(
+        ["MuJoCo's own C batch (one thread per core)", *(number(c_rates.get(n)) for n in lanes), *("1" for _ in lanes)]
+    )
     at_1024 = {r["backend"]: r.get("steps_per_s") for r in physics_payload["results"] if r["lanes"] in (1, 1024)}
     line = (
         f"Physics alone at 1024 lanes, steps/s: MJX {number(at_1024.get('mjx-jax'))}, MuJoCo C inside the jitted "
         f"step {number(at_1024.get('jax+mujoco-c'))}, MuJoCo's C batch {number(at_1024.get('mujoco-c'))}; "
         f"one `MjData` in a Python loop {number(at_1024.get('mujoco-c-single'))}."
     )
+    shares = [
+        f"{r['lanes']} lanes: physics {r['share_physics']:.0%}, env and actor beyond it "
+        f"{r['share_env_beyond_physics']:.0%}, the {r['updates_per_iter']} updates {r['share_updates']:.0%}"
+        for r in rows
+        if r["physics"] == "mujoco-c" and r.get("share_physics") is not None
+    ]
+    if shares:
+        line += f" Where a `mujoco-c` iteration goes (each part timed alone): {'; '.join(shares)}."
     return table(header, body) + "\n\n" + line
 
 

@@ -363,9 +363,9 @@ class EnvConfig:
     init_arm_deg: float = 0.0
     """Initial arm joint angles drawn uniformly in +-this, deg (ruling for training, as init_yaw_deg)."""
     reset_chunk: int = 32
-    """Lanes that ended are reset in passes of this many lanes, as many passes as needed (0: every lane in one
-    pass). A reset costs MJX kinematics per lane it touches, so one pass over all 1,024 lanes for the one or
-    two that ended cost ~14% of a mujoco-c step; the result is the same either way (per-lane keys)."""
+    """When at most this many lanes end in a step, only they are reset; more, and every lane is reset in one pass
+    and kept where it ended (0: always every lane). A reset costs MJX kinematics per lane it touches: one pass
+    over all 1,024 lanes for the one or two that ended cost ~14% of a mujoco-c step. Same result either way."""
 
     def __post_init__(self) -> None:
         bounds = {

@@ -404,24 +404,24 @@ class HopperEnv:
         return state.replace(lanes=lanes_after, metrics=metrics)
 
     def _reset_done(self, stepped: LaneState, done: jax.Array, ranges: dist.DisturbanceRanges) -> LaneState:
-        """The lanes that ended, reset from their own keys: all lanes in one pass, or (env.reset_chunk) only the
-        ended ones, `chunk` at a time, so a step where two of 1,024 lanes end resets two, not 1,024."""
+        """The lanes that ended, reset from their own keys: when at most env.reset_chunk lanes ended, only those
+        (a step where two of 1,024 lanes end resets two, not 1,024), else every lane in one pass, kept where
+        done (lanes that end together, as at a common time limit, cost one pass, not many)."""
         lanes, chunk = done.shape[0], self.cfg.env.reset_chunk
+
+        def every_lane() -> LaneState:
+            return jax.tree.map(partial(_select, done), self._fresh_lanes(stepped, ranges), stepped)
+
         if chunk == 0 or chunk >= lanes:
-            return jax.lax.cond(
-                jnp.any(done),
-                lambda: jax.tree.map(partial(_select, done), self._fresh_lanes(stepped, ranges), stepped),
-                lambda: stepped,
-            )
+            return jax.lax.cond(jnp.any(done), every_lane, lambda: stepped)
 
-        def one_pass(carry: tuple[LaneState, jax.Array]) -> tuple[LaneState, jax.Array]:
-            current, pending = carry
-            (picked,) = jnp.nonzero(pending, size=chunk, fill_value=lanes)  # past the end: padding, dropped below
-            fresh = self._fresh_lanes(jax.tree.map(lambda x: x.at[picked].get(mode="clip"), current), ranges)
-            current = jax.tree.map(lambda x, f: x.at[picked].set(f, mode="drop"), current, fresh)
-            return current, pending.at[picked].set(False, mode="drop")
+        def ended_lanes() -> LaneState:
+            (picked,) = jnp.nonzero(done, size=chunk, fill_value=lanes)  # past the end: padding, dropped below
+            fresh = self._fresh_lanes(jax.tree.map(lambda x: x.at[picked].get(mode="clip"), stepped), ranges)
+            return jax.tree.map(lambda x, f: x.at[picked].set(f, mode="drop"), stepped, fresh)
 
-        return jax.lax.while_loop(lambda carry: jnp.any(carry[1]), one_pass, (stepped, done))[0]
+        ended = jnp.sum(done)
+        return jax.lax.switch(jnp.minimum(ended, 1) + (ended > chunk), (lambda: stepped, ended_lanes, every_lane))
 
     def _fresh_lanes(self, ended: LaneState, ranges: dist.DisturbanceRanges) -> LaneState:
         """New episodes for lanes (batched) that ended; what ended them (final_obs, reward, flags) is kept."""

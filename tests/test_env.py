@@ -295,32 +295,37 @@ def test_the_env_refuses_mjx_warp_with_a_clear_error() -> None:
         HopperEnv(replace(Config(), robot={"impl": "warp"}))
 
 
-def test_resets_in_chunks_equal_one_pass_over_all_lanes() -> None:
-    """env.reset_chunk resets only the lanes that ended, a few per pass: the same lanes as the one pass over
-    every lane (each lane resets from its own key; floats to XLA's rounding at another batch size), also when
-    more lanes end than one pass takes."""
+def test_resetting_only_the_ended_lanes_equals_one_pass_over_all_lanes() -> None:
+    """env.reset_chunk: when at most that many lanes end, only they are reset, else all in one pass; either
+    way the lanes equal those of the one pass over every lane (each lane resets from its own key; floats to
+    XLA's rounding at another batch size). Two poisoned lanes end alone at step 2 and at their time limit at
+    step 6 (the few path); the other ten end together at steps 4 and 8 (the every-lane path)."""
     robot = load_robot(Config().robot.__class__(physics="mujoco-c"))
-    lanes, steps = 12, 9
+    lanes, steps, chunk = 12, 9, 5
     envs = {
-        chunk: HopperEnv(
-            replace(Config(), robot={"physics": "mujoco-c"}, env={"episode_s": 0.04, "reset_chunk": chunk}), robot
-        )
-        for chunk in (0, 5)
+        c: HopperEnv(replace(Config(), robot={"physics": "mujoco-c"}, env={"episode_s": 0.04, "reset_chunk": c}), robot)
+        for c in (0, chunk)
     }
     actions = jax.random.uniform(jax.random.PRNGKey(0), (steps, lanes, 2), minval=-1.0, maxval=1.0)
-    finals = {}
-    for chunk, env in envs.items():
+    finals, ended = {}, {}
+    for c, env in envs.items():
         state = env.reset(jax.random.PRNGKey(1), lanes)
         step = jax.jit(env.step)
-        ended = []
-        for action in actions:
+        ended[c] = []
+        for i, action in enumerate(actions):
+            if i == 1:
+                data = state.lanes.data
+                state = state.replace(
+                    lanes=state.lanes.replace(data=data.replace(qvel=data.qvel.at[jnp.array([3, 7])].set(jnp.nan)))
+                )
             state = step(state, action)
-            ended.append(int(np.sum(np.asarray(state.done))))
-        finals[chunk] = jax.device_get(state.lanes)
-    assert max(ended) == lanes, "every lane times out at once at step 4 and 8: three passes of 5"
-    for a, b in zip(jax.tree.leaves(finals[0]), jax.tree.leaves(finals[5]), strict=True):
+            ended[c].append(np.flatnonzero(np.asarray(state.done)).tolist())
+        finals[c] = jax.device_get(state.lanes)
+    others = [lane for lane in range(lanes) if lane not in (3, 7)]
+    assert ended[chunk] == ended[0] == [[], [3, 7], [], others, [], [3, 7], [], others, []]
+    for a, b in zip(jax.tree.leaves(finals[0]), jax.tree.leaves(finals[chunk]), strict=True):
         if np.issubdtype(a.dtype, np.floating):
             np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
         else:
             np.testing.assert_array_equal(a, b)
-    assert np.all(finals[0].steps == 1), "all lanes were reset at step 8 and stepped once since"
+    assert np.all(finals[chunk].steps[others] == 1) and np.all(finals[chunk].steps[[3, 7]] == 3)

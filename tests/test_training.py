@@ -131,7 +131,7 @@ def test_help_lists_every_config_flag() -> None:
     for section in dataclasses.fields(Config):
         for f in dataclasses.fields(getattr(Config(), section.name)):
             assert f"--{section.name}.{f.name.replace('_', '-')}" in result.stdout, f.name
-    assert "~14% of a mujoco-c step" in result.stdout
+    assert "~14% of a mujoco-c step" in result.stdout  # the '%' of env.reset_chunk's docstring
 
 
 def test_bad_command_lines_fail_in_one_line(tmp_path):

@@ -55,7 +55,7 @@ from benchmarks.harness import (
 )
 
 GOAL_RATIO = 0.6
-GOALS_TO_C = {128: 0.6, 1024: 0.75}  # issue 17: training / MuJoCo's C batch stepping (2 threads), same lanes
+GOALS_TO_C = {128: 0.6, 1024: 0.75}  # issue 17: training / MuJoCo's C batch stepping, same lanes and rounds
 
 
 DEFAULT_PRESETS = ("quick", "paper")

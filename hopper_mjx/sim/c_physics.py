@@ -4,9 +4,10 @@
 physics step later, like `mjx.step`. The lanes cross to the host in one `jax.pure_callback` per physics
 step (vmapped with `broadcast_all`, so a batch of lanes is one call), and `mujoco.batch.Batch` steps them
 on a pool of C threads. The fields cross packed, one float32 array each way: JAX's callback machinery
-costs ~50 us per array on this 2-core CPU, whatever its size, so 9 arrays in and 6 out cost more per
-physics step than MuJoCo's own step of 128 lanes (docs/performance.md). Everything else (controllers, disturbances, reward, learner) stays in JAX, and
-the whole state stays in the JAX pytree, so jit, vmap, scan, checkpoints and resets work as with MJX.
+costs ~50 us per array on this 2-core CPU, whatever its size, so 9 arrays in and 6 out would cost more per
+physics step than MuJoCo's own step of 128 lanes (docs/performance.md). Everything else (controllers,
+disturbances, reward, learner) stays in JAX, and the whole state stays in the JAX pytree, so jit, vmap,
+scan, checkpoints and resets work as with MJX.
 
 What crosses: time, qpos, qvel, act and the solver warm start in; the inputs (ctrl, xfrc_applied,
 mocap poses) held in the data; the new state and sensordata out (all the env reads: signals.read_signals

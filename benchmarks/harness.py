@@ -300,8 +300,8 @@ def markdown_table(rows: list[dict[str, Any]], columns: list[tuple[str, str]]) -
 class Case:
     """One row of a run: what it is (`label`), what its child measures (`spec`), and when it counts as hung.
 
-    `module` names another benchmark whose child measures it (the training benchmark times MuJoCo's C batch
-    stepping with the physics benchmark's case); `skip` records a row that cannot run here, and why.
+    `module` names another benchmark whose child measures it (the solver benchmark's cases run in the physics
+    benchmark's child); `skip` records a row that cannot run here, and why.
     """
 
     label: dict[str, Any]

@@ -10,7 +10,7 @@ import pytest
 from conftest import BASELINE_TRACES, ENV_LANES
 from mujoco import mjx
 
-from hopper_mjx.config import Config, ConfigError, DisturbanceConfig, EnvConfig, replace
+from hopper_mjx.config import Config, ConfigError, DisturbanceConfig, EnvConfig, RobotConfig, replace
 from hopper_mjx.control import FLIGHT
 from hopper_mjx.control import disturbances as dist
 from hopper_mjx.env import HopperEnv
@@ -300,7 +300,7 @@ def test_resetting_only_the_ended_lanes_equals_one_pass_over_all_lanes() -> None
     way the lanes equal those of the one pass over every lane (each lane resets from its own key; floats to
     XLA's rounding at another batch size). Two poisoned lanes end alone at step 2 and at their time limit at
     step 6 (the few path); the other ten end together at steps 4 and 8 (the every-lane path)."""
-    robot = load_robot(Config().robot.__class__(physics="mujoco-c"))
+    robot = load_robot(RobotConfig(physics="mujoco-c"))
     lanes, steps, chunk = 12, 9, 5
     envs = {
         c: HopperEnv(replace(Config(), robot={"physics": "mujoco-c"}, env={"episode_s": 0.04, "reset_chunk": c}), robot)

@@ -146,6 +146,7 @@ def test_bad_command_lines_fail_in_one_line(tmp_path):
         (["--ddpg.actor-lr", "nan"], "ddpg.actor_lr must be a finite number, got nan"),
         (["--env.episode-s", "inf"], "env.episode_s must be a finite number, got inf"),
         (["--env.episode-s=-5"], "env.episode_s must be > 0, got -5.0"),
+        (["--env.reset-chunk=-1"], "env.reset_chunk must be >= 0"),
         (["--disturbances.push-force-max=-1"], "disturbances.push_force_max must be >= 0"),
         (["--disturbances.tilt-max-deg", "nan"], "disturbances.tilt_max_deg must be a finite number"),
         (["--controller.landing-kp=-inf"], "controller.landing_kp must be a finite number"),

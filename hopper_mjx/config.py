@@ -362,6 +362,9 @@ class EnvConfig:
     keeps 0)."""
     init_arm_deg: float = 0.0
     """Initial arm joint angles drawn uniformly in +-this, deg (ruling for training, as init_yaw_deg)."""
+    arm_travel_scale: float = 0.6
+    """The arms' joint angle at which the 'steady' reward's arm-travel charge reaches its full weight, rad (the stops
+    are at 1.57): past it the charge stops growing, so a larger scale keeps charging the last of the range."""
     reset_chunk: int = 32
     """When at most this many lanes end in a step, only they are reset; more, and every lane is reset in one pass
     and kept where it ended (0: always every lane). A reset costs MJX kinematics per lane it touches: one pass
@@ -381,6 +384,7 @@ class EnvConfig:
             "init_speed": Bounds(0.0, 10.0),  # m/s
             "init_yaw_deg": Bounds(0.0, 180.0),
             "init_arm_deg": Bounds(0.0, 80.0),  # the stops are at 90
+            "arm_travel_scale": Bounds(0.0, math.pi / 2, lo_open=True),  # rad
         }
         validate_numbers(self, "env", bounds)
         _check(

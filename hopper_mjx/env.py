@@ -306,6 +306,7 @@ class HopperEnv:
             ecfg.alive_bonus,
             ecfg.max_leg_tilt,
             self.cfg.controller.arm_torque_limit,
+            ecfg.arm_travel_scale,
         )
         return step_reward(terms, ecfg.reward, steps * ecfg.control_dt, ecfg.control_dt), terms
 

@@ -34,6 +34,7 @@ def reward_terms(
     alive_bonus: float = 0.0,
     max_leg_tilt: float = 0.6,
     torque_limit: float = 1.0,
+    arm_travel_scale: float | None = None,
 ) -> dict:
     """The bracketed terms of Eq. 6 ('paper', 'paper_fixed'), or the bounded 'balance' / 'steady' terms, each on
     its own.
@@ -47,11 +48,12 @@ def reward_terms(
     """
     zero = jnp.float32(0.0)
     if variant == "steady":
+        arm_scale = STEADY["arm"][1] if arm_travel_scale is None else arm_travel_scale  # rad (env.arm_travel_scale)
         return {
             "leg_x": -STEADY["leg"][0] * _bowl(s.leg_angles[0], STEADY["leg"][1]),
             "leg_y": -STEADY["leg"][0] * _bowl(s.leg_angles[1], STEADY["leg"][1]),
-            "arm1_joint": -STEADY["arm"][0] * _bowl(s.arm_joint_angles[0], STEADY["arm"][1]),
-            "arm2_joint": -STEADY["arm"][0] * _bowl(s.arm_joint_angles[1], STEADY["arm"][1]),
+            "arm1_joint": -STEADY["arm"][0] * _bowl(s.arm_joint_angles[0], arm_scale),
+            "arm2_joint": -STEADY["arm"][0] * _bowl(s.arm_joint_angles[1], arm_scale),
             "toe_force": zero,
             "torque2": -STEADY["torque"][0] * jnp.minimum(jnp.abs(torques[1]) / torque_limit, 1.0),
             "torque3": -STEADY["torque"][0] * jnp.minimum(jnp.abs(torques[2]) / torque_limit, 1.0),
@@ -98,7 +100,7 @@ def reward_terms(
 # 0.8, so a living step is worth 0.2-1 and surviving always beats falling.
 STEADY = {
     "leg": (0.15, 0.1),  # per axis; rad: the leg 6 deg from vertical costs the full 0.15
-    "arm": (0.1, 0.6),  # per arm joint; rad: the arms' travel is a budget (stops at +-1.57)
+    "arm": (0.1, 0.6),  # per arm joint; rad: the arms' travel is a budget (stops at +-1.57); env.arm_travel_scale
     "speed": (0.2, 0.5),  # horizontal body speed, m/s: hopping in place, not drifting away
     "spin": (0.05, 1.0),  # yaw rate, rad/s: the arms act about the torso's axes, which turn with it
     "torque": (0.025, 1.0),  # per arm motor, charged linearly in |T| / limit

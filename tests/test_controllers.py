@@ -160,6 +160,9 @@ def test_reward_terms_by_hand():
     worst = worst.replace(yaw_rate=jnp.float32(9.0))
     worst_terms = reward_terms(worst, jnp.asarray([0, 1, 1.0]), 0, 16, "steady")
     np.testing.assert_allclose(float(sum(worst_terms.values())), 0.2, rtol=1e-5)  # a living step is worth >= 0.2
+    wide = reward_terms(moving, torques, 10.0, 16.0, "steady", arm_travel_scale=1.5)  # env.arm_travel_scale
+    np.testing.assert_allclose(float(wide["arm1_joint"]), -0.1 * (0.3 / 1.5) ** 2, rtol=1e-5)
+    np.testing.assert_allclose(float(wide["arm2_joint"]), -0.1, rtol=1e-5)  # 3 rad is past 1.5: saturated
 
     fixed = reward_terms(_signals(), torques, 10.0, 16.0, "paper_fixed")
     paper = reward_terms(_signals(), torques, 10.0, 16.0, "paper")

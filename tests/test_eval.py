@@ -306,3 +306,25 @@ def test_comparison_table_puts_controllers_side_by_side(baseline, tmp_path):
     assert table[3].startswith("| push32_dirs | - | ") and "worst heading" in table[3] and table[3].endswith("| - |")
     ev.write_results([flat], tmp_path / "a")
     assert main([f"a={tmp_path / 'a'}"]) == 0 and main([f"b={tmp_path / 'nothing'}"]) == 2
+
+
+def test_push_timing_matches_the_recorded_trajectory(baseline):
+    """The phase a random push found, the time since the touchdown before it and the arms' largest swing, as
+    accumulated in the rollout, equal what the recorded trajectory of the same lanes shows."""
+    scenario = sc.SCENARIOS["push_random"]
+    out = baseline.run_plan(scenario, SEED)
+    acc, trace, dt = out["acc"], out["trace"], baseline.cfg.env.control_dt
+    assert len(trace.seeds) == LANES
+    for lane in range(LANES):
+        start = int(round(trace.events[lane]["push_start_s"] / dt))  # the push begins at the start of this step
+        row = start - 1  # the trace's rows are the states after each step
+        assert acc["push_phase"][lane] == trace.phase[lane, row]
+        touchdowns = trace.touchdown_rows(lane)
+        before = touchdowns[touchdowns <= row]
+        assert acc["push_since_td"][lane] == (row - before[-1] if before.size else start)
+        arms = np.abs(trace.obs[lane][:, [OBS_NAMES.index("A_a1"), OBS_NAMES.index("A_a2")]])
+        np.testing.assert_allclose(acc["arm_max"][lane], np.nanmax(arms), rtol=1e-6)
+    result = baseline.summarize(scenario, out)
+    bins = result["by_push_timing"]
+    assert sum(b["seeds"] for b in bins) == LANES
+    assert result["per_lane"]["push_phase"][0] in ("flight", "landing", "takeoff")

@@ -56,4 +56,10 @@ def format_table(results: list[dict]) -> str:
             )
         for g in r.get("groups", []) if r["params"]["kind"] == "directions" else []:
             lines.append(f"{'':<{w}}direction {g['direction_deg']:>5.0f} deg: survival {g['survival_rate']:.0%}")
+        for b in r.get("by_push_timing", []) if r["params"]["kind"] == "random_push" else []:
+            lo, hi = b["since_touchdown_s"]
+            lines.append(
+                f"{'':<{w}}pushed {lo:.1f}-{hi:.1f} s after a touchdown ({b['in_flight']:.0%} in flight): "
+                f"survival {b['survival_rate']:.0%} of {b['seeds']}, arms up to {b['arm_max_deg_mean']:.0f} deg"
+            )
     return "\n".join(lines)

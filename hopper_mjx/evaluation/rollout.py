@@ -24,7 +24,7 @@ from hopper_mjx.evaluation.scenarios import Disturbance
 from hopper_mjx.evaluation.setup import EvalError
 from hopper_mjx.memory import HEADROOM, available_bytes, check_fits, tree_bytes
 from hopper_mjx.numpy_policy import mlp_forward
-from hopper_mjx.sim.signals import OBS_DIM
+from hopper_mjx.sim.signals import OBS_DIM, OBS_NAMES
 
 RECORD_LANES = 4  # lanes whose trajectories are kept for figures and video
 CHUNK_STEPS = 50  # control steps per while-loop chunk (0.5 s): the rollout can stop after any chunk
@@ -68,6 +68,8 @@ def get_rollout(cfg: Config, lanes: int, record: int = RECORD_LANES) -> Rollout:
     chunk = min(CHUNK_STEPS, steps)
     chunks = -(-steps // chunk)
     limits = jnp.asarray([cfg.controller.fourlink_torque_limit] + [cfg.controller.arm_torque_limit] * 2)
+    arm_obs = jnp.asarray([OBS_NAMES.index("A_a1"), OBS_NAMES.index("A_a2")])  # the arms' joint angles, rad
+    dt = cfg.env.control_dt
     height = jax.vmap(dist.height_above_ground)
 
     def act(params: tuple | None, obs: jax.Array) -> jax.Array:
@@ -105,6 +107,10 @@ def get_rollout(cfg: Config, lanes: int, record: int = RECORD_LANES) -> Rollout:
             "saturated": zeros3,
             "live_steps": jnp.zeros(lanes, jnp.int32),
             "return": zeros,
+            "td_step": jnp.zeros(lanes, jnp.int32),  # control step of the latest touchdown
+            "push_phase": jnp.full(lanes, -1, jnp.int32),  # phase when the push began (-1: no push)
+            "push_since_td": jnp.full(lanes, -1, jnp.int32),  # control steps from the latest touchdown to the push
+            "arm_max": zeros,  # rad, the largest |arm joint angle| of the episode: how near the stops it came
         }
         return state, acc
 
@@ -119,6 +125,11 @@ def get_rollout(cfg: Config, lanes: int, record: int = RECORD_LANES) -> Rollout:
         apex = live & (acc["phase1"] == ctl.FLIGHT) & (acc["h1"] > acc["h2"]) & (acc["h1"] >= h)
         livef = live.astype(jnp.float32)
         torque = lane.torques
+        sched = state.lanes.schedule  # the push begins in the control step whose start is nearest its start time
+        push_begins = (
+            was & (jnp.abs(t * dt - sched.push_start) < dt / 2) & (jnp.linalg.norm(sched.push_force, axis=-1) > 0)
+        )
+        td_step = jnp.where(live & (lane.hops > acc["hops"]), t + 1, acc["td_step"])
         acc = {
             "alive": live,
             "fell": acc["fell"] | (ending & new.terminated),
@@ -137,6 +148,10 @@ def get_rollout(cfg: Config, lanes: int, record: int = RECORD_LANES) -> Rollout:
             + livef[:, None] * (jnp.abs(torque) >= limits * (1 - SATURATION_TOL)).astype(jnp.float32),
             "live_steps": acc["live_steps"] + live.astype(jnp.int32),
             "return": acc["return"] + jnp.where(was, lane.reward, 0.0),  # the ending step's reward is kept
+            "td_step": td_step,
+            "push_phase": jnp.where(push_begins, state.lanes.phase, acc["push_phase"]),
+            "push_since_td": jnp.where(push_begins, t - acc["td_step"], acc["push_since_td"]),
+            "arm_max": jnp.maximum(acc["arm_max"], livef * jnp.max(jnp.abs(lane.obs[:, arm_obs]), axis=-1)),
         }
         row = jnp.concatenate(
             [

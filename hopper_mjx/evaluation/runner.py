@@ -12,6 +12,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
+from hopper_mjx import control as ctl
 from hopper_mjx.config import Config, ConfigError
 from hopper_mjx.evaluation.reports import write_results
 from hopper_mjx.evaluation.rollout import (
@@ -213,13 +214,49 @@ class Evaluator:
         for i, name in enumerate(TORQUES):
             result[f"torque_rms_{name}_nm"] = float(torque_rms[i])
             result[f"saturation_{name}"] = float(saturation[i])
+        result["arm_max_deg_mean"] = float(np.degrees(acc["arm_max"]).mean())
+        pushed = acc["push_phase"] >= 0
+        if pushed.any():
+            result["by_push_timing"] = push_timing(acc, dt)
         result["per_lane"] = {
             "seed": out["seeds"].tolist(),
             "fell": acc["fell"].tolist(),
             "end_time_s": np.round(acc["end_step"] * dt, 4).tolist(),
             "hops": acc["hops"].tolist(),
+            "arm_max_deg": np.round(np.degrees(acc["arm_max"]), 2).tolist(),
+            "push_phase": [PHASE_NAMES.get(int(p), "none") for p in acc["push_phase"]],
+            "push_since_touchdown_s": np.where(pushed, np.round(acc["push_since_td"] * dt, 4), np.nan).tolist(),
         }
         return result
+
+
+PHASE_NAMES = {ctl.FLIGHT: "flight", ctl.LANDING: "landing", ctl.TAKEOFF: "takeoff"}
+PUSH_TIMING_BIN_S = 0.1  # s, bins of the time from the latest touchdown to the push
+
+
+def push_timing(acc: dict, dt: float) -> list[dict]:
+    """Survival by when in the hop the push began: the time since the latest touchdown, in 0.1 s bins, with the
+    phase the push found and how far the arms swung (the lanes of a random-time push meet every part of the hop)."""
+    pushed = acc["push_phase"] >= 0
+    since = acc["push_since_td"] * dt
+    edges = np.arange(0.0, since[pushed].max() + PUSH_TIMING_BIN_S, PUSH_TIMING_BIN_S)
+    rows = []
+    for lo in edges:
+        mask = pushed & (since >= lo - 1e-9) & (since < lo + PUSH_TIMING_BIN_S - 1e-9)
+        if not mask.any():
+            continue
+        phases = acc["push_phase"][mask]
+        fell = acc["fell"][mask]
+        rows.append(
+            {
+                "since_touchdown_s": [round(float(lo), 3), round(float(lo + PUSH_TIMING_BIN_S), 3)],
+                "seeds": int(mask.sum()),
+                "survival_rate": float(1.0 - fell.mean()),
+                "in_flight": float((phases == ctl.FLIGHT).mean()),
+                "arm_max_deg_mean": float(np.degrees(acc["arm_max"][mask]).mean()),
+            }
+        )
+    return rows
 
 
 def _measures(acc: dict, mask: np.ndarray, dt: float, brief: bool = False) -> dict:

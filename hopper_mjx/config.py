@@ -452,6 +452,9 @@ class DDPGConfig:
     actor_start: int = 0
     """Critic updates before the actor first moves (its targets then follow): the critic first learns the values of
     a warm-started actor (train.clone_steps) instead of steering it with a fresh critic's noise. 0 = from the start."""
+    freeze_normalizer: bool = False
+    """Keep the observation normalizer as training starts (after train.init_from / train.clone_steps) instead of
+    merging every collected observation into it: a warm-started actor keeps seeing the inputs it was fitted on."""
     actor_average: float = 0.0
     """Polyak rate per update of a slow average of the actor, which is then what is validated and exported
     (0 = off: the online actor). DDPG's actor swings between updates; an average over ~1/rate updates does less."""
@@ -529,7 +532,8 @@ class TrainConfig:
     clone_steps: int = 0
     """Behaviour cloning of the classical controller (jump PD, baseline flight, stance arm PD) before DDPG, Adam steps
     on its arm torques in every phase: a warm start from demonstrations for env.policy_in_all_phases (our
-    extension, as in DDPG from demonstrations); 0 = off (the paper's policies learn from scratch)."""
+    extension, as in DDPG from demonstrations); with train.init_from the teacher is that run's actor in flight and
+    the stance arm PD in stance instead; 0 = off (the paper's policies learn from scratch)."""
     clone_demo_s: float = 20.0
     """Seconds of demonstration per lane (train.lanes lanes, the run's disturbances) for the cloning."""
     init_from: str = ""

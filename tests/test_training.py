@@ -358,3 +358,21 @@ def test_cloning_the_classical_controller_fits_its_torques():
     assert error == pytest.approx(mse(fitted), rel=0.5, abs=0.01)
     for role in (cloned.target_actor_params, cloned.average_actor_params):
         jax.tree.map(np.testing.assert_array_equal, role, cloned.actor_params)
+
+    # With a flight actor as the teacher (train.init_from): its own actions in flight, the stance PD's in stance.
+    teacher = lambda o: trainer.ddpg.actor.apply(learner.actor_params, normalize(learner.normalizer, o))  # noqa: E731
+    obs, targets = imitation.demonstrations(cfg, jax.random.PRNGKey(2), teacher)
+    own = np.all(np.abs(targets - np.asarray(teacher(obs))) < 1e-5, axis=-1)
+    assert 0.3 < own.mean() < 0.95  # flight steps are the teacher's; stance steps (the PD's) are not
+
+
+def test_a_frozen_normalizer_stays_as_training_starts():
+    """ddpg.freeze_normalizer: an iteration leaves the normalizer as it was; without it, the iteration's
+    observations are merged in."""
+    for frozen in (True, False):
+        trainer = make_train(replace(tiny_config(), ddpg={"freeze_normalizer": frozen}))
+        state = trainer.init(jax.random.PRNGKey(0))
+        before = jax.device_get(state.ddpg.normalizer)  # the iteration donates its input's buffers
+        after, _ = trainer.iteration(state)
+        same = jax.tree.map(np.array_equal, before, jax.device_get(after.ddpg.normalizer))
+        assert all(jax.tree.leaves(same)) == frozen

@@ -7,9 +7,15 @@ controller, the stance arm PD) drives the run's lanes under its disturbances for
 actor is fitted to the arm torques it applied (in action units) by train.clone_steps Adam steps on the mean
 squared error, and the normalizer takes the demonstrations' statistics. The critic starts fresh; with
 ddpg.actor_start it first learns the cloned actor's values.
+
+With train.init_from the teacher is that run's deployed actor in flight and the stance arm PD in stance (the
+paper's split, as the flight policy was trained): the actor keeps its flight and learns the stance PD, a warm
+start for acting in every phase from a learned flight policy rather than from the classical flight controller.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -17,17 +23,23 @@ import numpy as np
 import optax
 
 from hopper_mjx.config import Config, replace
-from hopper_mjx.ddpg import DDPG, DDPGState, normalize, normalizer_update
+from hopper_mjx.ddpg import DDPG, DDPGState, deployed_actor, normalize, normalizer_update
 from hopper_mjx.env import HopperEnv
 
 CLONE_LR = 1e-3  # Adam's rate for the supervised fit
 CLONE_BATCH = 1024
 
 
-def demonstrations(cfg: Config, key: jax.Array) -> tuple[np.ndarray, np.ndarray]:
-    """(observations [N, 24], the classical controller's arm torques over env.action_scale [N, 2]) on train.lanes
-    lanes for train.clone_demo_s seconds; steps that ended an episode (their torques are the reset's) are left out."""
-    demo_cfg = replace(cfg, env={"flight_controller": "baseline", "policy_in_all_phases": False})
+def demonstrations(
+    cfg: Config, key: jax.Array, teacher: Callable[[jax.Array], jax.Array] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(observations [N, 24], the teacher's arm torques over env.action_scale [N, 2]) on train.lanes lanes for
+    train.clone_demo_s seconds; steps that ended an episode (their torques are the reset's) are left out.
+
+    teacher: None for the classical controller, else an actor (observations -> actions) that flies the arms in
+    flight under the stance arm PD."""
+    flight = "baseline" if teacher is None else "policy"
+    demo_cfg = replace(cfg, env={"flight_controller": flight, "policy_in_all_phases": False})
     env = HopperEnv(demo_cfg)
     lanes, steps = cfg.train.lanes, max(1, round(cfg.train.clone_demo_s / cfg.env.control_dt))
     idle = jnp.zeros((lanes, env.action_dim))  # the classical controller ignores the action
@@ -35,7 +47,7 @@ def demonstrations(cfg: Config, key: jax.Array) -> tuple[np.ndarray, np.ndarray]
     @jax.jit
     def rollout(key: jax.Array) -> tuple:
         def step(state: object, _: None) -> tuple:
-            new = env.step(state, idle)
+            new = env.step(state, idle if teacher is None else teacher(state.obs))
             torques = jnp.clip(new.lanes.torques[:, 1:] / cfg.env.action_scale, -1.0, 1.0)
             return new, (state.obs, torques, ~new.done)
 
@@ -47,11 +59,19 @@ def demonstrations(cfg: Config, key: jax.Array) -> tuple[np.ndarray, np.ndarray]
     return obs.reshape(-1, env.obs_dim)[kept], torques.reshape(-1, env.action_dim)[kept]
 
 
-def clone_classical(learner: DDPGState, ddpg: DDPG, cfg: Config, key: jax.Array) -> tuple[DDPGState, float]:
-    """The learner with its actor (online, target and average) fitted to the classical controller's torques, and
-    the final mean squared error (action units)."""
+def clone_classical(
+    learner: DDPGState, ddpg: DDPG, cfg: Config, key: jax.Array, from_flight_policy: bool = False
+) -> tuple[DDPGState, float]:
+    """The learner with its actor (online, target and average) fitted to the classical controller's torques (or,
+    with `from_flight_policy`, to its own deployed actor's in flight and the stance PD's), and the final mean
+    squared error (action units)."""
     k_demo, k_fit = jax.random.split(key)
-    obs, targets = demonstrations(cfg, k_demo)
+    teacher = None
+    if from_flight_policy:
+        params, normalizer = deployed_actor(learner, cfg.ddpg), learner.normalizer
+        learner = learner.replace(actor_params=params)  # the fit starts from the actor it imitates
+        teacher = lambda obs: ddpg.actor.apply(params, normalize(normalizer, obs))  # noqa: E731
+    obs, targets = demonstrations(cfg, k_demo, teacher)
     normalizer = normalizer_update(learner.normalizer, jnp.asarray(obs))
     obs, targets = jnp.asarray(obs), jnp.asarray(targets)
     optimizer = optax.adam(CLONE_LR)

@@ -145,10 +145,14 @@ def train(
             from hopper_mjx.training.imitation import clone_classical
 
             key = jax.random.fold_in(jax.random.PRNGKey(cfg.train.seed), 1)
-            cloned, error = clone_classical(state.ddpg, trainer.ddpg, cfg, key)
+            teacher = bool(cfg.train.init_from)  # the initialized actor in flight, the stance PD in stance
+            cloned, error = clone_classical(state.ddpg, trainer.ddpg, cfg, key, from_flight_policy=teacher)
             state = state.replace(ddpg=jax.device_put(cloned, jax.tree.map(lambda x: x.sharding, state.ddpg)))
             if is_writer:
-                print(f"actor cloned from the classical controller: mean squared error {error:.4f} (action units)")
+                source = (
+                    f"{cfg.train.init_from}'s flight actor and the stance PD" if teacher else "the classical controller"
+                )
+                print(f"actor cloned from {source}: mean squared error {error:.4f} (action units)")
         if is_writer:
             checkpoint.save_config(run_dir, cfg, command)
     start = int(state.iteration)

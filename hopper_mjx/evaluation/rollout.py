@@ -107,7 +107,7 @@ def get_rollout(cfg: Config, lanes: int, record: int = RECORD_LANES) -> Rollout:
             "saturated": zeros3,
             "live_steps": jnp.zeros(lanes, jnp.int32),
             "return": zeros,
-            "td_step": jnp.zeros(lanes, jnp.int32),  # control step of the latest touchdown
+            "td_step": jnp.zeros(lanes, jnp.int32),  # control step of the latest touchdown (0 before the first)
             "push_phase": jnp.full(lanes, -1, jnp.int32),  # phase when the push began (-1: no push)
             "push_since_td": jnp.full(lanes, -1, jnp.int32),  # control steps from the latest touchdown to the push
             "arm_max": zeros,  # rad, the largest |arm joint angle| of the episode: how near the stops it came

@@ -236,7 +236,8 @@ PUSH_TIMING_BIN_S = 0.1  # s, bins of the time from the latest touchdown to the 
 
 def push_timing(acc: dict, dt: float) -> list[dict]:
     """Survival by when in the hop the push began: the time since the latest touchdown, in 0.1 s bins, with the
-    phase the push found and how far the arms swung (the lanes of a random-time push meet every part of the hop)."""
+    phase the push found and how far the arms swung (the lanes of a random-time push meet every part of the hop).
+    A push before the first touchdown counts its time from the episode's start."""
     pushed = acc["push_phase"] >= 0
     since = acc["push_since_td"] * dt
     edges = np.arange(0.0, since[pushed].max() + PUSH_TIMING_BIN_S, PUSH_TIMING_BIN_S)

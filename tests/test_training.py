@@ -359,13 +359,23 @@ def test_cloning_the_classical_controller_fits_its_torques():
     for role in (cloned.target_actor_params, cloned.average_actor_params):
         jax.tree.map(np.testing.assert_array_equal, role, cloned.actor_params)
 
-    # With a flight actor as the teacher (train.init_from): its own actions in flight, the stance PD's in stance.
+
+@pytest.mark.slow  # compiles a rollout of its own (~40 s on 2 cores)
+def test_cloning_a_flight_policy_imitates_it_in_flight_and_the_stance_pd_in_stance():
+    """With a flight actor as the teacher (train.init_from): its own actions in flight, the stance PD's in stance."""
+    from hopper_mjx.ddpg import normalize
+    from hopper_mjx.training import imitation
+
+    cfg = replace(tiny_config(), train={"clone_steps": 300, "clone_demo_s": 1.0}, env={"episode_s": 2.0})
+    trainer = make_train(cfg)
+    learner = trainer.init(jax.random.PRNGKey(0)).ddpg
     teacher = lambda o: trainer.ddpg.actor.apply(learner.actor_params, normalize(learner.normalizer, o))  # noqa: E731
     obs, targets = imitation.demonstrations(cfg, jax.random.PRNGKey(2), teacher)
     own = np.all(np.abs(targets - np.asarray(teacher(obs))) < 1e-5, axis=-1)
     assert 0.3 < own.mean() < 0.95  # flight steps are the teacher's; stance steps (the PD's) are not
 
 
+@pytest.mark.slow  # compiles two training iterations of its own (~100 s on 2 cores)
 def test_a_frozen_normalizer_stays_as_training_starts():
     """ddpg.freeze_normalizer: an iteration leaves the normalizer as it was; without it, the iteration's
     observations are merged in."""

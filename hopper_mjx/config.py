@@ -424,6 +424,10 @@ class DDPGConfig:
     """Critic Adam learning rate."""
     gamma: float = 0.99
     """Discount per control step (paper: 0.99)."""
+    n_step: int = 1
+    """Rewards summed per transition before the critic bootstraps (ddpg/returns.py; 1 = one-step DDPG, as in the
+    paper): a fall reaches the critic's values of the steps before it n at a time. At most train.env_steps_per_iter
+    (the windows stay inside one iteration's collected chunk)."""
     tau: float = 0.05
     """Soft target update rate (paper: 1e-3). Ruling: 0.05, because the critic must bootstrap ~100 steps
     deep (gamma 0.99) and each round takes ~1/tau updates; at 5e-3 the quick run's Q stayed at a tenth of
@@ -453,7 +457,7 @@ class DDPGConfig:
     """Critic updates before the actor first moves (its targets then follow): the critic first learns the values of
     a warm-started actor (train.clone_steps) instead of steering it with a fresh critic's noise. 0 = from the start."""
     freeze_normalizer: bool = False
-    """Keep the observation normalizer as training starts (after train.init_from / train.clone_steps) instead of
+    """Keep the observation normalizer as training starts (after train.init_from or train.clone_steps, one needed) instead of
     merging every collected observation into it: a warm-started actor keeps seeing the inputs it was fitted on."""
     actor_average: float = 0.0
     """Polyak rate per update of a slow average of the actor, which is then what is validated and exported
@@ -489,6 +493,7 @@ class DDPGConfig:
             "policy_delay": AT_LEAST_ONE,
             "actor_average": FRACTION,
             "actor_start": NON_NEGATIVE,
+            "n_step": AT_LEAST_ONE,
         }
         validate_numbers(self, "ddpg", bounds)
         _check(
@@ -575,6 +580,14 @@ class Config:
 
     def __post_init__(self) -> None:
         self.n_substeps  # noqa: B018 -- refuses a control period that is not a multiple of the timestep
+        _check(
+            not self.ddpg.freeze_normalizer or bool(self.train.init_from) or self.train.clone_steps > 0,
+            "ddpg.freeze_normalizer needs train.init_from or train.clone_steps (else it would freeze an empty normalizer)",
+        )
+        _check(
+            self.ddpg.n_step <= self.train.env_steps_per_iter,
+            f"ddpg.n_step {self.ddpg.n_step} must be <= train.env_steps_per_iter {self.train.env_steps_per_iter}",
+        )
 
     @property
     def n_substeps(self) -> int:

@@ -138,6 +138,7 @@ def test_c_physics_step_is_n_substeps_of_mj_step(c_robot):
         assert np.allclose(out.qpos[i], d.qpos, atol=1e-6) and np.allclose(out.qvel[i], d.qvel, atol=1e-4)
 
 
+@pytest.mark.slow  # compiles the C engine's training iteration (~85 s on 2 cores)
 def test_training_on_the_c_engine_resumes_exactly(tmp_path):
     """The jitted training iteration with physics='mujoco-c': 3 iterations straight equal 2, a checkpoint
     round trip, and 1 more (the C step is a pure function of the state it is given)."""

@@ -16,6 +16,7 @@ from hopper_mjx.ddpg import (
     critic_target,
     deployed_actor,
     make_ddpg,
+    n_step_transitions,
     noise_decay,
     noise_init,
     noise_reset,
@@ -60,6 +61,7 @@ def _random_batch(key: jax.Array, n: int, terminated: float | np.ndarray = 0.0) 
         reward=jax.random.normal(k3, (n,)),
         next_obs=jax.random.normal(k4, (n, OBS_DIM)),
         terminated=jnp.broadcast_to(jnp.asarray(terminated, jnp.float32), (n,)),
+        steps=jnp.ones(n),
     )
 
 
@@ -279,6 +281,43 @@ def test_critic_target_bootstraps_unless_terminated():
     np.testing.assert_allclose(y, [2.0 + 0.9 * 10.0, 2.0], rtol=1e-6)
 
 
+def test_n_step_transitions_sum_rewards_until_an_episode_or_the_chunk_ends():
+    # One lane, K = 5 steps, n = 3, gamma 0.5; the episode falls at step 1 (a reset follows), the time limit ends
+    # one at step 3, and step 4 is the chunk's last. next_obs[t] = 10 t marks which step's observation it is.
+    k, gamma = 5, 0.5
+    reward = jnp.array([1.0, 2.0, 4.0, 8.0, 16.0])[:, None]
+    terminated = jnp.array([0.0, 1.0, 0.0, 0.0, 0.0])[:, None]
+    done = jnp.array([False, True, False, True, False])[:, None]
+    chunk = Transition(
+        obs=jnp.zeros((k, 1, 1)),
+        action=jnp.zeros((k, 1, ACTION_DIM)),
+        reward=reward,
+        next_obs=10.0 * jnp.arange(k, dtype=jnp.float32)[:, None, None],
+        terminated=terminated,
+        steps=jnp.ones((k, 1)),
+    )
+    valid = jnp.ones((k, 1), bool)
+    out, out_valid = n_step_transitions(chunk, done, valid, gamma, 3)
+    np.testing.assert_allclose(out.reward[:, 0], [1 + 0.5 * 2, 2, 4 + 0.5 * 8, 8, 16])  # by hand
+    np.testing.assert_array_equal(out.steps[:, 0], [2, 1, 2, 1, 1])
+    np.testing.assert_array_equal(out.next_obs[:, 0, 0], [10, 10, 30, 30, 40])
+    np.testing.assert_array_equal(out.terminated[:, 0], [1, 1, 0, 0, 0])  # the fall cuts the first two's bootstrap
+    assert bool(jnp.all(out_valid))
+    # A non-finite step (here the one that ends at step 3) spoils every window that sums it, and no other.
+    bad = valid.at[3, 0].set(False)
+    _, bad_valid = n_step_transitions(chunk, done, bad, gamma, 3)
+    np.testing.assert_array_equal(bad_valid[:, 0], [True, True, False, False, True])
+    # n = 1 changes nothing; a long open window sums n rewards.
+    same, _ = n_step_transitions(chunk, done, valid, gamma, 1)
+    jax.tree.map(np.testing.assert_array_equal, same, chunk)
+    open_chunk = chunk.replace(terminated=jnp.zeros((k, 1)))
+    out, _ = n_step_transitions(open_chunk, jnp.zeros((k, 1), bool), valid, gamma, 3)
+    np.testing.assert_allclose(out.reward[0, 0], 1 + 0.5 * 2 + 0.25 * 4)
+    np.testing.assert_array_equal(out.steps[:, 0], [3, 3, 3, 2, 1])
+    y = critic_target(out.reward, out.terminated, jnp.full((k, 1), 10.0), gamma, 1.0, out.steps)
+    np.testing.assert_allclose(y[0, 0], 1 + 0.5 * 2 + 0.25 * 4 + 0.125 * 10)  # bootstrapped by gamma**3
+
+
 def test_update_uses_critic_target_with_target_networks():
     cfg = DDPGConfig(actor_hidden=(16,), critic_hidden=(16,), batch_size=8, buffer_size=64, gamma=0.9, reward_scale=2.0)
     ddpg = make_ddpg(OBS_DIM, ACTION_DIM, cfg)
@@ -410,7 +449,13 @@ def test_td3_options_take_the_smaller_target_and_delay_the_actor():
     assert not np.allclose(
         np.asarray(jax.tree.leaves(after.actor_params)[0]), np.asarray(jax.tree.leaves(state.actor_params)[0])
     )
-    held, _ = update(after, ongoing)  # update_count 5: critics only; actor and targets wait
+    obs = normalize(state.normalizer, ongoing.obs)  # the actor follows the first critic, as updated in this step
+    q1_of_actor = ddpg.critic.apply(after.critic_params[0], obs, ddpg.actor.apply(state.actor_params, obs))
+    np.testing.assert_allclose(metrics["actor_loss"], -jnp.mean(q1_of_actor), rtol=1e-5)
+    assert float(metrics["actor_grad_norm"]) > 0.0
+    held, held_metrics = update(after, ongoing)  # update_count 5: critics only; actor and targets wait
+    assert np.isnan(float(held_metrics["actor_loss"])) and np.isnan(float(held_metrics["actor_grad_norm"]))
+    assert np.isfinite(float(held_metrics["critic_loss"]))  # (the actor's gradient is not computed at all)
     for a, b in zip(jax.tree.leaves(held.actor_params), jax.tree.leaves(after.actor_params), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     for a, b in zip(

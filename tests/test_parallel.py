@@ -31,6 +31,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow  # a 2-device worker compiles one- and two-device iterations (~160 s on 2 cores)
 def test_two_devices_match_one_and_resume(tmp_path: Path) -> None:
     """Same parameters and replay as one device (float tolerance); lanes and slots really split; exact resume."""
     env = _env(XLA_FLAGS="--xla_force_host_platform_device_count=2")

@@ -151,6 +151,8 @@ def test_bad_command_lines_fail_in_one_line(tmp_path):
         (["--disturbances.tilt-max-deg", "nan"], "disturbances.tilt_max_deg must be a finite number"),
         (["--controller.landing-kp=-inf"], "controller.landing_kp must be a finite number"),
         (["--train.lanes", "100000000"], "GiB free"),
+        (["--ddpg.freeze-normalizer", "true"], "ddpg.freeze_normalizer needs train.init_from or train.clone_steps"),
+        (["--ddpg.n-step", "30"], "ddpg.n_step 30 must be <= train.env_steps_per_iter 20"),
     ):
         run_dir = tmp_path / "run"
         result = train_cli("--run-dir", str(run_dir), *args, timeout=120)
@@ -375,12 +377,37 @@ def test_cloning_a_flight_policy_imitates_it_in_flight_and_the_stance_pd_in_stan
     assert 0.3 < own.mean() < 0.95  # flight steps are the teacher's; stance steps (the PD's) are not
 
 
+@pytest.mark.slow  # compiles a training iteration of its own (~50 s on 2 cores)
+def test_n_step_returns_reach_the_replay():
+    """ddpg.n_step 3 over K = 5 collected steps, against the one-step run of the same lanes (the first iteration
+    does not learn, so both collect the same steps): each stored reward is the discounted sum of the one-step
+    rewards its window covers, its next_obs is that window's last, and the chunk's last steps sum fewer."""
+    key, k, lanes, gamma = jax.random.PRNGKey(0), 5, 8, tiny_config().ddpg.gamma
+    runs = {}
+    for n in (1, 3):
+        trainer = make_train(replace(tiny_config(), ddpg={"n_step": n}))
+        state, _ = trainer.iteration(trainer.init(key))
+        assert int(state.replay.size) == k * lanes  # every step finite: the replay holds them in order
+        runs[n] = jax.tree.map(lambda x: np.asarray(x)[: k * lanes].reshape(k, lanes, *x.shape[1:]), state.replay.data)
+    one, three = runs[1], runs[3]
+    assert np.all(one.steps == 1.0) and set(np.unique(three.steps)) <= {1.0, 2.0, 3.0}
+    assert np.mean(three.steps == 3.0) > 0.3 and np.all(three.steps[-1] == 1.0) and np.all(three.steps[-2] <= 2.0)
+    for t in range(k):
+        for lane in range(lanes):
+            m = int(three.steps[t, lane])
+            expected = sum(gamma**i * one.reward[t + i, lane] for i in range(m))
+            np.testing.assert_allclose(three.reward[t, lane], expected, rtol=1e-5)
+            np.testing.assert_array_equal(three.next_obs[t, lane], one.next_obs[t + m - 1, lane])
+    np.testing.assert_array_equal(three.obs, one.obs)
+
+
 @pytest.mark.slow  # compiles two training iterations of its own (~100 s on 2 cores)
 def test_a_frozen_normalizer_stays_as_training_starts():
     """ddpg.freeze_normalizer: an iteration leaves the normalizer as it was; without it, the iteration's
     observations are merged in."""
     for frozen in (True, False):
-        trainer = make_train(replace(tiny_config(), ddpg={"freeze_normalizer": frozen}))
+        # clone_steps only to pass the config's check: make_train does not clone (training/run.py does)
+        trainer = make_train(replace(tiny_config(), ddpg={"freeze_normalizer": frozen}, train={"clone_steps": 1}))
         state = trainer.init(jax.random.PRNGKey(0))
         before = jax.device_get(state.ddpg.normalizer)  # the iteration donates its input's buffers
         after, _ = trainer.iteration(state)

@@ -120,6 +120,7 @@ def train_point_mass(
         reward=jnp.zeros(()),
         next_obs=jnp.zeros((OBS_DIM,)),
         terminated=jnp.zeros(()),
+        steps=jnp.zeros(()),
     )
     buffer = replay_init(cfg.buffer_size, example)
 
@@ -131,7 +132,9 @@ def train_point_mass(
         action = jnp.clip(ddpg.act(ddpg_state, obs) + eps, -1.0, 1.0)
         env, reward, terminated, truncated = point_mass_step(env, action)
         # next_obs is the real last observation even when the episode is cut; terminated says whether to bootstrap.
-        transition = Transition(obs, action, reward, point_mass_obs(env), terminated.astype(jnp.float32))
+        transition = Transition(
+            obs, action, reward, point_mass_obs(env), terminated.astype(jnp.float32), jnp.ones(lanes)
+        )
         done = terminated | truncated
         noise = noise_reset(noise, done)
         env = auto_reset(env, done, k_reset)

@@ -1,4 +1,5 @@
-"""DDPG for the hopper: networks, observation normalizer, device replay buffer, exploration noise, learner."""
+"""DDPG for the hopper: networks, observation normalizer, device replay buffer, n-step returns, exploration noise,
+learner."""
 
 from hopper_mjx.ddpg.learner import (
     DDPG,
@@ -14,6 +15,7 @@ from hopper_mjx.ddpg.networks import Actor, Critic, actor_layers
 from hopper_mjx.ddpg.noise import NoiseState, noise_decay, noise_init, noise_reset, noise_sample
 from hopper_mjx.ddpg.normalizer import NormalizerState, normalize, normalizer_init, normalizer_update
 from hopper_mjx.ddpg.replay import ReplayBuffer, replay_init, replay_insert, replay_sample
+from hopper_mjx.ddpg.returns import n_step_transitions
 
 __all__ = [
     "DDPG",
@@ -29,6 +31,7 @@ __all__ = [
     "ddpg_init",
     "deployed_actor",
     "make_ddpg",
+    "n_step_transitions",
     "noise_decay",
     "noise_init",
     "noise_reset",

@@ -35,6 +35,7 @@ class Transition:
     reward: jax.Array  # [...] unscaled reward; reward_scale is applied inside update
     next_obs: jax.Array  # [..., obs_dim] raw observation after the step (the real one, also on truncation)
     terminated: jax.Array  # [...] float 0/1: 1 only for a true terminal state, 0 on truncation
+    steps: jax.Array  # [...] float: control steps whose rewards `reward` sums (1; up to ddpg.n_step, ddpg.returns)
 
 
 @struct.dataclass
@@ -70,13 +71,19 @@ def _optimizers(cfg: DDPGConfig) -> tuple[optax.GradientTransformation, optax.Gr
 
 
 def critic_target(
-    reward: jax.Array, terminated: jax.Array, next_q: jax.Array, gamma: float, reward_scale: float
+    reward: jax.Array,
+    terminated: jax.Array,
+    next_q: jax.Array,
+    gamma: float,
+    reward_scale: float,
+    steps: jax.Array | float = 1.0,
 ) -> jax.Array:
-    """Bellman target y = reward_scale * r + gamma * (1 - terminated) * Q_targ(s', mu_targ(s')); shapes [...].
+    """Bellman target y = reward_scale * r + gamma**steps * (1 - terminated) * Q_targ(s', mu_targ(s')); shapes [...].
 
-    Only true terminals cut the bootstrap; truncated steps arrive with terminated = 0.
+    Only true terminals cut the bootstrap; truncated steps arrive with terminated = 0. `r` sums `steps` rewards
+    (discounted within; 1 step unless ddpg.n_step > 1).
     """
-    return reward_scale * reward + gamma * (1.0 - terminated) * next_q
+    return reward_scale * reward + gamma**steps * (1.0 - terminated) * next_q
 
 
 def soft_update(target: Params, online: Params, tau: float) -> Params:
@@ -151,7 +158,7 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
             )
             next_action = jnp.clip(next_action + eps, -1.0, 1.0)
         next_q = jnp.min(q_values(state.target_critic_params, next_obs, next_action), axis=0)  # [B]
-        y = critic_target(batch.reward, batch.terminated, next_q, cfg.gamma, cfg.reward_scale)
+        y = critic_target(batch.reward, batch.terminated, next_q, cfg.gamma, cfg.reward_scale, batch.steps)
         y = jax.lax.stop_gradient(y)  # [B]
 
         def critic_loss_fn(params: Params) -> tuple[jax.Array, jax.Array]:
@@ -164,37 +171,45 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
 
         def actor_loss_fn(params: Params) -> jax.Array:
             action = actor.apply(params, obs)
-            loss = -jnp.mean(q_values(critic_params, obs, action)[0])
+            first_critic = critic_params[0] if cfg.twin_critics else critic_params  # TD3: the actor follows Q1 only
+            loss = -jnp.mean(critic.apply(first_critic, obs, action))
             if cfg.action_l2 > 0:  # static choice
                 loss = loss + cfg.action_l2 * jnp.mean(jnp.sum(jnp.square(action), axis=-1))
             return loss
 
-        actor_loss, actor_grads = jax.value_and_grad(actor_loss_fn)(state.actor_params)
-
+        # The actor's gradient is computed only on the updates that apply it: with ddpg.policy_delay 2 that is half
+        # of them, and the actor loss's pass through the critic is about a quarter of an update's time on a CPU.
         def move_actor_and_targets() -> tuple:
+            actor_loss, actor_grads = jax.value_and_grad(actor_loss_fn)(state.actor_params)
             actor_updates, actor_opt_state = actor_opt.update(actor_grads, state.actor_opt_state, state.actor_params)
             actor_params = optax.apply_updates(state.actor_params, actor_updates)
-            return (
+            moved = (
                 actor_params,
                 actor_opt_state,
                 soft_update(state.target_actor_params, actor_params, cfg.tau),
                 soft_update(state.target_critic_params, critic_params, cfg.tau),
             )
+            return moved, (actor_loss, optax.tree.norm(actor_grads))
+
+        not_computed = (jnp.float32(jnp.nan), jnp.float32(jnp.nan))
 
         def move_critic_target_only() -> tuple:  # while the actor waits (ddpg.actor_start)
             critic_target = soft_update(state.target_critic_params, critic_params, cfg.tau)
-            return state.actor_params, state.actor_opt_state, state.target_actor_params, critic_target
+            return (state.actor_params, state.actor_opt_state, state.target_actor_params, critic_target), not_computed
 
         def hold() -> tuple:
-            return state.actor_params, state.actor_opt_state, state.target_actor_params, state.target_critic_params
+            moved = (state.actor_params, state.actor_opt_state, state.target_actor_params, state.target_critic_params)
+            return moved, not_computed
 
         if cfg.policy_delay == 1 and cfg.actor_start == 0:  # static: plain DDPG moves everything every update
-            moved = move_actor_and_targets()
+            moved, (actor_loss, actor_grad_norm) = move_actor_and_targets()
         else:
             branch = jnp.where(
                 state.update_count % cfg.policy_delay != 0, 0, jnp.where(state.update_count < cfg.actor_start, 1, 2)
             )
-            moved = jax.lax.switch(branch, (hold, move_critic_target_only, move_actor_and_targets))
+            moved, (actor_loss, actor_grad_norm) = jax.lax.switch(
+                branch, (hold, move_critic_target_only, move_actor_and_targets)
+            )
         actor_params, actor_opt_state, target_actor_params, target_critic_params = moved
 
         average = state.average_actor_params
@@ -216,8 +231,8 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
             "q_mean": jnp.mean(q),
             "target_q_mean": jnp.mean(y),
             "critic_grad_norm": optax.tree.norm(critic_grads),  # before clipping
-            "actor_grad_norm": optax.tree.norm(actor_grads),  # before clipping
-        }
+            "actor_grad_norm": actor_grad_norm,  # before clipping
+        }  # the actor's two are NaN on updates that leave the actor alone (ddpg.policy_delay, ddpg.actor_start)
         return new_state, metrics
 
     return DDPG(init=init, act=act, update=update, actor=actor, critic=critic)

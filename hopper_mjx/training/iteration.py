@@ -2,6 +2,7 @@
 
     iteration(state):
         lax.scan over K control steps on all lanes: action = actor(obs) + noise -> env.step -> transitions
+        (ddpg.n_step > 1: each sums up to n rewards of its lane within those K steps)
         normalizer <- new observations; replay <- transitions (non-finite lanes left out)
         lax.scan over U gradient steps: sample, critic + actor update, soft targets (after warm-up)
         noise scale decays
@@ -27,6 +28,7 @@ from hopper_mjx.ddpg import (
     ReplayBuffer,
     Transition,
     make_ddpg,
+    n_step_transitions,
     noise_decay,
     noise_init,
     noise_reset,
@@ -98,6 +100,7 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
             reward=jnp.zeros(()),
             next_obs=jnp.zeros(env.obs_dim),
             terminated=jnp.zeros(()),
+            steps=jnp.zeros(()),
         )
         return TrainState(
             ddpg=ddpg.init(k_ddpg),
@@ -121,10 +124,11 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
             reward=next_state.reward,
             next_obs=next_state.lanes.final_obs,  # the real last observation, also on truncation: bootstrap from it
             terminated=next_state.terminated.astype(jnp.float32),
+            steps=jnp.ones(lanes),
         )
         valid = ~next_state.lanes.nonfinite  # transitions of lanes that blew up are never learned from
         noise = noise_reset(noise, next_state.done)
-        return (next_state, noise, key, learner), (transition, valid, next_state.metrics)
+        return (next_state, noise, key, learner), (transition, valid, next_state.done, next_state.metrics)
 
     def learn(learner: DDPGState, replay: ReplayBuffer, key: jax.Array) -> tuple[DDPGState, dict]:
         def one_update(learner: DDPGState, k: jax.Array) -> tuple[DDPGState, dict]:
@@ -137,9 +141,11 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
 
     def iteration(state: TrainState) -> tuple[TrainState, dict]:
         key, k_collect, k_learn = jax.random.split(state.key, 3)
-        (env_state, noise, _, _), (transitions, valid, env_metrics) = jax.lax.scan(
+        (env_state, noise, _, _), (transitions, valid, done, env_metrics) = jax.lax.scan(
             collect, (state.env, state.noise, k_collect, state.ddpg), None, length=tcfg.env_steps_per_iter
         )
+        if dcfg.n_step > 1:  # static
+            transitions, valid = n_step_transitions(transitions, done, valid, dcfg.gamma, dcfg.n_step)
         flat = jax.tree.map(lambda x: x.reshape((-1, *x.shape[2:])), transitions)
         flat_valid = valid.reshape(-1)
         learner = state.ddpg
@@ -154,7 +160,9 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
                 lambda: learn(learner, replay, k_learn),
                 lambda: (learner, skipped),
             )
-            learn_metrics = {f"learn/{k}": jnp.mean(v) for k, v in learn_metrics.items()}
+            # the actor's metrics are NaN on the updates that skip it: averaged over the others
+            mean = {k: jnp.nanmean if k.startswith("actor_") else jnp.mean for k in learn_metrics}
+            learn_metrics = {f"learn/{k}": mean[k](v) for k, v in learn_metrics.items()}
         else:
             learn_metrics = {}
         metrics = {k: (jnp.sum(v) if k in SUMMED_METRICS else jnp.mean(v)) for k, v in env_metrics.items()}

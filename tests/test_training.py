@@ -352,7 +352,7 @@ def test_cloning_the_classical_controller_fits_its_torques():
     obs, targets = imitation.demonstrations(cfg, jax.random.PRNGKey(1))
     assert obs.shape == (targets.shape[0], 24) and targets.shape[0] > 8 * 50  # lanes x steps, ends left out
     assert np.abs(targets).max() <= 1.0 and np.abs(targets).max() > 0.5  # saturating flight torques occur
-    cloned, error = imitation.clone_classical(learner, trainer.ddpg, cfg, jax.random.PRNGKey(1))
+    cloned, error = imitation.clone_actor(learner, trainer.ddpg, cfg, jax.random.PRNGKey(1))
     fitted = np.asarray(trainer.ddpg.actor.apply(cloned.actor_params, normalize(cloned.normalizer, obs)))
     fresh = np.asarray(trainer.ddpg.actor.apply(learner.actor_params, normalize(cloned.normalizer, obs)))
     mse = lambda a: float(np.mean(np.sum((a - targets) ** 2, axis=-1)))  # noqa: E731

@@ -59,10 +59,10 @@ def demonstrations(
     return obs.reshape(-1, env.obs_dim)[kept], torques.reshape(-1, env.action_dim)[kept]
 
 
-def clone_classical(
+def clone_actor(
     learner: DDPGState, ddpg: DDPG, cfg: Config, key: jax.Array, from_flight_policy: bool = False
 ) -> tuple[DDPGState, float]:
-    """The learner with its actor (online, target and average) fitted to the classical controller's torques (or,
+    """The learner with its actor (online, target and average) fitted to a teacher: the classical controller's torques (or,
     with `from_flight_policy`, to its own deployed actor's in flight and the stance PD's), and the final mean
     squared error (action units)."""
     k_demo, k_fit = jax.random.split(key)

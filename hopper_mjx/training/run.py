@@ -142,11 +142,11 @@ def train(
             if is_writer:
                 print(f"learner initialized from {cfg.train.init_from}")
         if cfg.train.clone_steps:
-            from hopper_mjx.training.imitation import clone_classical
+            from hopper_mjx.training.imitation import clone_actor
 
             key = jax.random.fold_in(jax.random.PRNGKey(cfg.train.seed), 1)
             teacher = bool(cfg.train.init_from)  # the initialized actor in flight, the stance PD in stance
-            cloned, error = clone_classical(state.ddpg, trainer.ddpg, cfg, key, from_flight_policy=teacher)
+            cloned, error = clone_actor(state.ddpg, trainer.ddpg, cfg, key, from_flight_policy=teacher)
             state = state.replace(ddpg=jax.device_put(cloned, jax.tree.map(lambda x: x.sharding, state.ddpg)))
             if is_writer:
                 source = (

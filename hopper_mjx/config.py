@@ -666,11 +666,12 @@ PRESETS: dict[str, Config] = {
     ),
     # policies/robust.npz: the paper's split of work trained with disturbances from scratch (starting from a paper
     # run's learner, --train.init-from runs/paper@best, collapsed first and did worse: docs/learning.md),
-    # validated on 32 N pushes from 8 headings.
+    # validated on 32 N pushes from 8 headings. 5-step returns: as good or better than one-step on every test
+    # scenario (docs/learning.md).
     "robust": Config(
         robot=C_ROBOT,
         env=PURE_ENV,
-        ddpg=PURE_DDPG,
+        ddpg=dataclasses.replace(PURE_DDPG, n_step=5),
         disturbances=ROBUST_DISTURBANCES,
         train=TrainConfig(lanes=128, iterations=2000, keep_checkpoints=20, eval_scenario="push32_dirs", **VALIDATED),
     ),

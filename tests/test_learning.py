@@ -26,6 +26,7 @@ def _run(*argv: str) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(3600)  # the training run alone took over 900 s (the suite's limit) here on a cold cache
 def test_the_default_preset_learns_to_hold_flat_ground(tmp_path: Path) -> None:
     run_dir = tmp_path / "quick"
     _run("train.py", "--no-progress", "--run-dir", str(run_dir))

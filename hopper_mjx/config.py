@@ -337,6 +337,10 @@ class EnvConfig:
     """Ruling: added to every living step (inside Eq. 6's bracket, or to balance's alive term; 0 = as defined)."""
     policy_in_all_phases: bool = False
     """Let the policy drive the arms in stance too (default: the stance arm PD does, as in the paper)."""
+    stance_correction: float = 0.0
+    """Our extension: in stance the arm torques are the stance PD's (Eq. 4-5) plus this fraction of the action
+    (saturated at the arm limit), so the actor can also act between a late push and the next lift-off; 0 = the
+    paper's stance PD alone. Ignored with policy_in_all_phases (the action is then the whole torque)."""
     flight_controller: str = "policy"
     """Who sets T2, T3 in flight: 'policy' (the action, as in the paper), 'residual' (baseline + action),
     'baseline' (the classical PD alone), or 'none' (zero torque). Under 'residual' the reward's torque terms
@@ -406,6 +410,10 @@ class EnvConfig:
         _check(
             self.flight_controller in ("policy", "residual", "baseline", "none"),
             f"env.flight_controller must be 'policy', 'residual', 'baseline' or 'none', got {self.flight_controller!r}",
+        )
+        _check(
+            0.0 <= self.stance_correction <= 1.0,
+            f"env.stance_correction must be a fraction in [0, 1], got {self.stance_correction}",
         )
         _check_range("env.drop_height_min/max", self.drop_height_min, self.drop_height_max)
 

@@ -265,6 +265,8 @@ class HopperEnv:
             return flight
         # arm 1 turns about y (pairs with the leg angle about y), arm 2 about x.
         stance = ctl.arm_torque(seen.arm_world_angles, seen.arm_world_rates, seen.leg_angles[::-1], ccfg)
+        if ecfg.stance_correction > 0.0 and ecfg.flight_controller in ("policy", "residual"):
+            stance = ctl.saturate(stance + ecfg.stance_correction * action, ccfg.arm_torque_limit)
         return jnp.where(phase == ctl.FLIGHT, flight, stance)
 
     def hybrid_torques(

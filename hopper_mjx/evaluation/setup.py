@@ -28,6 +28,7 @@ ENV_FIELDS_FROM_POLICY = (
     "obs_frame",
     "toe_height",
     "policy_in_all_phases",
+    "stance_correction",
     "max_leg_tilt",
     "min_torso_height",
 )

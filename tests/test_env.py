@@ -295,6 +295,7 @@ def test_the_env_refuses_mjx_warp_with_a_clear_error() -> None:
         HopperEnv(replace(Config(), robot={"impl": "warp"}))
 
 
+@pytest.mark.slow  # compiles both reset paths (~220 s cold on 2 cores)
 def test_resetting_only_the_ended_lanes_equals_one_pass_over_all_lanes() -> None:
     """env.reset_chunk: when at most that many lanes end, only they are reset, else all in one pass; either
     way the lanes equal those of the one pass over every lane (each lane resets from its own key; floats to
@@ -329,3 +330,22 @@ def test_resetting_only_the_ended_lanes_equals_one_pass_over_all_lanes() -> None
         else:
             np.testing.assert_array_equal(a, b)
     assert np.all(finals[chunk].steps[others] == 1) and np.all(finals[chunk].steps[[3, 7]] == 3)
+
+
+def test_stance_correction_adds_a_fraction_of_the_action_to_the_stance_pd_only():
+    """env.stance_correction: stance arm torques = saturate(Eq. 4-5 PD + fraction x action); flight: the action."""
+    cfg = replace(Config(), robot={"physics": "mujoco-c"})
+    env = HopperEnv(cfg, load_robot(cfg.robot))
+    corrected = HopperEnv(replace(cfg, env={"stance_correction": 0.5}), env.robot)
+    lane = jax.tree.map(lambda x: x[0], env.reset(jax.random.PRNGKey(3), 1).lanes)
+    s = read_signals(env.robot.ids, lane.data)
+    limit = cfg.controller.arm_torque_limit
+    action = jnp.array([0.8 * limit, -0.3 * limit])  # N*m, as step_lane passes it on
+    for phase in (FLIGHT + 1, FLIGHT + 2):  # landing and take-off: the stance PD's phases
+        pd = np.asarray(env._arm_torques(s, s, action, jnp.int32(phase)))
+        both = np.asarray(corrected._arm_torques(s, s, action, jnp.int32(phase)))
+        np.testing.assert_allclose(both, np.clip(pd + 0.5 * np.asarray(action), -limit, limit), rtol=1e-6)
+        assert not np.allclose(both, pd)
+    np.testing.assert_allclose(corrected._arm_torques(s, s, action, jnp.int32(FLIGHT)), action)
+    with pytest.raises(ConfigError, match="stance_correction"):
+        replace(cfg, env={"stance_correction": 1.5})

@@ -2,7 +2,7 @@
 pure-DDPG policy (the actor alone sets the flight arm torques) that holds flat ground for 40 s in >= 90% of 32
 seeds that neither training nor its validation used.
 
-Slow: the whole default run (~8-10 minutes on 2 cores with a warm compilation cache), then eval.py on 32 test
+Slow: the whole default run (7-20 minutes on 2 cores with a warm compilation cache, by the day), then eval.py on 32 test
 seeds (>= 1,000,000) for 40 s. The assertion is the survival rate, not a time.
 """
 

@@ -340,7 +340,8 @@ class EnvConfig:
     stance_correction: float = 0.0
     """Our extension: in stance the arm torques are the stance PD's (Eq. 4-5) plus this fraction of the action
     (saturated at the arm limit), so the actor can also act between a late push and the next lift-off; 0 = the
-    paper's stance PD alone. Ignored with policy_in_all_phases (the action is then the whole torque)."""
+    paper's stance PD alone. Ignored with policy_in_all_phases (the action is then the whole torque) and when
+    no policy acts (flight_controller 'baseline' or 'none')."""
     flight_controller: str = "policy"
     """Who sets T2, T3 in flight: 'policy' (the action, as in the paper), 'residual' (baseline + action),
     'baseline' (the classical PD alone), or 'none' (zero torque). Under 'residual' the reward's torque terms

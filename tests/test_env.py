@@ -295,7 +295,7 @@ def test_the_env_refuses_mjx_warp_with_a_clear_error() -> None:
         HopperEnv(replace(Config(), robot={"impl": "warp"}))
 
 
-@pytest.mark.slow  # compiles both reset paths (~220 s cold on 2 cores)
+@pytest.mark.slow  # compiles both reset paths (~220 s cold, on 2 cores shared with a training run)
 def test_resetting_only_the_ended_lanes_equals_one_pass_over_all_lanes() -> None:
     """env.reset_chunk: when at most that many lanes end, only they are reset, else all in one pass; either
     way the lanes equal those of the one pass over every lane (each lane resets from its own key; floats to

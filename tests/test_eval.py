@@ -107,7 +107,7 @@ def test_lanes_split_across_groups_and_random_pushes_follow_the_seed():
 # ----- the CLI -----
 
 
-@pytest.mark.slow  # eval.py with all actuators off, its own rollout (~190 s cold on 2 cores)
+@pytest.mark.slow  # eval.py with all actuators off, its own rollout (~190 s cold, on 2 cores shared with a training run)
 def test_controller_none_falls_in_every_seed(tmp_path, capsys):
     code, out, _ = run_cli(
         ["--controller", "none", "--scenario", "flat", *SMALL, "--out", str(tmp_path), "--no-figures"], capsys

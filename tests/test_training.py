@@ -292,7 +292,7 @@ def test_truncation_bootstraps_and_termination_does_not():
     assert np.allclose(data.next_obs[last][:, 12], np.asarray(data.obs[last][:, 12]), atol=0.2)
 
 
-@pytest.mark.slow  # a second training run in a subprocess (~140 s cold on 2 cores)
+@pytest.mark.slow  # a second training run in a subprocess (~140 s cold, on 2 cores shared with a training run)
 def test_init_from_starts_the_learner_from_another_run(straight_run, tmp_path):
     """--train.init-from RUN@STEP: networks and targets come from that checkpoint (warm-up: no update yet)."""
     run_dir = tmp_path / "curriculum"
@@ -319,7 +319,7 @@ def test_init_from_starts_the_learner_from_another_run(straight_run, tmp_path):
         assert result.returncode == 2 and len(lines) == 1 and message in lines[0], result.stderr
 
 
-@pytest.mark.slow  # a training run with its validation rollout (~310 s cold on 2 cores)
+@pytest.mark.slow  # a training run with its validation rollout (~310 s cold, on 2 cores shared with a training run)
 def test_validation_during_training_exports_the_best_policy(tmp_path):
     """--train.eval-every: validation columns in metrics.csv at those iterations, policy.npz is the best validated
     (its metadata says when and how well), policy_last.npz the last; a bad validation scenario is refused."""
@@ -341,7 +341,7 @@ def test_validation_during_training_exports_the_best_policy(tmp_path):
     assert bad.returncode == 2 and len(lines) == 1 and "train.eval_scenario must be one of" in lines[0], bad.stderr
 
 
-@pytest.mark.slow  # compiles a demonstration rollout and the cloning (~260 s cold on 2 cores)
+@pytest.mark.slow  # compiles a demonstration rollout and the cloning (~260 s cold, on 2 cores shared with a training run)
 def test_cloning_the_classical_controller_fits_its_torques():
     """train.clone_steps: demonstrations of the classical controller (flight: the baseline; stance: the arm PD)
     and an actor fitted to them. The fit is at least twice as close as the fresh actor (which outputs ~0) and than the

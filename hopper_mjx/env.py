@@ -261,11 +261,12 @@ class HopperEnv:
             "residual": ctl.saturate(baseline + action, ccfg.arm_torque_limit),
             "none": jnp.zeros(2),
         }[ecfg.flight_controller]
-        if ecfg.policy_in_all_phases and ecfg.flight_controller in ("policy", "residual"):
+        learned = ecfg.flight_controller in ("policy", "residual")  # the action sets (part of) the flight torque
+        if ecfg.policy_in_all_phases and learned:
             return flight
         # arm 1 turns about y (pairs with the leg angle about y), arm 2 about x.
         stance = ctl.arm_torque(seen.arm_world_angles, seen.arm_world_rates, seen.leg_angles[::-1], ccfg)
-        if ecfg.stance_correction > 0.0 and ecfg.flight_controller in ("policy", "residual"):
+        if ecfg.stance_correction > 0.0 and learned:
             stance = ctl.saturate(stance + ecfg.stance_correction * action, ccfg.arm_torque_limit)
         return jnp.where(phase == ctl.FLIGHT, flight, stance)
 

@@ -332,12 +332,12 @@ def test_resetting_only_the_ended_lanes_equals_one_pass_over_all_lanes() -> None
     assert np.all(finals[chunk].steps[others] == 1) and np.all(finals[chunk].steps[[3, 7]] == 3)
 
 
-def test_stance_correction_adds_a_fraction_of_the_action_to_the_stance_pd_only():
+def test_stance_correction_adds_a_fraction_of_the_action_to_the_stance_pd_only(baseline_env):
     """env.stance_correction: stance arm torques = saturate(Eq. 4-5 PD + fraction x action); flight: the action."""
-    cfg = replace(Config(), robot={"physics": "mujoco-c"})
-    env = HopperEnv(cfg, load_robot(cfg.robot))
+    cfg = replace(baseline_env.cfg, env={"flight_controller": "policy"})
+    env = HopperEnv(cfg, baseline_env.robot)  # the shared robot: nothing new to load
     corrected = HopperEnv(replace(cfg, env={"stance_correction": 0.5}), env.robot)
-    lane = jax.tree.map(lambda x: x[0], env.reset(jax.random.PRNGKey(3), 1).lanes)
+    lane = jax.tree.map(lambda x: x[0], baseline_env.reset(jax.random.PRNGKey(3), ENV_LANES).lanes)
     s = read_signals(env.robot.ids, lane.data)
     limit = cfg.controller.arm_torque_limit
     action = jnp.array([0.8 * limit, -0.3 * limit])  # N*m, as step_lane passes it on

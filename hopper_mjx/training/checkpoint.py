@@ -103,6 +103,7 @@ def restore(run_dir: str | Path, abstract_state: Any, step: int | None = None) -
     step = mngr.latest_step() if step is None else step
     if step is None:
         raise CheckpointError(f"no complete checkpoint in {str(folder)!r}")
+    unplaced = [getattr(a, "sharding", None) is None for a in jax.tree.leaves(abstract_state)]
     abstract_state = jax.tree.map(_placed, abstract_state)
     try:
         packed = mngr.restore(step, args=ocp.args.StandardRestore(_pack(abstract_state)))
@@ -112,7 +113,11 @@ def restore(run_dir: str | Path, abstract_state: Any, step: int | None = None) -
         raise CheckpointError(
             f"checkpoint step {step} in {str(folder)!r} is corrupt or incompatible: {message}"
         ) from None
-    return state, int(step)
+    # Leaves asked for without a sharding come back uncommitted, as trainer.init makes them: committed ones
+    # would change the jitted iteration's cache key, and a resumed run would compile it again (~80 s, 2 cores).
+    leaves, treedef = jax.tree.flatten(state)
+    leaves = [jax.device_put(np.asarray(x)) if fresh else x for x, fresh in zip(leaves, unplaced, strict=True)]
+    return jax.tree.unflatten(treedef, leaves), int(step)
 
 
 def _git_commit() -> str:

@@ -3,8 +3,10 @@
 The rollout test runs HopperEnv (its batched reset and step) and the adapter under Brax's training wrap +
 EvalWrapper (what Brax's Evaluator runs) for the same keys and the same fixed action sequence, and checks
 they agree step for step until each lane's episode ends: observations, rewards, done = our terminated, the
-time limit as Brax's truncation, and the per-episode sums Brax reports. Then Brax's SAC and PPO trainers run
-a few hundred env steps on the adapter.
+time limit as Brax's truncation, and the per-episode sums Brax reports. It runs on MuJoCo's C engine: the
+adapter does not touch the physics, and two MJX rollouts would compile for ~4 minutes on 2 cores
+(tests/test_backends.py checks MJX against C). Then Brax's SAC and PPO trainers (slow) run a few hundred env
+steps on the adapter over MJX.
 """
 
 from __future__ import annotations
@@ -46,8 +48,9 @@ def env():
 
 
 @pytest.fixture(scope="module")
-def rollouts(env):
+def rollouts():
     """(HopperEnv's trajectory, the wrapped adapter's) for the same key and actions, as NumPy."""
+    env = HopperEnv(replace(CFG, robot={"physics": "mujoco-c"}))
     key, actions = jax.random.PRNGKey(3), fixed_actions()
 
     @jax.jit

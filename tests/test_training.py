@@ -6,6 +6,7 @@ import csv
 import dataclasses
 import hashlib
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -18,7 +19,7 @@ import numpy as np
 import pytest
 
 from hopper_mjx import evaluation
-from hopper_mjx.config import MODEL_PATH, Config, replace
+from hopper_mjx.config import MODEL_PATH, PRESETS, Config, replace
 from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError
 from hopper_mjx.training import checkpoint, make_train
 from hopper_mjx.training.run import MetricsLog
@@ -39,12 +40,13 @@ TINY = [
     "--ddpg.critic-hidden", "32,32",
     "--env.episode-s", "0.05",
     "--train.eval-every", "0",  # the quick preset validates on 32 seeds x 40 s: not in a unit test
+    "--devices", "1",  # one program, as tiny_config() compiles it in this process (tests/test_parallel.py splits)
 ]  # fmt: skip
 
 
 def tiny_config() -> Config:
     return replace(
-        Config(),
+        PRESETS["quick"],
         train={
             "lanes": 8,
             "env_steps_per_iter": 5,
@@ -52,10 +54,11 @@ def tiny_config() -> Config:
             "warmup_iters": 1,
             "log_every": 1,
             "checkpoint_every": 1,
+            "eval_every": 0,
         },
         ddpg={"batch_size": 16, "buffer_size": 2000, "actor_hidden": (32, 32), "critic_hidden": (32, 32)},
         env={"episode_s": 0.05},
-    )  # the same config as TINY, so these tests reuse the CLI run's compiled iteration from the persistent cache
+    )  # train.py's default preset with TINY on one device: these tests reuse the CLI run's compiled iteration
 
 
 def train_cli(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
@@ -93,11 +96,13 @@ def test_train_cli_writes_checkpoints_logs_and_policy(straight_run):
 
 
 def test_resume_in_a_fresh_process_continues_exactly(straight_run, tmp_path):
-    """3 iterations straight == 2 iterations, save, restore in a new process, 1 more iteration."""
+    """3 iterations straight == the same run stopped before its third checkpoint (its metrics.csv a row ahead,
+    as after a kill), restored in a new process for 1 more iteration."""
     resumed = tmp_path / "resumed"
-    first = train_cli("--run-dir", str(resumed), "--train.iterations", "2", *TINY)
-    assert first.returncode == 0, first.stderr[-3000:]
-    second = train_cli("--run-dir", str(resumed), "--resume", "--train.iterations", "3")
+    shutil.copytree(straight_run, resumed)
+    shutil.rmtree(resumed / "checkpoints" / "3")
+    # --devices is how to run, not what to learn, so a resumed run is not held to its first one's
+    second = train_cli("--run-dir", str(resumed), "--resume", "--train.iterations", "3", "--devices", "1")
     assert second.returncode == 0, second.stderr[-3000:]
     a, _ = restored(straight_run, 3)
     b, _ = restored(resumed, 3)
@@ -185,7 +190,9 @@ def test_killed_while_saving_leaves_the_previous_checkpoint(tmp_path):
         from hopper_mjx.config import Config, replace
         from hopper_mjx.training import make_train
         cfg = replace(Config(), train={{"lanes": 8}}, ddpg={{"buffer_size": 3_000_000}})
-        state = make_train(cfg).init(jax.random.PRNGKey(0))
+        # a state of the right structure, all zeros: the save's size is the point, not its values (no compile)
+        abstract = jax.eval_shape(make_train(cfg).init, jax.random.PRNGKey(0))
+        state = jax.tree.map(lambda a: jax.numpy.zeros(a.shape, a.dtype), abstract)
         checkpoint.save_config({str(tmp_path)!r}, cfg, "test")
         mngr = checkpoint.manager({str(tmp_path)!r})
         checkpoint.save(mngr, 1, state)

@@ -214,7 +214,8 @@ def test_killed_while_saving_leaves_the_previous_checkpoint(tmp_path):
     assert step == 1 and int(state.iteration) == 0
 
 
-def test_iteration_is_traced_once_and_collects_real_transitions():
+def test_iteration_is_traced_once_and_collects_real_transitions(tmp_path):
+    """Five iterations, one trace; a state saved and restored (what --resume does) runs the same program."""
     cfg = tiny_config()
     trainer = make_train(cfg)
     state = trainer.init(jax.random.PRNGKey(1))
@@ -232,6 +233,11 @@ def test_iteration_is_traced_once_and_collects_real_transitions():
     assert np.isfinite(float(metrics["learn/critic_loss"]))
     data = state.replay.data
     assert np.all(np.isfinite(np.asarray(data.obs))) and np.asarray(data.terminated).max() <= 1.0
+    checkpoint.save(checkpoint.manager(tmp_path), 5, state)
+    state, _ = checkpoint.restore(tmp_path, jax.eval_shape(trainer.init, jax.random.PRNGKey(1)))
+    traces.clear()
+    jax.block_until_ready(trainer.iteration(state))
+    assert traces == [], f"the restored state compiled the iteration again: {traces}"
 
 
 def test_numpy_policy_matches_the_flax_actor(straight_run, tmp_path):

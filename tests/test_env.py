@@ -29,9 +29,15 @@ def rollout(step, state, steps: int, record=lambda s: None):
     return state, records
 
 
-def test_observation_names_and_meaning(baseline_env):
+@pytest.fixture(scope="module")
+def fresh_data(baseline_env):
+    """The env's fresh-state builder (MJX forward) jitted once: op by op it costs ~50 s of dispatch on 2 cores."""
+    return jax.jit(baseline_env._fresh_data)
+
+
+def test_observation_names_and_meaning(baseline_env, fresh_data):
     """Table 1, spot-checked against MuJoCo's C data for the same tilted, moving state."""
-    env, robot = baseline_env, baseline_env.robot
+    robot = baseline_env.robot
     model, ids = robot.mj_model, robot.ids
     assert len(OBS_NAMES) == OBS_DIM == 24
     qpos = np.array(model.qpos0)
@@ -45,7 +51,7 @@ def test_observation_names_and_meaning(baseline_env):
     qvel = np.zeros(model.nv)
     qvel[:6] = [0.5, -0.3, -1.0, 0.4, -0.6, 0.2]
     qvel[ids.spring_dof] = 0.25
-    data = env._fresh_data(jnp.asarray(qpos), jnp.asarray(qvel), jnp.zeros(3), jnp.array([1.0, 0, 0, 0]))
+    data = fresh_data(jnp.asarray(qpos), jnp.asarray(qvel), jnp.zeros(3), jnp.array([1.0, 0, 0, 0]))
     torques = jnp.array([1.5, -0.25, 0.5])
     obs = np.asarray(observation(read_signals(ids, data), torques))
     c = mujoco.MjData(model)
@@ -73,10 +79,10 @@ def test_observation_names_and_meaning(baseline_env):
     assert o["F_n"] == 0.0  # in the air
 
 
-def test_heading_frame_signals_do_not_see_a_turn_about_z(baseline_env):
+def test_heading_frame_signals_do_not_see_a_turn_about_z(baseline_env, fresh_data):
     """The same tilted, moving, arms-swung state, and that state turned by 100 deg about world z: in the torso's
     heading frame every signal reads the same (and the arms' elevations do in any frame)."""
-    env, ids, model = baseline_env, baseline_env.robot.ids, baseline_env.robot.mj_model
+    ids, model = baseline_env.robot.ids, baseline_env.robot.mj_model
     qpos, qvel = np.array(model.qpos0), np.zeros(model.nv)
     qpos[:3], qpos[3:7] = [0.0, 0.0, 0.5], [np.cos(0.1), np.sin(0.1) * 0.6, np.sin(0.1) * 0.8, 0.0]
     qpos[ids.arm1_qpos], qpos[ids.arm2_qpos] = 0.3, -0.4
@@ -88,7 +94,7 @@ def test_heading_frame_signals_do_not_see_a_turn_about_z(baseline_env):
     turned_qvel[:2] = rz @ qvel[:2]
     ground = (jnp.zeros(3), jnp.array([1.0, 0, 0, 0]))
     signals = [
-        read_signals(ids, env._fresh_data(jnp.asarray(p, jnp.float32), jnp.asarray(v, jnp.float32), *ground))
+        read_signals(ids, fresh_data(jnp.asarray(p, jnp.float32), jnp.asarray(v, jnp.float32), *ground))
         for p, v in ((qpos, qvel), (turned_qpos, turned_qvel))
     ]
     straight, turned = (s.in_heading_frame() for s in signals)
@@ -176,7 +182,7 @@ def test_push_changes_momentum_by_force_times_duration(baseline_env, baseline_st
         assert np.linalg.norm(change - expected) < 0.02 * np.linalg.norm(expected), change
 
 
-def test_toe_height_is_read_above_the_lanes_own_ground(baseline_env):
+def test_toe_height_is_read_above_the_lanes_own_ground(baseline_env, fresh_data):
     """env.toe_height='ground': P_t_z is the toe's height above this lane's ground plane (the same number as
     'world' on the flat ground at z = 0; 3 cm more on a ground 3 cm lower; on a 4 deg tilt about y, the
     distance along the plane's normal), and no other observation changes."""
@@ -195,7 +201,7 @@ def test_toe_height_is_read_above_the_lanes_own_ground(baseline_env):
     }
     z = OBS_NAMES.index("P_t_z")
     for name, ground in grounds.items():
-        data = baseline_env._fresh_data(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32), *ground)
+        data = fresh_data(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32), *ground)
         s = read_signals(ids, data)
         world, above = (np.asarray(env._observe(s, jnp.zeros(3), *ground)) for env in by_height.values())
         toe = np.asarray(s.toe_position)

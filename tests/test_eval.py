@@ -329,3 +329,50 @@ def test_push_timing_matches_the_recorded_trajectory(baseline):
     bins = result["by_push_timing"]
     assert sum(b["seeds"] for b in bins) == LANES
     assert result["per_lane"]["push_phase"][0] in ("flight", "landing", "takeoff")
+
+
+def test_heading_scenarios_report_where_in_the_hop_the_push_began():
+    """push_dirs / push32_dirs push every lane at 0.8 s, which finds each at its own point in the hop: the table
+    shows the timing bins beside the headings, as for push_random."""
+    row = {
+        "scenario": "push32_dirs",
+        "paper_outcome": "-",
+        "outcome": "mixed",
+        "survival_rate": 0.9,
+        "hops_mean": 80.0,
+        "fall_time_mean_s": 3.0,
+        "distance_m": 1.0,
+        "apex_height_mean_m": 0.4,
+        "apex_height_std_m": 0.02,
+        "torque_rms_t1_nm": 29.8,
+        "torque_rms_t2_nm": 0.4,
+        "torque_rms_t3_nm": 0.4,
+        "saturation_t2": 0.01,
+        "saturation_t3": 0.02,
+        "params": {"kind": "directions"},
+        "groups": [{"direction_deg": 270.0, "survival_rate": 0.8}],
+        "by_push_timing": [
+            {
+                "since_touchdown_s": [0.0, 0.1],
+                "seeds": 6,
+                "survival_rate": 1.0,
+                "in_flight": 0.0,
+                "arm_max_deg_mean": 40,
+            },
+            {
+                "since_touchdown_s": [0.5, 0.6],
+                "seeds": 4,
+                "survival_rate": 0.75,
+                "in_flight": 1.0,
+                "arm_max_deg_mean": 66,
+            },
+        ],
+    }
+    lines = ev.format_table([row]).splitlines()
+    assert any("direction   270 deg: survival 80%" in line for line in lines), lines
+    assert any("pushed 0.5-0.6 s after a touchdown (100% in flight): survival 75% of 4" in line for line in lines), (
+        lines
+    )
+    assert not any(
+        "after a touchdown" in line for line in ev.format_table([{**row, "params": {"kind": "fixed"}}]).splitlines()
+    )

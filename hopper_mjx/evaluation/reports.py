@@ -56,7 +56,9 @@ def format_table(results: list[dict]) -> str:
             )
         for g in r.get("groups", []) if r["params"]["kind"] == "directions" else []:
             lines.append(f"{'':<{w}}direction {g['direction_deg']:>5.0f} deg: survival {g['survival_rate']:.0%}")
-        for b in r.get("by_push_timing", []) if r["params"]["kind"] == "random_push" else []:
+        # where in the hop the pushes began: at a random time, and at 0.8 s, which finds each lane at its own
+        # point in the hop, so a heading's rate depends on how many of its seeds were pushed late in flight
+        for b in r.get("by_push_timing", []) if r["params"]["kind"] in ("random_push", "directions") else []:
             lo, hi = b["since_touchdown_s"]
             lines.append(
                 f"{'':<{w}}pushed {lo:.1f}-{hi:.1f} s after a touchdown ({b['in_flight']:.0%} in flight): "

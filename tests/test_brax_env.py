@@ -4,8 +4,8 @@ The rollout test runs HopperEnv (its batched reset and step) and the adapter und
 EvalWrapper (what Brax's Evaluator runs) for the same keys and the same fixed action sequence, and checks
 they agree step for step until each lane's episode ends: observations, rewards, done = our terminated, the
 time limit as Brax's truncation, and the per-episode sums Brax reports. It runs on MuJoCo's C engine: the
-adapter does not touch the physics, and two MJX rollouts would compile for ~4 minutes on 2 cores
-(tests/test_backends.py checks MJX against C). Then Brax's SAC and PPO trainers (slow) run a few hundred env
+adapter does not touch the physics, and its two MJX rollouts compiled for ~4 minutes on 2 cores shared with
+a training run (tests/test_backends.py checks MJX against C). Then Brax's SAC and PPO trainers (slow) run a few hundred env
 steps on the adapter over MJX.
 """
 

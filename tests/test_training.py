@@ -101,7 +101,7 @@ def test_resume_in_a_fresh_process_continues_exactly(straight_run, tmp_path):
     resumed = tmp_path / "resumed"
     shutil.copytree(straight_run, resumed)
     shutil.rmtree(resumed / "checkpoints" / "3")
-    # --devices is how to run, not what to learn, so a resumed run is not held to its first one's
+    # --devices is not saved with a run (how to run, not what to learn): ask for one device again, as TINY did
     second = train_cli("--run-dir", str(resumed), "--resume", "--train.iterations", "3", "--devices", "1")
     assert second.returncode == 0, second.stderr[-3000:]
     a, _ = restored(straight_run, 3)
@@ -190,7 +190,7 @@ def test_killed_while_saving_leaves_the_previous_checkpoint(tmp_path):
         from hopper_mjx.config import Config, replace
         from hopper_mjx.training import make_train
         cfg = replace(Config(), train={{"lanes": 8}}, ddpg={{"buffer_size": 3_000_000}})
-        # a state of the right structure, all zeros: the save's size is the point, not its values (no compile)
+        # a state of the right structure, all zeros: the save's size is the point, not its values (no env compile)
         abstract = jax.eval_shape(make_train(cfg).init, jax.random.PRNGKey(0))
         state = jax.tree.map(lambda a: jax.numpy.zeros(a.shape, a.dtype), abstract)
         checkpoint.save_config({str(tmp_path)!r}, cfg, "test")

@@ -365,7 +365,8 @@ def test_cloning_the_classical_controller_fits_its_torques():
     cfg = replace(tiny_config(), train={"clone_steps": 300, "clone_demo_s": 1.0}, env={"episode_s": 2.0})
     trainer = make_train(cfg)
     learner = trainer.init(jax.random.PRNGKey(0)).ddpg
-    obs, targets = imitation.demonstrations(cfg, jax.random.PRNGKey(1))
+    k_demo, _ = jax.random.split(jax.random.PRNGKey(1))  # the demonstrations clone_actor fits (its key's first half)
+    obs, targets = imitation.demonstrations(cfg, k_demo)
     assert obs.shape == (targets.shape[0], 24) and targets.shape[0] > 8 * 50  # lanes x steps, ends left out
     assert np.abs(targets).max() <= 1.0 and np.abs(targets).max() > 0.5  # saturating flight torques occur
     cloned, error = imitation.clone_actor(learner, trainer.ddpg, cfg, jax.random.PRNGKey(1))

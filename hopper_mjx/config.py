@@ -251,6 +251,20 @@ class DisturbanceConfig:
     """Push direction in the horizontal plane, deg from +x."""
     push_direction_max_deg: float = 360.0
     """Push direction upper bound, deg."""
+    push_axis_prob: float = 0.0
+    """Probability that a push's heading is turned to the nearest arm axis (a multiple of 90 deg), where one arm
+    alone must answer it (docs/learning.md: pushes between the arms' planes were survived)."""
+    push_touchdown_prob: float = 0.0
+    """Probability that a push is timed from a touchdown instead of the episode clock: it begins push_delay_min-max s
+    after touchdown push_touchdown_min-max (late flight, where every controller here falls most)."""
+    push_touchdown_min: int = 2
+    """Touchdown (from 1) a touchdown-timed push counts from."""
+    push_touchdown_max: int = 30
+    """Touchdown upper bound."""
+    push_delay_min: float = 0.3
+    """Delay from that touchdown to the push, s (a hop lasts ~0.47 s: stance ~0.2 s, then flight)."""
+    push_delay_max: float = 0.5
+    """Delay upper bound, s."""
     drop_prob: float = 0.0
     """Probability of a ground height change."""
     drop_min: float = 0.0
@@ -279,16 +293,18 @@ class DisturbanceConfig:
     """Hop upper bound."""
 
     def __post_init__(self) -> None:
-        bounds = {name: FRACTION for name in ("push_prob", "drop_prob", "tilt_prob")}
-        bounds |= {
-            name: NON_NEGATIVE for name in ("push_force_min", "push_force_max", "push_time_min", "push_time_max")
-        }
+        fractions = ("push_prob", "push_axis_prob", "push_touchdown_prob", "drop_prob", "tilt_prob")
+        bounds = {name: FRACTION for name in fractions}
+        non_negative = ("push_force_min", "push_force_max", "push_time_min", "push_time_max")
+        bounds |= {name: NON_NEGATIVE for name in (*non_negative, "push_delay_min", "push_delay_max")}
         bounds |= {
             "push_duration": POSITIVE,
             "drop_min": Bounds(-MAX_GROUND_STEP, MAX_GROUND_STEP),
             "drop_max": Bounds(-MAX_GROUND_STEP, MAX_GROUND_STEP),
             "tilt_min_deg": Bounds(-MAX_TILT_DEG, MAX_TILT_DEG),
             "tilt_max_deg": Bounds(-MAX_TILT_DEG, MAX_TILT_DEG),
+            "push_touchdown_min": HOP,
+            "push_touchdown_max": HOP,
             "drop_hop_min": HOP,
             "drop_hop_max": HOP,
             "tilt_hop_min": HOP,
@@ -300,6 +316,8 @@ class DisturbanceConfig:
             "push_force",
             "push_time",
             "push_direction",
+            "push_touchdown",
+            "push_delay",
             "drop",
             "drop_hop",
             "tilt",

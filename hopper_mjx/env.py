@@ -332,10 +332,12 @@ class HopperEnv:
         start_time = lane.steps * cfg.env.control_dt
 
         def substep(carry: tuple, i: jax.Array) -> tuple:
-            data, phase, hops, ground_pos, ground_quat, torques, toe_force_sum = carry
+            data, phase, hops, ground_pos, ground_quat, torques, toe_force_sum, schedule = carry
             s = read_signals(ids, data)
             phase, touchdown, liftoff, torques = self.hybrid_torques(s, phase, action)
             hops = hops + touchdown.astype(jnp.int32)
+            time = start_time + i * self.robot.cfg.timestep  # s
+            schedule = dist.start_push_at_touchdown(schedule, touchdown, hops, time)
             next_pos, next_quat = dist.ground_after_liftoff(
                 lane.schedule, hops + 1, s.toe_position, ground_pos, ground_quat
             )
@@ -343,14 +345,14 @@ class HopperEnv:
             ground_quat = jnp.where(liftoff, next_quat, ground_quat)
             actuators = jnp.asarray([ids.fourlink_act, ids.arm1_act, ids.arm2_act])
             ctrl = jnp.zeros(model.nu).at[actuators].set(torques)
-            push = dist.push_at(lane.schedule, start_time + i * self.robot.cfg.timestep)
+            push = dist.push_at(schedule, time)
             data = apply_inputs(self.robot, data, ctrl, push, ground_pos, ground_quat)
             data = self._physics_step(data)
-            return (data, phase, hops, ground_pos, ground_quat, torques, toe_force_sum + s.toe_force), None
+            return (data, phase, hops, ground_pos, ground_quat, torques, toe_force_sum + s.toe_force, schedule), None
 
         carry = (lane.data, lane.phase, lane.hops, lane.ground_pos, lane.ground_quat, lane.torques, jnp.float32(0.0))
-        carry, _ = jax.lax.scan(substep, carry, jnp.arange(self.n_substeps))
-        data, phase, hops, ground_pos, ground_quat, torques, toe_force_sum = carry
+        carry, _ = jax.lax.scan(substep, (*carry, lane.schedule), jnp.arange(self.n_substeps))
+        data, phase, hops, ground_pos, ground_quat, torques, toe_force_sum, schedule = carry
 
         s = read_signals(ids, data)
         finite = lane_is_finite(data)
@@ -377,6 +379,7 @@ class HopperEnv:
             torques=torques,
             ground_pos=ground_pos,
             ground_quat=ground_quat,
+            schedule=schedule,
             episode_return=lane.episode_return + reward,
         )
         info = {f"reward/{k}": v for k, v in terms.items()}

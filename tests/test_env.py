@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -180,6 +182,68 @@ def test_push_changes_momentum_by_force_times_duration(baseline_env, baseline_st
     for lane in range(ENV_LANES):
         change = momentum(state, lane) - before[lane]
         assert np.linalg.norm(change - expected) < 0.02 * np.linalg.norm(expected), change
+
+
+def test_a_push_timed_from_a_touchdown_begins_its_delay_after_that_touchdown(baseline_env, baseline_step):
+    """disturbances.push_touchdown_*: the push waits for its lane's touchdown k, then acts for its duration from
+    `delay` s after it (the touchdown's substep time + delay), on that lane only."""
+    hop_of_lane, delay, dt = np.array([1, 2, 4, 0]), 0.3, baseline_env.cfg.env.control_dt
+    one = dist.fixed_schedule(ENV_LANES, push_force=20.0, push_duration=0.1)
+    schedule = one.replace(
+        push_start=jnp.where(hop_of_lane > 0, dist.NEVER, one.push_start),
+        push_hop=jnp.asarray(hop_of_lane, jnp.int32),
+        push_delay=jnp.full(ENV_LANES, delay, jnp.float32),
+        push_force=jnp.where(hop_of_lane[:, None] > 0, one.push_force, 0.0),
+    )
+    state = baseline_env.reset(jax.random.PRNGKey(11), ENV_LANES, schedule=schedule)
+    torso = baseline_env.robot.ids.torso_body
+    state, records = rollout(
+        baseline_step,
+        state,
+        300,
+        lambda s: (s.lanes.hops, s.lanes.schedule.push_start, s.lanes.data.xfrc_applied[:, torso, 0]),
+    )
+    hops, start, force = (np.stack(x) for x in zip(*records, strict=True))
+    for lane, k in enumerate(hop_of_lane):
+        if k == 0:
+            assert np.all(force[:, lane] == 0.0)
+            continue
+        step_k = int(np.argmax(hops[:, lane] >= k))  # the control step (from 0) in which touchdown k happened
+        assert np.all(start[:step_k, lane] == dist.NEVER), "set before its touchdown"
+        assert step_k * dt + delay - 1e-6 <= start[step_k, lane] <= (step_k + 1) * dt + delay, start[step_k, lane]
+        assert np.all(start[step_k:, lane] == start[step_k, lane]), "a later touchdown moved it"
+        pushed = np.flatnonzero(force[:, lane])  # steps whose last substep was pushed
+        assert len(pushed) == 10 and np.all(force[pushed, lane] == pytest.approx(20.0)), pushed
+        assert start[step_k, lane] <= (pushed[0] + 1) * dt < start[step_k, lane] + 0.1 + 1e-6
+
+
+def test_sampled_pushes_timed_from_touchdowns_and_turned_to_the_arm_axes() -> None:
+    """push_touchdown_prob / push_axis_prob at 1: every push waits for a touchdown in range with a delay on the
+    physics grid, every heading is a multiple of 90 deg; at 0 nothing changes from the clock-timed draw."""
+    cfg = DisturbanceConfig(push_prob=1.0, push_force_min=20.0, push_force_max=30.0, push_time_min=1.0)
+    aimed = dataclasses.replace(
+        cfg, push_touchdown_prob=1.0, push_touchdown_min=3, push_touchdown_max=5, push_axis_prob=1.0
+    )
+    keys = jax.random.split(jax.random.PRNGKey(3), 256)
+    draw = lambda c: jax.vmap(lambda k: dist.sample_schedule(k, dist.ranges_from_config(c), 0.002))(keys)  # noqa: E731
+    plain, turned = draw(cfg), draw(aimed)
+    assert np.all(np.asarray(plain.push_hop) == dist.NO_HOP)
+    assert np.all(np.asarray(plain.push_start) < 3.0 + 1e-6)
+    assert set(np.asarray(turned.push_hop).tolist()) == {3, 4, 5}
+    assert np.all(np.asarray(turned.push_start) == dist.NEVER)
+    delay = np.asarray(turned.push_delay)
+    assert np.all((delay >= 0.3 - 1e-6) & (delay <= 0.5 + 1e-6))
+    np.testing.assert_allclose(delay / 0.002, np.round(delay / 0.002), atol=1e-3)
+    heading = np.rad2deg(np.arctan2(turned.push_force[:, 1], turned.push_force[:, 0])) % 360.0
+    np.testing.assert_allclose(np.minimum(heading % 90.0, 90.0 - heading % 90.0), 0.0, atol=1e-3)
+    assert len(set(np.round(heading).astype(int).tolist()) - {360}) == 4
+    np.testing.assert_allclose(
+        np.linalg.norm(turned.push_force, axis=1), np.linalg.norm(plain.push_force, axis=1), rtol=1e-6
+    )
+    with pytest.raises(ConfigError, match="push_touchdown_min/max"):
+        DisturbanceConfig(push_touchdown_min=4, push_touchdown_max=3)
+    with pytest.raises(ConfigError, match="push_axis_prob"):
+        DisturbanceConfig(push_axis_prob=1.5)
 
 
 def test_toe_height_is_read_above_the_lanes_own_ground(baseline_env, fresh_data):

@@ -22,7 +22,7 @@ from hopper_mjx import evaluation
 from hopper_mjx.config import MODEL_PATH, PRESETS, Config, replace
 from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError
 from hopper_mjx.training import checkpoint, make_train
-from hopper_mjx.training.run import MetricsLog
+from hopper_mjx.training.run import MetricsLog, _learner_from
 from hopper_mjx.versions import installed_versions
 
 REPO = Path(__file__).resolve().parent.parent
@@ -215,7 +215,8 @@ def test_killed_while_saving_leaves_the_previous_checkpoint(tmp_path):
 
 
 def test_iteration_is_traced_once_and_collects_real_transitions(tmp_path):
-    """Five iterations, one trace; a state saved and restored (what --resume does) runs the same program."""
+    """Five iterations, one trace; a state saved and restored (what --resume does), or a learner taken from
+    another run (--train.init-from), runs the same program."""
     cfg = tiny_config()
     trainer = make_train(cfg)
     state = trainer.init(jax.random.PRNGKey(1))
@@ -236,8 +237,14 @@ def test_iteration_is_traced_once_and_collects_real_transitions(tmp_path):
     checkpoint.save(checkpoint.manager(tmp_path), 5, state)
     state, _ = checkpoint.restore(tmp_path, jax.eval_shape(trainer.init, jax.random.PRNGKey(1)))
     traces.clear()
-    jax.block_until_ready(trainer.iteration(state))
+    state, _ = trainer.iteration(state)
+    jax.block_until_ready(state)
     assert traces == [], f"the restored state compiled the iteration again: {traces}"
+    checkpoint.save_config(tmp_path, cfg, "test")  # --train.init-from reads a run directory
+    learner = _learner_from(cfg, str(tmp_path), state.ddpg, None)
+    traces.clear()
+    jax.block_until_ready(trainer.iteration(state.replace(ddpg=learner)))
+    assert traces == [], f"a learner from --train.init-from compiled the iteration again: {traces}"
 
 
 def test_numpy_policy_matches_the_flax_actor(straight_run, tmp_path):

@@ -19,6 +19,7 @@ from hopper_mjx.ddpg.normalizer import OBS_CLIP, NormalizerState
 from hopper_mjx.numpy_policy import NumpyPolicy
 from hopper_mjx.sim.robot import model_sha256
 from hopper_mjx.sim.signals import OBS_NAMES
+from hopper_mjx.training import parallel
 from hopper_mjx.versions import installed_versions
 
 CONFIG_FILE = "config.json"
@@ -113,10 +114,10 @@ def restore(run_dir: str | Path, abstract_state: Any, step: int | None = None) -
         raise CheckpointError(
             f"checkpoint step {step} in {str(folder)!r} is corrupt or incompatible: {message}"
         ) from None
-    # Leaves asked for without a sharding come back uncommitted, as trainer.init makes them: committed ones
-    # would change the jitted iteration's cache key, and a resumed run would compile it again (~80 s, 2 cores).
+    # Leaves asked for without a sharding come back as trainer.init makes them (parallel.place): a resumed run
+    # then reuses the compiled iteration.
     leaves, treedef = jax.tree.flatten(state)
-    leaves = [jax.device_put(np.asarray(x)) if fresh else x for x, fresh in zip(leaves, unplaced, strict=True)]
+    leaves = [parallel.place(x, None) if fresh else x for x, fresh in zip(leaves, unplaced, strict=True)]
     return jax.tree.unflatten(treedef, leaves), int(step)
 
 

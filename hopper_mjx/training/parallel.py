@@ -82,6 +82,15 @@ def with_shardings(abstract_state: Any, shardings: Any) -> Any:
     return jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), abstract_state, shardings)
 
 
+def place(tree: Any, shardings: Any | None) -> Any:
+    """`tree` laid out as `make_train(...).init` lays out a state: onto `shardings` on a mesh, else (None) as
+    uncommitted arrays on the default device. Committed single-device arrays would change the jitted
+    iteration's cache key (its argument shardings), and it would compile again (~80 s on 2 cores)."""
+    if shardings is None:
+        return jax.tree.map(lambda x: jax.device_put(np.asarray(x)), tree)
+    return jax.device_put(tree, shardings)
+
+
 def initialize_distributed(
     coordinator: str | None = None, num_processes: int | None = None, process_id: int | None = None
 ) -> None:

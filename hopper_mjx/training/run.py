@@ -138,7 +138,7 @@ def train(
     else:
         state = trainer.init(jax.random.PRNGKey(cfg.train.seed))
         if cfg.train.init_from:
-            state = state.replace(ddpg=_learner_from(cfg, cfg.train.init_from, state.ddpg))
+            state = state.replace(ddpg=_learner_from(cfg, cfg.train.init_from, state.ddpg, _learner_shardings(trainer)))
             if is_writer:
                 print(f"learner initialized from {cfg.train.init_from}")
         if cfg.train.clone_steps:
@@ -147,7 +147,7 @@ def train(
             key = jax.random.fold_in(jax.random.PRNGKey(cfg.train.seed), 1)
             teacher = bool(cfg.train.init_from)  # the initialized actor in flight, the stance PD in stance
             cloned, error = clone_actor(state.ddpg, trainer.ddpg, cfg, key, from_flight_policy=teacher)
-            state = state.replace(ddpg=jax.device_put(cloned, jax.tree.map(lambda x: x.sharding, state.ddpg)))
+            state = state.replace(ddpg=parallel.place(cloned, _learner_shardings(trainer)))
             if is_writer:
                 source = (
                     f"{cfg.train.init_from}'s flight actor and the stance PD" if teacher else "the classical controller"
@@ -245,9 +245,15 @@ def _best_validation(policy: Path) -> dict | None:
     return record if isinstance(record, dict) and "survival" in record else None
 
 
-def _learner_from(cfg: Config, source: str, fresh: Any) -> Any:
+def _learner_shardings(trainer: Any) -> Any | None:
+    """Where the trainer puts a fresh learner state: its mesh shardings, or None on one device."""
+    return None if trainer.shardings is None else trainer.shardings.ddpg
+
+
+def _learner_from(cfg: Config, source: str, fresh: Any, shardings: Any | None) -> Any:
     """The learner state of another run's checkpoint (RUN_DIR, RUN_DIR@STEP, or RUN_DIR@best: the checkpoint
-    that run validated best, as its policy.npz records), placed like `fresh`."""
+    that run validated best, as its policy.npz records), with `fresh`'s update count, placed as the trainer
+    places a fresh learner (`shardings`, None on one device)."""
     run_dir, _, step = source.partition("@")
     if step == "best":
         record = _best_validation(Path(run_dir) / POLICY_FILE)
@@ -264,8 +270,7 @@ def _learner_from(cfg: Config, source: str, fresh: Any) -> Any:
     ):
         raise ConfigError(f"train.init_from {source!r}: its networks differ from this config's ddpg sizes")
     learner = state.ddpg.replace(update_count=fresh.update_count)
-    shardings = jax.tree.map(lambda x: x.sharding, fresh)
-    return jax.device_put(learner, shardings)
+    return parallel.place(learner, shardings)
 
 
 def export_from_checkpoint(run_dir: str | Path, out: str | Path | None, command: str) -> Path:

@@ -265,6 +265,8 @@ class DisturbanceConfig:
     """Delay from that touchdown to the push, s (a hop lasts ~0.47 s: stance ~0.2 s, then flight)."""
     push_delay_max: float = 0.5
     """Delay upper bound, s."""
+    push_every: int = 0
+    """A touchdown-timed push repeats, the same, every this many touchdowns after its first (0 = once)."""
     drop_prob: float = 0.0
     """Probability of a ground height change."""
     drop_min: float = 0.0
@@ -310,6 +312,7 @@ class DisturbanceConfig:
             "tilt_hop_min": HOP,
             "tilt_hop_max": HOP,
             "drop_second_hop": NON_NEGATIVE,
+            "push_every": NON_NEGATIVE,
         }
         validate_numbers(self, "disturbances", bounds)
         for prefix in (

@@ -186,35 +186,45 @@ def test_push_changes_momentum_by_force_times_duration(baseline_env, baseline_st
 
 def test_a_push_timed_from_a_touchdown_begins_its_delay_after_that_touchdown(baseline_env, baseline_step):
     """disturbances.push_touchdown_*: the push waits for its lane's touchdown k, then acts for its duration from
-    `delay` s after it (the touchdown's substep time + delay), on that lane only."""
-    hop_of_lane, delay, dt = np.array([1, 2, 4, 0]), 0.3, baseline_env.cfg.env.control_dt
-    one = dist.fixed_schedule(ENV_LANES, push_force=20.0, push_duration=0.1)
+    `delay` s after it (the touchdown's substep time + delay), on that lane only; with push_every e it comes
+    again after touchdowns k + e, k + 2e, ..."""
+    hop_of_lane, every, delay, dt = np.array([1, 2, 1, 0]), np.array([0, 0, 2, 0]), 0.3, baseline_env.cfg.env.control_dt
+    one = dist.fixed_schedule(ENV_LANES, push_force=10.0, push_duration=0.1)
     schedule = one.replace(
         push_start=jnp.where(hop_of_lane > 0, dist.NEVER, one.push_start),
         push_hop=jnp.asarray(hop_of_lane, jnp.int32),
         push_delay=jnp.full(ENV_LANES, delay, jnp.float32),
+        push_every=jnp.asarray(every, jnp.int32),
         push_force=jnp.where(hop_of_lane[:, None] > 0, one.push_force, 0.0),
     )
     state = baseline_env.reset(jax.random.PRNGKey(11), ENV_LANES, schedule=schedule)
     torso = baseline_env.robot.ids.torso_body
+    steps = 300
     state, records = rollout(
         baseline_step,
         state,
-        300,
+        steps,
         lambda s: (s.lanes.hops, s.lanes.schedule.push_start, s.lanes.data.xfrc_applied[:, torso, 0]),
     )
     hops, start, force = (np.stack(x) for x in zip(*records, strict=True))
+    assert np.all(np.asarray(state.lanes.steps) == steps), "a lane fell or was reset"
     for lane, k in enumerate(hop_of_lane):
         if k == 0:
             assert np.all(force[:, lane] == 0.0)
             continue
-        step_k = int(np.argmax(hops[:, lane] >= k))  # the control step (from 0) in which touchdown k happened
-        assert np.all(start[:step_k, lane] == dist.NEVER), "set before its touchdown"
-        assert step_k * dt + delay - 1e-6 <= start[step_k, lane] <= (step_k + 1) * dt + delay, start[step_k, lane]
-        assert np.all(start[step_k:, lane] == start[step_k, lane]), "a later touchdown moved it"
+        touchdowns = range(k, int(hops[-1, lane]) + 1, every[lane]) if every[lane] else [k]
+        at = [int(np.argmax(hops[:, lane] >= j)) for j in touchdowns]  # the steps those touchdowns happened in
+        assert np.all(start[: at[0], lane] == dist.NEVER), "set before its touchdown"
+        for n, step_j in enumerate(at):
+            assert step_j * dt + delay - 1e-6 <= start[step_j, lane] <= (step_j + 1) * dt + delay, start[step_j, lane]
+            until = at[n + 1] if n + 1 < len(at) else steps
+            assert np.all(start[step_j:until, lane] == start[step_j, lane]), "another touchdown moved it"
         pushed = np.flatnonzero(force[:, lane])  # steps whose last substep was pushed
-        assert len(pushed) == 10 and np.all(force[pushed, lane] == pytest.approx(20.0)), pushed
-        assert start[step_k, lane] <= (pushed[0] + 1) * dt < start[step_k, lane] + 0.1 + 1e-6
+        ended = sum(start[step_j, lane] + 0.1 <= steps * dt for step_j in at)
+        assert len(pushed) == 10 * ended and np.all(force[pushed, lane] == pytest.approx(10.0)), pushed
+        assert len(at) >= (3 if every[lane] else 1) and ended >= 1
+        first = start[at[0], lane]
+        assert first <= (pushed[0] + 1) * dt < first + 0.1 + 1e-6
 
 
 def test_sampled_pushes_timed_from_touchdowns_and_turned_to_the_arm_axes() -> None:
@@ -222,7 +232,7 @@ def test_sampled_pushes_timed_from_touchdowns_and_turned_to_the_arm_axes() -> No
     physics grid, every heading is a multiple of 90 deg; at 0 nothing changes from the clock-timed draw."""
     cfg = DisturbanceConfig(push_prob=1.0, push_force_min=20.0, push_force_max=30.0, push_time_min=1.0)
     aimed = dataclasses.replace(
-        cfg, push_touchdown_prob=1.0, push_touchdown_min=3, push_touchdown_max=5, push_axis_prob=1.0
+        cfg, push_touchdown_prob=1.0, push_touchdown_min=3, push_touchdown_max=5, push_axis_prob=1.0, push_every=4
     )
     keys = jax.random.split(jax.random.PRNGKey(3), 256)
     draw = lambda c: jax.vmap(lambda k: dist.sample_schedule(k, dist.ranges_from_config(c), 0.002))(keys)  # noqa: E731
@@ -230,7 +240,7 @@ def test_sampled_pushes_timed_from_touchdowns_and_turned_to_the_arm_axes() -> No
     assert np.all(np.asarray(plain.push_hop) == dist.NO_HOP)
     assert np.all(np.asarray(plain.push_start) < 3.0 + 1e-6)
     assert set(np.asarray(turned.push_hop).tolist()) == {3, 4, 5}
-    assert np.all(np.asarray(turned.push_start) == dist.NEVER)
+    assert np.all(np.asarray(turned.push_start) == dist.NEVER) and np.all(np.asarray(turned.push_every) == 4)
     delay = np.asarray(turned.push_delay)
     assert np.all((delay >= 0.3 - 1e-6) & (delay <= 0.5 + 1e-6))
     np.testing.assert_allclose(delay / 0.002, np.round(delay / 0.002), atol=1e-3)
@@ -244,6 +254,8 @@ def test_sampled_pushes_timed_from_touchdowns_and_turned_to_the_arm_axes() -> No
         DisturbanceConfig(push_touchdown_min=4, push_touchdown_max=3)
     with pytest.raises(ConfigError, match="push_axis_prob"):
         DisturbanceConfig(push_axis_prob=1.5)
+    with pytest.raises(ConfigError, match="push_every"):
+        DisturbanceConfig(push_every=-1)
 
 
 def test_toe_height_is_read_above_the_lanes_own_ground(baseline_env, fresh_data):

@@ -30,6 +30,7 @@ class DisturbanceRanges:
     push_touchdown_prob: jax.Array
     push_touchdown: jax.Array  # (2,) touchdown index
     push_delay: jax.Array  # (2,) s
+    push_every: jax.Array  # touchdowns between repeats of a touchdown-timed push, 0 = once
     drop_prob: jax.Array
     drop: jax.Array  # (2,) m
     drop_hop: jax.Array  # (2,) touchdown index
@@ -53,6 +54,7 @@ def ranges_from_config(cfg: DisturbanceConfig) -> DisturbanceRanges:
         push_touchdown_prob=f(cfg.push_touchdown_prob),
         push_touchdown=f(cfg.push_touchdown_min, cfg.push_touchdown_max),
         push_delay=f(cfg.push_delay_min, cfg.push_delay_max),
+        push_every=f(cfg.push_every),
         drop_prob=f(cfg.drop_prob),
         drop=f(cfg.drop_min, cfg.drop_max),
         drop_hop=f(cfg.drop_hop_min, cfg.drop_hop_max),
@@ -73,6 +75,7 @@ class Schedule:
     push_duration: jax.Array  # s
     push_hop: jax.Array  # int32 touchdown the push is timed from, 0 = timed by push_start alone
     push_delay: jax.Array  # s from touchdown push_hop to the push
+    push_every: jax.Array  # int32: the push repeats at touchdown push_hop + push_every, ... (0 = once)
     drop: jax.Array  # m the ground is lowered (negative raises it)
     drop_hop: jax.Array  # int32 touchdown whose ground is lowered, 0 = none
     drop_second_hop: jax.Array  # int32 touchdown where the same drop repeats, 0 = none
@@ -114,6 +117,7 @@ def sample_schedule(key: jax.Array, ranges: DisturbanceRanges, timestep: float) 
         push_duration=ranges.push_duration,
         push_hop=jnp.where(from_touchdown, _hop(aim[2], ranges.push_touchdown), NO_HOP),
         push_delay=on_grid(_uniform(aim[3], ranges.push_delay)),
+        push_every=ranges.push_every.astype(jnp.int32),
         drop=jnp.where(has_drop, _uniform(keys[6], ranges.drop), 0.0),
         drop_hop=drop_hop,
         drop_second_hop=jnp.where(has_drop, ranges.drop_second_hop.astype(jnp.int32), NO_HOP),
@@ -151,6 +155,7 @@ def fixed_schedule(
         push_duration=jnp.float32(push_duration),
         push_hop=jnp.int32(NO_HOP),
         push_delay=jnp.float32(0.0),
+        push_every=jnp.int32(0),
         drop=jnp.float32(drop),
         drop_hop=jnp.int32(drop_hop),
         drop_second_hop=jnp.int32(drop_second_hop),
@@ -162,9 +167,14 @@ def fixed_schedule(
 
 
 def start_push_at_touchdown(schedule: Schedule, touchdown: jax.Array, hops: jax.Array, time: jax.Array) -> Schedule:
-    """The schedule after this substep's touchdown (hops counts it): a push timed from it now has its start time."""
+    """The schedule after this substep's touchdown (hops counts it): a push timed from it now has its start time,
+    and a repeating one waits for its next touchdown."""
     starts = touchdown & (hops == schedule.push_hop) & (schedule.push_hop != NO_HOP)
-    return schedule.replace(push_start=jnp.where(starts, time + schedule.push_delay, schedule.push_start))
+    repeats = starts & (schedule.push_every > 0)
+    return schedule.replace(
+        push_start=jnp.where(starts, time + schedule.push_delay, schedule.push_start),
+        push_hop=jnp.where(repeats, schedule.push_hop + schedule.push_every, schedule.push_hop),
+    )
 
 
 def push_at(schedule: Schedule, time: jax.Array) -> jax.Array:

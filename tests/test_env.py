@@ -229,7 +229,8 @@ def test_a_push_timed_from_a_touchdown_begins_its_delay_after_that_touchdown(bas
 
 def test_sampled_pushes_timed_from_touchdowns_and_turned_to_the_arm_axes() -> None:
     """push_touchdown_prob / push_axis_prob at 1: every push waits for a touchdown in range with a delay on the
-    physics grid, every heading is a multiple of 90 deg; at 0 nothing changes from the clock-timed draw."""
+    physics grid, every heading is a multiple of 90 deg, the magnitudes are the same; at 0 every push is timed by
+    the clock."""
     cfg = DisturbanceConfig(push_prob=1.0, push_force_min=20.0, push_force_max=30.0, push_time_min=1.0)
     aimed = dataclasses.replace(
         cfg, push_touchdown_prob=1.0, push_touchdown_min=3, push_touchdown_max=5, push_axis_prob=1.0, push_every=4
@@ -246,7 +247,7 @@ def test_sampled_pushes_timed_from_touchdowns_and_turned_to_the_arm_axes() -> No
     np.testing.assert_allclose(delay / 0.002, np.round(delay / 0.002), atol=1e-3)
     heading = np.rad2deg(np.arctan2(turned.push_force[:, 1], turned.push_force[:, 0])) % 360.0
     np.testing.assert_allclose(np.minimum(heading % 90.0, 90.0 - heading % 90.0), 0.0, atol=1e-3)
-    assert len(set(np.round(heading).astype(int).tolist()) - {360}) == 4
+    assert set((np.round(heading).astype(int) % 360).tolist()) == {0, 90, 180, 270}
     np.testing.assert_allclose(
         np.linalg.norm(turned.push_force, axis=1), np.linalg.norm(plain.push_force, axis=1), rtol=1e-6
     )

@@ -2,7 +2,7 @@
 validation seeds, for our DDPG (the default preset, on each backend) and Brax's PPO and SAC on the same env.
 
 Every agent is checked the same way, every --check-steps env steps (the default preset's validation
-interval: 100 iterations x 20 control steps x 128 lanes = 256,000): its deterministic actor runs the
+interval: 50 iterations x 20 control steps x 128 lanes = 128,000): its deterministic actor runs the
 validation of train.py (`hopper_mjx.training.validation.Validator`: the compiled 40 s flat-ground rollout,
 seeds from 2,000,000, the same for all, on the backend the agent trains on). Brax's actors are handed to it as the same ReLU MLP with tanh
 on the first half of the last layer (the mode of Brax's tanh-normal) and Brax's observation normalizer; the
@@ -41,7 +41,7 @@ from benchmarks.harness import Benchmark, Case, Plan, enable_compilation_cache, 
 AGENTS = ("ddpg", "ddpg-c", "ppo", "sac")  # ddpg-c: our DDPG with robot.physics = "mujoco-c"
 TARGET = 0.9  # validation survival to reach
 LANES = 128  # the default preset's
-CHECK_STEPS = 256_000  # env steps between checks (the default preset's train.eval_every at 128 lanes)
+CHECK_STEPS = 128_000  # env steps between checks (the default preset's train.eval_every at 128 lanes)
 BUDGET_S, QUICK_BUDGET_S = 900.0, 30.0  # training seconds per agent before giving up
 QUICK_CHECK_STEPS = 5_120
 

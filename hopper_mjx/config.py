@@ -564,6 +564,9 @@ class TrainConfig:
     """The evaluation scenario validated on (hopper_mjx.evaluation.scenarios; not a sweep), e.g. 'push_random'."""
     eval_duration_s: float = 40.0
     """Validation episode length, s (the paper's flat test: 40)."""
+    stop_at_survival: float = 0.0
+    """Stop training (a checkpoint at that iteration, the policy exported) once a validation (train.eval_every)
+    reaches this survival fraction: train.iterations is then the most it runs; 0 = off, or no validations."""
     clone_steps: int = 0
     """Behaviour cloning of the classical controller (jump PD, baseline flight, stance arm PD) before DDPG, Adam steps
     on its arm torques in every phase: a warm start from demonstrations for env.policy_in_all_phases (our
@@ -588,6 +591,7 @@ class TrainConfig:
         bounds = {name: AT_LEAST_ONE for name in at_least_one}
         bounds |= {"updates_per_iter": NON_NEGATIVE, "warmup_iters": NON_NEGATIVE, "seed": Bounds(0, 2**32 - 1)}
         bounds |= {"eval_every": NON_NEGATIVE, "eval_seeds": AT_LEAST_ONE, "eval_duration_s": POSITIVE}
+        bounds |= {"stop_at_survival": Bounds(0.0, 1.0)}
         bounds |= {"clone_steps": NON_NEGATIVE, "clone_demo_s": Bounds(0.0, 600.0, lo_open=True)}
         validate_numbers(self, "train", bounds)
         _check(
@@ -684,8 +688,14 @@ ROBUST_DISTURBANCES = DisturbanceConfig(
 
 PRESETS: dict[str, Config] = {
     # The README's first command: the paper's setting on MJX, within ~10 minutes on a 2-core CPU; leaves
-    # checkpoints, metrics and the best-validated policy.
-    "quick": Config(env=PURE_ENV, ddpg=PURE_DDPG, train=TrainConfig(lanes=128, iterations=700, **VALIDATED)),
+    # checkpoints, metrics and the best-validated policy. 5-step returns held validation from iteration ~200-300
+    # (one-step: ~400-500); a failed validation ends early and costs seconds, so it validates every 50 and
+    # stops at the first that every seed survives.
+    "quick": Config(
+        env=PURE_ENV,
+        ddpg=dataclasses.replace(PURE_DDPG, n_step=5),
+        train=TrainConfig(lanes=128, iterations=600, stop_at_survival=1.0, **(VALIDATED | {"eval_every": 50})),
+    ),
     # policies/paper.npz: the paper's setting (no disturbances while training), on MuJoCo's C engine (the fastest
     # backend on a CPU; --robot.physics mjx works too).
     "paper": Config(

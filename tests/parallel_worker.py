@@ -20,7 +20,7 @@ from hopper_mjx.training import checkpoint, make_train, parallel
 
 CFG = replace(
     PRESETS["quick"],
-    ddpg={"actor_hidden": (16,), "critic_hidden": (16,), "batch_size": 8, "buffer_size": 64},
+    ddpg={"actor_hidden": (16,), "critic_hidden": (16,), "batch_size": 8, "buffer_size": 64, "n_step": 1},
     train={"lanes": 4, "env_steps_per_iter": 3, "updates_per_iter": 2, "warmup_iters": 0, "iterations": 3},
 )
 

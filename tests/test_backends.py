@@ -206,7 +206,7 @@ def test_4096_lanes_50_iterations_do_not_hang_or_leak(physics):
 import jax, psutil, math
 from hopper_mjx.config import PRESETS, replace
 from hopper_mjx.training import make_train
-cfg = replace(PRESETS["quick"], robot={{"physics": "{physics}"}},
+cfg = replace(PRESETS["quick"], robot={{"physics": "{physics}"}}, ddpg={{"n_step": 1}},
               train={{"lanes": 4096, "env_steps_per_iter": 2, "updates_per_iter": 2, "warmup_iters": 0}})
 trainer = make_train(cfg)
 state = trainer.init(jax.random.PRNGKey(0))

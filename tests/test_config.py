@@ -77,6 +77,7 @@ OUT_OF_RANGE = [
     ("train", "iterations", -3),
     ("train", "env_steps_per_iter", 0),
     ("train", "seed", -1),
+    ("train", "stop_at_survival", 1.5),
 ]
 
 

@@ -2,8 +2,9 @@
 pure-DDPG policy (the actor alone sets the flight arm torques) that holds flat ground for 40 s in >= 90% of 32
 seeds that neither training nor its validation used.
 
-Slow: the whole default run (7-20 minutes on 2 cores with a warm compilation cache, by the day), then eval.py on 32 test
-seeds (>= 1,000,000) for 40 s. The assertion is the survival rate, not a time.
+Slow: the whole default run (7-9 minutes on 2 cores with a warm compilation cache on 2026-12-18, more on slower
+days: it stops at the first validation that every seed survives), then eval.py on 32 test seeds (>= 1,000,000) for
+40 s. The assertion is the survival rate, not a time.
 """
 
 from __future__ import annotations

@@ -356,6 +356,17 @@ def test_validation_during_training_exports_the_best_policy(tmp_path):
     assert best["survival"] == max(survival) and best["iteration"] in (1, 2)
     assert (run_dir / "policy_last.npz").is_file()
     assert NumpyPolicy.load(run_dir / "policy_last.npz").metadata["iterations"] == 2
+    # train.stop_at_survival: 0.1 s episodes nobody falls in, so the first validation (100%) ends the run there
+    short = ["--train.eval-every", "1", "--train.eval-seeds", "2", "--train.eval-duration-s", "0.1"]
+    stopped_dir = tmp_path / "stopped"
+    stopped = train_cli(
+        "--run-dir", str(stopped_dir), "--train.iterations", "3", *TINY, *short, "--train.stop-at-survival", "1"
+    )
+    assert stopped.returncode == 0, stopped.stderr[-3000:]
+    assert "stopped at iteration 1 of 3: validation 100% of 2 seeds" in stopped.stdout
+    assert [r["iteration"] for r in csv.DictReader((stopped_dir / "metrics.csv").open())] == ["1"]
+    assert checkpoint.restore_run(stopped_dir)[2] == 1  # the newest checkpoint is the stop's
+    assert NumpyPolicy.load(stopped_dir / "policy.npz").metadata["validation"]["iteration"] == 1
     bad = train_cli("--run-dir", str(tmp_path / "bad"), *TINY, *validate, "--train.eval-scenario", "push_sweep")
     lines = [line for line in bad.stderr.splitlines() if line.strip()]
     assert bad.returncode == 2 and len(lines) == 1 and "train.eval_scenario must be one of" in lines[0], bad.stderr

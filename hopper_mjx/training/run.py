@@ -164,6 +164,7 @@ def train(
     wall_before = log.truncate_after(start) if resume else 0.0  # s spent before this process
     window, started, last = Window(), time.time() - wall_before, None
     progress = _progress(show_progress and is_writer)
+    stop = None  # (iteration, survival) of the validation that reached train.stop_at_survival
 
     def export(path: Path, extra: dict) -> Path:
         counters = {"iterations": int(state.iteration), "env_steps": int(state.env_steps)}
@@ -190,15 +191,24 @@ def train(
                         if best is None or result.survival >= best["survival"]:  # ties: the later, trained longer
                             best = {"iteration": done, "survival": result.survival, "time_up_s": result.time_up_s}
                             export(run_dir / POLICY_FILE, {"validation": best})
+                        if 0 < cfg.train.stop_at_survival <= result.survival:
+                            stop = (done, result.survival)
                 log.write(row)
                 last = row
                 progress.update(task, completed=done, description="training", stats=_stats(row))
                 window = Window()
             else:
                 progress.update(task, completed=done)
-            if done % cfg.train.checkpoint_every == 0 or done == total:
+            if done % cfg.train.checkpoint_every == 0 or done == total or stop is not None:
                 checkpoint.save(mngr, done, state)
+            if stop is not None:
+                break
     log.close()
+    if stop is not None and is_writer:
+        print(
+            f"stopped at iteration {stop[0]} of {total}: validation {stop[1]:.0%} of {cfg.train.eval_seeds} seeds "
+            f">= train.stop_at_survival {cfg.train.stop_at_survival:g}"
+        )
     if last is not None and is_writer:
         print("last log:", _stats(last))
     policy = None

@@ -40,6 +40,7 @@ TINY = [
     "--ddpg.critic-hidden", "32,32",
     "--env.episode-s", "0.05",
     "--train.eval-every", "0",  # the quick preset validates on 32 seeds x 40 s: not in a unit test
+    "--train.stop-at-survival", "0",  # tests that validate run all their iterations unless they ask
     "--devices", "1",  # one program, as tiny_config() compiles it in this process (tests/test_parallel.py splits)
 ]  # fmt: skip
 
@@ -55,6 +56,7 @@ def tiny_config() -> Config:
             "log_every": 1,
             "checkpoint_every": 1,
             "eval_every": 0,
+            "stop_at_survival": 0.0,
         },
         ddpg={"batch_size": 16, "buffer_size": 2000, "actor_hidden": (32, 32), "critic_hidden": (32, 32)},
         env={"episode_s": 0.05},

@@ -344,7 +344,8 @@ def test_init_from_starts_the_learner_from_another_run(straight_run, tmp_path):
 @pytest.mark.slow  # a training run with its validation rollout (~310 s cold, on 2 cores shared with a training run)
 def test_validation_during_training_exports_the_best_policy(tmp_path):
     """--train.eval-every: validation columns in metrics.csv at those iterations, policy.npz is the best validated
-    (its metadata says when and how well), policy_last.npz the last; a bad validation scenario is refused."""
+    (its metadata says when and how well), policy_last.npz the last; train.stop_at_survival ends the run at the
+    first validation that reaches it; a bad validation scenario is refused."""
     run_dir = tmp_path / "validated"
     validate = ["--train.eval-every", "1", "--train.eval-seeds", "2", "--train.eval-duration-s", "0.5"]
     result = train_cli("--run-dir", str(run_dir), "--train.iterations", "2", *TINY, *validate)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import jax
@@ -16,6 +17,16 @@ from hopper_mjx.env import HopperEnv  # noqa: E402
 from hopper_mjx.sim.robot import load_robot  # noqa: E402
 
 ENV_LANES = 4
+MAX_WORKERS = 4  # pytest-xdist workers at most: each compiles the programs its test files share
+
+
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
+    """`-n auto` (pyproject's addopts): one worker per core for the default run, which is mostly single-threaded
+    compiling; one for a run that selects the long checks, which load every core themselves (train.py, 4096
+    lanes) under the suite's 900 s limit per test."""
+    if "not slow" not in (config.option.markexpr or ""):
+        return 1
+    return max(1, min(len(os.sched_getaffinity(0)), MAX_WORKERS))
 
 
 @pytest.fixture(scope="session")

@@ -53,6 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("none", "baseline"),
         help="no learned policy: none = all actuators off (the paper's passive drop), baseline = jump PD + classical flight torques",
     )
+    p.add_argument("--step", type=int, help="with --checkpoint: that checkpoint step (default: the newest)")
     p.add_argument("--scenario", default="all", help=f"one of: {', '.join(names())}")
     p.add_argument("--seeds", type=int, default=64, help="seeds (parallel lanes) per scenario")
     p.add_argument("--seed", type=int, default=FIRST_EVAL_SEED, help=f"first seed, >= {FIRST_EVAL_SEED:,}")
@@ -97,15 +98,15 @@ def parametric_scenario(args: argparse.Namespace) -> list:
     return [getattr(scenarios, args.scenario)(**values)]
 
 
-def load_checkpoint_policy(directory: Path) -> object:
-    """The newest checkpoint's policy (a NumpyPolicy), checked like an exported one."""
+def load_checkpoint_policy(directory: Path, step: int | None = None) -> object:
+    """The newest (or the given) checkpoint's policy (a NumpyPolicy), checked like an exported one."""
     from hopper_mjx import evaluation as ev
     from hopper_mjx.training.checkpoint import CheckpointError, load_policy_from_checkpoint
 
     if not directory.is_dir():
         raise ev.EvalError(f"no checkpoint directory at {str(directory)!r}")
     try:
-        policy = load_policy_from_checkpoint(directory)
+        policy = load_policy_from_checkpoint(directory, step)
     except (CheckpointError, OSError, ValueError, KeyError) as error:
         raise ev.EvalError(f"cannot load a policy from checkpoint {str(directory)!r}: {error}") from None
     return ev.check_policy(policy, str(directory))
@@ -118,12 +119,15 @@ def run(args: argparse.Namespace) -> int:
     ev.check_seeds(args.seed, args.seeds)
     if not (args.video_s > 0 and math.isfinite(args.video_s)):
         raise ev.EvalError(f"--video-s must be a positive number of seconds, got {args.video_s}")
+    if args.step is not None and args.checkpoint is None:
+        raise ev.EvalError("--step picks a checkpoint: give it with --checkpoint RUN_DIR")
     chosen = parametric_scenario(args)
     policy, tags = None, {}
     if args.policy is not None:
         policy, tags = ev.load_policy(args.policy), {"policy": str(args.policy)}
     elif args.checkpoint is not None:
-        policy, tags = load_checkpoint_policy(args.checkpoint), {"checkpoint": str(args.checkpoint)}
+        policy = load_checkpoint_policy(args.checkpoint, args.step)
+        tags = {"checkpoint": str(args.checkpoint)} | ({} if args.step is None else {"step": args.step})
     base = ev.config_from_policy(policy) if policy is not None else None
     cfg = ev.eval_config(ev.learned_controller(base) if policy is not None else args.controller, args.duration_s, base)
     if args.physics:

@@ -478,6 +478,10 @@ class DDPGConfig:
     """Noise scale multiplier per iteration (floored at noise_sigma_min)."""
     noise_sigma_min: float = 0.05
     """Smallest noise scale after decay."""
+    noise_sigma_max: float = 0.0
+    """Per-lane exploration: above noise_sigma, the lanes' noise scales spread log-evenly from noise_sigma (lane 0) to
+    this (the last lane), so a few lanes explore far from the actor while most stay near it (as in Parallel
+    Q-Learning); the decay scales them all. 0 = every lane noise_sigma."""
     reward_scale: float = 1.0
     """Rewards are multiplied by this before learning (the env logs the unscaled ones)."""
     action_l2: float = 0.0
@@ -516,6 +520,7 @@ class DDPGConfig:
             "noise_theta": Bounds(0.0, 2.0, lo_open=True, hi_open=True),  # OU is stable for 0 < theta < 2
             "noise_decay": Bounds(0.0, 1.0, lo_open=True),
             "noise_sigma_min": NON_NEGATIVE,
+            "noise_sigma_max": NON_NEGATIVE,
             "reward_scale": POSITIVE,
             "action_l2": NON_NEGATIVE,
             "target_noise": NON_NEGATIVE,
@@ -530,6 +535,11 @@ class DDPGConfig:
             self.buffer_size >= self.batch_size, f"ddpg.buffer_size {self.buffer_size} < batch_size {self.batch_size}"
         )
         _check(self.noise in ("ou", "gaussian"), f"ddpg.noise must be 'ou' or 'gaussian', got {self.noise!r}")
+        _check(
+            self.noise_sigma_max == 0.0 or self.noise_sigma_max > self.noise_sigma > 0.0,
+            f"ddpg.noise_sigma_max must be 0 (off) or above noise_sigma > 0, got {self.noise_sigma_max} "
+            f"with noise_sigma {self.noise_sigma}",
+        )
         _check(bool(self.actor_hidden) and bool(self.critic_hidden), "ddpg hidden sizes: at least one layer each")
 
 

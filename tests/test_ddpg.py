@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 from toy_tasks import ACTION_DIM, OBS_DIM, evaluate, make_point_mass_trainer
 
-from hopper_mjx.config import DDPGConfig
+from hopper_mjx.config import ConfigError, DDPGConfig
 from hopper_mjx.ddpg import (
     Transition,
     critic_target,
     deployed_actor,
+    lane_scales,
     make_ddpg,
     n_step_transitions,
     noise_decay,
@@ -236,6 +237,23 @@ def test_gaussian_noise_is_memoryless():
     state, noise = noise_sample(state, jax.random.key(0), cfg)
     np.testing.assert_array_equal(state.ou, 0.0)
     assert abs(float(jnp.std(noise)) - 0.2) < 0.01
+
+
+def test_lane_noise_scales_spread_log_evenly_and_decay_together():
+    """ddpg.noise_sigma_max: lane i draws sigma * (max / sigma) ** (i / (lanes - 1)); 5 lanes from 0.05 to 0.8
+    are 0.05, 0.1, 0.2, 0.4, 0.8 (by hand), and the decay scales every lane alike."""
+    cfg = DDPGConfig(noise="gaussian", noise_sigma=0.05, noise_sigma_max=0.8, noise_decay=0.5, noise_sigma_min=0.0)
+    np.testing.assert_allclose(lane_scales(5, cfg), [1.0, 2.0, 4.0, 8.0, 16.0], rtol=1e-6)
+    state = noise_init(5, 2, cfg)
+    key = jax.random.key(3)
+    _, noise = noise_sample(state, key, cfg)
+    per_lane = np.array([0.05, 0.1, 0.2, 0.4, 0.8])[:, None]
+    np.testing.assert_allclose(noise, per_lane * jax.random.normal(key, (5, 2)), rtol=1e-5)
+    _, decayed = noise_sample(noise_decay(state, cfg), key, cfg)
+    np.testing.assert_allclose(decayed, 0.5 * np.asarray(noise), rtol=1e-5)
+    np.testing.assert_array_equal(lane_scales(3, DDPGConfig()), 1.0)  # off by default
+    with pytest.raises(ConfigError, match="noise_sigma_max"):
+        DDPGConfig(noise_sigma=0.1, noise_sigma_max=0.05)
 
 
 def test_noise_decay_floors_at_sigma_min():

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import hashlib
+import json
 import os
 import shutil
 import signal
@@ -21,7 +22,7 @@ import pytest
 from hopper_mjx import evaluation
 from hopper_mjx.config import MODEL_PATH, PRESETS, Config, replace
 from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError
-from hopper_mjx.training import checkpoint, make_train
+from hopper_mjx.training import checkpoint, make_train, selection
 from hopper_mjx.training.run import MetricsLog, _learner_from
 from hopper_mjx.versions import installed_versions
 
@@ -181,6 +182,25 @@ def test_missing_and_corrupt_checkpoints_give_clear_errors(straight_run, tmp_pat
         restored(broken, 3)
     state, step = restored(broken, 2)  # older steps are untouched
     assert step == 2 and int(state.iteration) == 2
+
+
+def test_a_policy_loads_from_a_checkpoint_whose_env_state_changed(straight_run, tmp_path):
+    """A policy needs only the learner: a checkpoint whose environment part no longer fits the config (here its
+    lane count edited, as when a later version adds env state) still gives its learner, leaf for leaf."""
+    moved = tmp_path / "moved"
+    shutil.copytree(straight_run, moved)
+    stored = json.loads((moved / checkpoint.CONFIG_FILE).read_text())
+    stored["config"]["train"]["lanes"] = 16
+    (moved / checkpoint.CONFIG_FILE).write_text(json.dumps(stored))
+    with pytest.raises(checkpoint.CheckpointError, match="corrupt or incompatible"):
+        restored(moved, 3)
+    _, learner, step = checkpoint.restore_learner(moved, 3)
+    state, _ = restored(straight_run, 3)
+    assert step == 3
+    for got, want in zip(jax.tree.leaves(learner), jax.tree.leaves(state.ddpg), strict=True):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    with pytest.raises(checkpoint.CheckpointError, match=r"no checkpoint step 7 .*saved: 1, 2, 3"):
+        checkpoint.restore_learner(moved, 7)
 
 
 def test_killed_while_saving_leaves_the_previous_checkpoint(tmp_path):
@@ -359,6 +379,17 @@ def test_validation_during_training_exports_the_best_policy(tmp_path):
     assert best["survival"] == max(survival) and best["iteration"] in (1, 2)
     assert (run_dir / "policy_last.npz").is_file()
     assert NumpyPolicy.load(run_dir / "policy_last.npz").metadata["iterations"] == 2
+    # Choosing afterwards among the checkpoints on the same validation repeats training's own numbers.
+    chosen = tmp_path / "chosen.npz"
+    assert selection.main([str(run_dir), "--scenario", "flat", "--seeds", "2", "--export", str(chosen)]) == 0
+    rows = json.loads((run_dir / "selection_flat_2.json").read_text())["rows"]
+    assert [r["iteration"] for r in rows] == [1, 2] and [r["survival"] for r in rows] == survival
+    picked = NumpyPolicy.load(chosen)
+    assert picked.metadata["selection"]["iteration"] == selection.best(rows)["iteration"]
+    expected = checkpoint.load_policy_from_checkpoint(run_dir, picked.metadata["iterations"])
+    for (k, b), (k2, b2) in zip(picked.layers, expected.layers, strict=True):
+        np.testing.assert_array_equal(k, k2)
+        np.testing.assert_array_equal(b, b2)
     # train.stop_at_survival: 0.1 s episodes nobody falls in, so the first validation (100%) ends the run there
     short = ["--train.eval-every", "1", "--train.eval-seeds", "2", "--train.eval-duration-s", "0.1"]
     stopped_dir = tmp_path / "stopped"

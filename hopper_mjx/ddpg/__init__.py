@@ -12,7 +12,7 @@ from hopper_mjx.ddpg.learner import (
     soft_update,
 )
 from hopper_mjx.ddpg.networks import Actor, Critic, actor_layers
-from hopper_mjx.ddpg.noise import NoiseState, noise_decay, noise_init, noise_reset, noise_sample
+from hopper_mjx.ddpg.noise import NoiseState, lane_scales, noise_decay, noise_init, noise_reset, noise_sample
 from hopper_mjx.ddpg.normalizer import NormalizerState, normalize, normalizer_init, normalizer_update
 from hopper_mjx.ddpg.replay import ReplayBuffer, replay_init, replay_insert, replay_sample
 from hopper_mjx.ddpg.returns import n_step_transitions
@@ -32,6 +32,7 @@ __all__ = [
     "deployed_actor",
     "make_ddpg",
     "n_step_transitions",
+    "lane_scales",
     "noise_decay",
     "noise_init",
     "noise_reset",

@@ -95,8 +95,8 @@ def save(mngr: ocp.CheckpointManager, step: int, state: Any) -> None:
     mngr.wait_until_finished()
 
 
-def restore(run_dir: str | Path, abstract_state: Any, step: int | None = None) -> tuple[Any, int]:
-    """Restore the newest (or the given) step into the structure of `abstract_state`."""
+def _open_step(run_dir: str | Path, step: int | None) -> tuple[ocp.CheckpointManager, Path, int]:
+    """The run's checkpoint manager (read-only), its folder, and the given step or else the newest."""
     folder = Path(run_dir) / CHECKPOINT_DIR
     if not folder.is_dir():
         raise CheckpointError(f"no checkpoints in {str(run_dir)!r} (expected a {CHECKPOINT_DIR}/ folder)")
@@ -104,6 +104,15 @@ def restore(run_dir: str | Path, abstract_state: Any, step: int | None = None) -
     step = mngr.latest_step() if step is None else step
     if step is None:
         raise CheckpointError(f"no complete checkpoint in {str(folder)!r}")
+    saved = sorted(mngr.all_steps())
+    if step not in saved:
+        raise CheckpointError(f"no checkpoint step {step} in {str(folder)!r} (saved: {', '.join(map(str, saved))})")
+    return mngr, folder, step
+
+
+def restore(run_dir: str | Path, abstract_state: Any, step: int | None = None) -> tuple[Any, int]:
+    """Restore the newest (or the given) step into the structure of `abstract_state`."""
+    mngr, folder, step = _open_step(run_dir, step)
     unplaced = [getattr(a, "sharding", None) is None for a in jax.tree.leaves(abstract_state)]
     abstract_state = jax.tree.map(_placed, abstract_state)
     try:
@@ -184,15 +193,46 @@ def restore_run(run_dir: str | Path, step: int | None = None) -> tuple[Config, A
     return cfg, state, step
 
 
+def restore_learner(run_dir: str | Path, step: int | None = None) -> tuple[Config, Any, int]:
+    """A run's stored config and only the learner (DDPGState) of its newest (or given) checkpoint.
+
+    The learner is the TrainState's first field, so its leaves lead the stored ones: this reads them alone, and
+    so also reads a checkpoint written before the environment's state changed shape, as long as the learner's
+    did not (each leaf's shape and dtype are checked)."""
+    from hopper_mjx.training import make_train  # the training module imports this one's users, not this module
+
+    cfg = load_config(run_dir)
+    mngr, folder, step = _open_step(run_dir, step)
+    abstract = jax.tree.map(_placed, jax.eval_shape(make_train(cfg).init, jax.random.PRNGKey(0)).ddpg)
+    try:
+        item = _pack(abstract)
+        reads = jax.tree.map(
+            lambda a: ocp.ArrayRestoreArgs(sharding=a.sharding, global_shape=a.shape, dtype=a.dtype), item
+        )
+        packed = mngr.restore(step, args=ocp.args.PyTreeRestore(item=item, restore_args=reads, partial_restore=True))
+        learner = _unpack(abstract, packed)
+        for got, want in zip(jax.tree.leaves(learner), jax.tree.leaves(abstract), strict=True):
+            if got.shape != want.shape or got.dtype != want.dtype:
+                raise ValueError(
+                    f"a learner leaf is {got.dtype}{list(got.shape)}, expected {want.dtype}{list(want.shape)}"
+                )
+    except Exception as error:  # orbax raises several types for truncated or foreign files
+        message = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise CheckpointError(
+            f"checkpoint step {step} in {str(folder)!r} holds no learner of this config: {message}"
+        ) from None
+    return cfg, learner, int(step)
+
+
 def load_policy_from_checkpoint(run_dir: str | Path, step: int | None = None) -> NumpyPolicy:
     """The policy of a run's newest (or given) checkpoint, as a NumpyPolicy (exported to a temp file)."""
     import tempfile
 
-    cfg, state, step = restore_run(run_dir, step)
+    cfg, learner, step = restore_learner(run_dir, step)
     with tempfile.TemporaryDirectory() as tmp:
         path = export_policy(
-            deployed_actor(state.ddpg, cfg.ddpg),
-            state.ddpg.normalizer,
+            deployed_actor(learner, cfg.ddpg),
+            learner.normalizer,
             cfg,
             Path(tmp) / "policy.npz",
             f"checkpoint {run_dir} step {step}",

@@ -272,14 +272,14 @@ def _learner_from(cfg: Config, source: str, fresh: Any, shardings: Any | None) -
         step = str(record["iteration"])
     if step and not step.isdigit():
         raise ConfigError(f"train.init_from {source!r}: the step after '@' must be an integer or 'best'")
-    other, state, _ = checkpoint.restore_run(run_dir, int(step) if step else None)
+    other, other_learner, _ = checkpoint.restore_learner(run_dir, int(step) if step else None)
     if (other.ddpg.actor_hidden, other.ddpg.critic_hidden, other.ddpg.twin_critics) != (
         cfg.ddpg.actor_hidden,
         cfg.ddpg.critic_hidden,
         cfg.ddpg.twin_critics,
     ):
         raise ConfigError(f"train.init_from {source!r}: its networks differ from this config's ddpg sizes")
-    learner = state.ddpg.replace(update_count=fresh.update_count)
+    learner = other_learner.replace(update_count=fresh.update_count)
     return parallel.place(learner, shardings)
 
 

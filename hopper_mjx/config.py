@@ -721,7 +721,7 @@ PRESETS: dict[str, Config] = {
     "robust": Config(
         robot=C_ROBOT,
         env=PURE_ENV,
-        ddpg=dataclasses.replace(PURE_DDPG, n_step=5),
+        ddpg=dataclasses.replace(PURE_DDPG, n_step=5, noise_sigma_max=0.3),  # per-lane exploration: docs/learning.md
         disturbances=ROBUST_DISTURBANCES,
         train=TrainConfig(lanes=128, iterations=2000, keep_checkpoints=20, eval_scenario="push32_dirs", **VALIDATED),
     ),

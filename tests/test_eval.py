@@ -376,3 +376,22 @@ def test_heading_scenarios_report_where_in_the_hop_the_push_began():
     assert not any(
         "after a touchdown" in line for line in ev.format_table([{**row, "params": {"kind": "fixed"}}]).splitlines()
     )
+
+
+@pytest.mark.slow  # compiles the env step for 4 lanes and a one-seed evaluation rollout on the C engine (~2 min)
+def test_recovery_search_starts_from_the_classical_controllers_own_fall():
+    """The search's lane 0 adds no torque: it must fall in the very control step eval.py's classical controller
+    falls in on that seed (the state copied from before the push is the evaluation's own), and the search must
+    refuse a scenario without a push."""
+    from hopper_mjx.config import replace
+    from hopper_mjx.evaluation.recovery import Search, search_recovery
+
+    seed = 1_000_006  # push_random: 25 N late in flight, fatal to the classical controller
+    record = search_recovery(Search(seed=seed, samples=4, after_s=4.0), log=lambda _: None)
+    cfg = replace(ev.eval_config("baseline", 40.0), robot={"physics": "mujoco-c"})
+    acc = ev.Evaluator(cfg, 1, None, record=1).run_plan(sc.SCENARIOS["push_random"], seed)["acc"]
+    assert bool(acc["fell"][0])
+    fell_at = (int(acc["end_step"][0]) - 1) * cfg.env.control_dt  # s, the start of the step it fell in
+    assert record["rounds"][0]["classical_up_s"] == pytest.approx(fell_at - record["push_start_s"], abs=1e-6)
+    with pytest.raises(ev.EvalError, match="push"):
+        search_recovery(Search(scenario="drop3", samples=4), log=lambda _: None)

@@ -1,6 +1,6 @@
 """Could any arm torques have survived this disturbance? A sampling search over open-loop arm torques.
 
-Every controller here falls on the same push_random seeds (the pushes that begin late in flight). Whether that
+Every controller here falls on mostly the same push_random seeds (pushed late in flight, mostly). Whether that
 is the robot's limit or the controllers' is a question the batched env answers directly: copy the lane's state
 from just before the push into many lanes, add a different random sequence of arm torques to each for a few
 seconds after the push begins (on top of the classical controller, which carries on alone afterwards), and count

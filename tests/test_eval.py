@@ -158,6 +158,7 @@ def test_short_run_writes_table_figures_and_json(tmp_path, capsys, baseline):
         (["--policy", "{tmp}/missing.npz"], "no policy file"),
         (["--checkpoint", "{tmp}/no_such_run"], "no checkpoint directory"),
         (["--checkpoint", "{tmp}"], "cannot load a policy from checkpoint"),
+        (["--controller", "baseline", "--step", "3"], "--step picks a checkpoint"),
         (["--controller", "baseline", "--scenario", "moonwalk"], "unknown scenario 'moonwalk'"),
         (["--controller", "baseline", "--seed", "5"], "--seed must be >= 1,000,000"),
         (["--controller", "baseline", "--scenario", "flat", "--force", "30"], "--force do not apply"),
@@ -376,6 +377,18 @@ def test_heading_scenarios_report_where_in_the_hop_the_push_began():
     assert not any(
         "after a touchdown" in line for line in ev.format_table([{**row, "params": {"kind": "fixed"}}]).splitlines()
     )
+
+
+def test_recovery_search_refuses_bad_settings():
+    from hopper_mjx.evaluation.recovery import Search
+
+    for bad, message in (
+        ({"phases": "stance"}, "--phases"),
+        ({"samples": 1}, "--samples"),
+        ({"sigma": 0.0}, "--sigma"),
+    ):
+        with pytest.raises(ev.EvalError, match=message):
+            Search(**bad)
 
 
 @pytest.mark.slow  # compiles the env step for 4 lanes and a one-seed evaluation rollout on the C engine (~2 min)

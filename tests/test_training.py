@@ -203,6 +203,21 @@ def test_a_policy_loads_from_a_checkpoint_whose_env_state_changed(straight_run, 
         checkpoint.restore_learner(moved, 7)
 
 
+def test_selection_refuses_bad_input_in_one_line(straight_run, tmp_path, capsys):
+    """No checkpoints, an unsaved step, a bad --steps list, a sweep scenario: a clear error, nothing written."""
+    cases = [
+        ([str(tmp_path)], 1, "no checkpoints"),
+        ([str(straight_run), "--steps", "9"], 1, "no checkpoint step 9"),
+        ([str(straight_run), "--steps", "1,x"], 2, "--steps expects comma-separated integers"),
+        ([str(straight_run), "--scenario", "push_sweep"], 1, "train.eval_scenario must be one of"),
+    ]
+    for argv, code, message in cases:
+        assert selection.main(argv) == code
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, err
+    assert not list(straight_run.glob("selection_*.json"))
+
+
 def test_killed_while_saving_leaves_the_previous_checkpoint(tmp_path):
     """SIGKILL during a (large, slow) save: the half-written step is ignored, the previous one restores."""
     script = textwrap.dedent(

@@ -53,11 +53,15 @@ class Search:
     after_s: float = 10.0  # s after the push begins a lane must stay up to count
     rng_seed: int = 0
 
+    def __post_init__(self) -> None:
+        if self.phases not in ("flight", "all"):
+            raise EvalError(f"--phases must be 'flight' or 'all', got {self.phases!r}")
+        if self.samples < 2 or self.iterations < 1 or not self.sigma > 0:
+            raise EvalError(f"--samples must be >= 2, --iterations >= 1 and --sigma > 0, got {self}")
+
 
 def recovery_env(search: Search) -> HopperEnv:
     """The classical controller with an added torque: in flight, or in every phase (stance PD + the addition)."""
-    if search.phases not in ("flight", "all"):
-        raise EvalError(f"--phases must be 'flight' or 'all', got {search.phases!r}")
     stance = 1.0 if search.phases == "all" else 0.0
     # The README's classical column: eval.py --controller baseline --physics mujoco-c (the default config's frames).
     base = replace(Config(), robot={"physics": "mujoco-c"}, env={"stance_correction": stance})
@@ -78,21 +82,22 @@ def state_before_push(env: HopperEnv, search: Search) -> tuple[EnvState, float]:
         raise EvalError(f"scenario {search.scenario!r} has no push")
     state = env.reset(jax.random.PRNGKey(search.seed), 1, schedule_for([push]))
     steps = int(round((push.push_start - LEAD_S) / env.cfg.env.control_dt))
-    state, fell = _advance(env, state, steps)
+    state, fell = _advance(env, state, jnp.int32(steps))
     if bool(fell):
         raise EvalError(f"seed {search.seed} fell before its push at {push.push_start} s")
     return state, push.push_start
 
 
-@partial(jax.jit, static_argnums=(0, 2))
-def _advance(env: HopperEnv, state: EnvState, steps: int) -> tuple[EnvState, jax.Array]:
-    def body(carry: tuple, _: None) -> tuple:
+@partial(jax.jit, static_argnums=0)
+def _advance(env: HopperEnv, state: EnvState, steps: jax.Array) -> tuple[EnvState, jax.Array]:
+    """`steps` control steps of the classical controller; a traced count, so every seed reuses one compile."""
+
+    def body(_: jax.Array, carry: tuple) -> tuple:
         s, fell = carry
         s = env.step(s, jnp.zeros((1, ACTION_DIM)))
-        return (s, fell | s.lanes.terminated[0]), None
+        return s, fell | s.lanes.terminated[0]
 
-    (state, fell), _ = jax.lax.scan(body, (state, jnp.bool_(False)), None, length=steps)
-    return state, fell
+    return jax.lax.fori_loop(0, steps, body, (state, jnp.bool_(False)))
 
 
 def make_trial(env: HopperEnv, search: Search) -> tuple[Callable, int, int]:
@@ -171,10 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     args = vars(p.parse_args(argv))
     out = args.pop("out")
     try:
-        search = Search(**args)
-        if search.samples < 2 or search.iterations < 1 or not search.sigma > 0:
-            raise EvalError("--samples must be >= 2, --iterations >= 1 and --sigma > 0")
-        record = search_recovery(search)
+        record = search_recovery(Search(**args))
     except (EvalError, ConfigError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

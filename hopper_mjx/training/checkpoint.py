@@ -95,7 +95,7 @@ def save(mngr: ocp.CheckpointManager, step: int, state: Any) -> None:
     mngr.wait_until_finished()
 
 
-def _open_step(run_dir: str | Path, step: int | None) -> tuple[ocp.CheckpointManager, Path, int]:
+def open_step(run_dir: str | Path, step: int | None) -> tuple[ocp.CheckpointManager, Path, int]:
     """The run's checkpoint manager (read-only), its folder, and the given step or else the newest."""
     folder = Path(run_dir) / CHECKPOINT_DIR
     if not folder.is_dir():
@@ -112,7 +112,7 @@ def _open_step(run_dir: str | Path, step: int | None) -> tuple[ocp.CheckpointMan
 
 def restore(run_dir: str | Path, abstract_state: Any, step: int | None = None) -> tuple[Any, int]:
     """Restore the newest (or the given) step into the structure of `abstract_state`."""
-    mngr, folder, step = _open_step(run_dir, step)
+    mngr, folder, step = open_step(run_dir, step)
     unplaced = [getattr(a, "sharding", None) is None for a in jax.tree.leaves(abstract_state)]
     abstract_state = jax.tree.map(_placed, abstract_state)
     try:
@@ -202,7 +202,7 @@ def restore_learner(run_dir: str | Path, step: int | None = None) -> tuple[Confi
     from hopper_mjx.training import make_train  # the training module imports this one's users, not this module
 
     cfg = load_config(run_dir)
-    mngr, folder, step = _open_step(run_dir, step)
+    mngr, folder, step = open_step(run_dir, step)
     abstract = jax.tree.map(_placed, jax.eval_shape(make_train(cfg).init, jax.random.PRNGKey(0)).ddpg)
     try:
         item = _pack(abstract)

@@ -26,9 +26,8 @@ from hopper_mjx.training import checkpoint
 
 def checkpoint_steps(run_dir: str | Path) -> list[int]:
     """The run's complete checkpoints, oldest first."""
-    if not (Path(run_dir) / checkpoint.CHECKPOINT_DIR).is_dir():
-        raise checkpoint.CheckpointError(f"no checkpoints in {str(run_dir)!r}")
-    return sorted(int(s) for s in checkpoint.manager(run_dir, read_only=True).all_steps())
+    mngr, _, _ = checkpoint.open_step(run_dir, None)  # the same errors as a restore: no folder, no checkpoint
+    return sorted(int(s) for s in mngr.all_steps())
 
 
 def validate_checkpoints(

@@ -707,11 +707,12 @@ PRESETS: dict[str, Config] = {
         train=TrainConfig(lanes=128, iterations=600, stop_at_survival=1.0, **(VALIDATED | {"eval_every": 50})),
     ),
     # policies/paper.npz: the paper's setting (no disturbances while training), on MuJoCo's C engine (the fastest
-    # backend on a CPU; --robot.physics mjx works too).
+    # backend on a CPU; --robot.physics mjx works too), with per-lane exploration scales; its checkpoint is then
+    # chosen on push_random's validation seeds (hopper_mjx.training.selection; docs/learning.md).
     "paper": Config(
         robot=C_ROBOT,
         env=PURE_ENV,
-        ddpg=PURE_DDPG,
+        ddpg=dataclasses.replace(PURE_DDPG, noise_sigma_max=0.3),
         train=TrainConfig(lanes=128, iterations=1200, keep_checkpoints=12, **VALIDATED),
     ),
     # policies/robust.npz: the paper's split of work trained with disturbances from scratch (starting from a paper

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
 import subprocess
 from pathlib import Path
@@ -37,10 +38,21 @@ def manager(run_dir: str | Path, keep: int = 3, read_only: bool = False) -> ocp.
     Orbax writes into a temporary folder and renames it when complete, so a process killed mid-save leaves
     the previous checkpoint as the latest one.
     """
+    if not read_only:
+        options = ocp.CheckpointManagerOptions(max_to_keep=keep, enable_async_checkpointing=False)
+        return ocp.CheckpointManager(Path(run_dir).resolve() / CHECKPOINT_DIR, options=options)
+    # Reading only: options that orbax need not override, and its "directory is read only" warning (one per
+    # checkpoint opened, three lines per row of a checkpoint selection) kept out of the user's terminal.
     options = ocp.CheckpointManagerOptions(
-        max_to_keep=keep, create=not read_only, enable_async_checkpointing=False, read_only=read_only
+        max_to_keep=None, save_interval_steps=0, create=False, enable_async_checkpointing=False, read_only=True
     )
-    return ocp.CheckpointManager(Path(run_dir).resolve() / CHECKPOINT_DIR, options=options)
+    absl_logger = logging.getLogger("absl")
+    level = absl_logger.level
+    absl_logger.setLevel(logging.ERROR)
+    try:
+        return ocp.CheckpointManager(Path(run_dir).resolve() / CHECKPOINT_DIR, options=options)
+    finally:
+        absl_logger.setLevel(level)
 
 
 def save_config(run_dir: str | Path, cfg: Config, command: str) -> None:

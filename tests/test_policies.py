@@ -25,6 +25,11 @@ def test_committed_policy_is_pure_ddpg_on_this_model(name):
     assert env["policy_in_all_phases"] is ALL_PHASES[name]
     assert policy.obs_dim == OBS_DIM and tuple(policy.obs_names) == OBS_NAMES and policy.action_dim == 2
     assert policy.metadata["model_sha256"] == model_sha256(MODEL_PATH), "trained on another MJCF than the committed one"
-    assert policy.metadata["validation"]["survival"] >= 0.9  # chosen on validation seeds
+    # chosen on validation seeds: by training's own validation, or afterwards among the checkpoints (selection)
+    chosen = policy.metadata.get("selection") or policy.metadata["validation"]
+    assert chosen["survival"] >= 0.9
+    if name == "paper.npz":  # the paper's setting: no disturbance while training
+        dist = policy.metadata["config"]["disturbances"]
+        assert dist["push_prob"] == dist["drop_prob"] == dist["tilt_prob"] == 0.0
     action = policy(np.zeros((3, OBS_DIM), np.float32))
     assert action.shape == (3, 2) and np.all(np.abs(action) <= 1.0)

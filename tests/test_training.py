@@ -210,6 +210,8 @@ def test_selection_refuses_bad_input_in_one_line(straight_run, tmp_path, capsys)
         ([str(straight_run), "--steps", "9"], 1, "no checkpoint step 9"),
         ([str(straight_run), "--steps", "1,x"], 2, "--steps expects comma-separated integers"),
         ([str(straight_run), "--scenario", "push_sweep"], 1, "train.eval_scenario must be one of"),
+        ([str(straight_run), "--scenario", "flat,push_sweep"], 1, "train.eval_scenario must be one of"),
+        ([str(straight_run), "--scenario", "flat,flat"], 1, "scenarios must be distinct"),
     ]
     for argv, code, message in cases:
         assert selection.main(argv) == code
@@ -401,10 +403,20 @@ def test_validation_during_training_exports_the_best_policy(tmp_path):
     assert [r["iteration"] for r in rows] == [1, 2] and [r["survival"] for r in rows] == survival
     picked = NumpyPolicy.load(chosen)
     assert picked.metadata["selection"]["iteration"] == selection.best(rows)["iteration"]
+    assert picked.metadata["training_command"].startswith("python train.py")  # the run's own recipe beside the pick
+    assert str(run_dir) in picked.metadata["training_command"]
     expected = checkpoint.load_policy_from_checkpoint(run_dir, picked.metadata["iterations"])
     for (k, b), (k2, b2) in zip(picked.layers, expected.layers, strict=True):
         np.testing.assert_array_equal(k, k2)
         np.testing.assert_array_equal(b, b2)
+    # Two scenarios: each keeps its own figures (flat's are training's again) and the row ranks by their mean.
+    assert selection.main([str(run_dir), "--scenario", "flat,push25", "--seeds", "2"]) == 0
+    rows = json.loads((run_dir / "selection_flat+push25_2.json").read_text())["rows"]
+    assert [r["by_scenario"]["flat"]["survival"] for r in rows] == survival
+    for r in rows:
+        assert r["survival"] == pytest.approx(
+            (r["by_scenario"]["flat"]["survival"] + r["by_scenario"]["push25"]["survival"]) / 2
+        )
     # train.stop_at_survival: 0.1 s episodes nobody falls in, so the first validation (100%) ends the run there
     short = ["--train.eval-every", "1", "--train.eval-seeds", "2", "--train.eval-duration-s", "0.1"]
     stopped_dir = tmp_path / "stopped"

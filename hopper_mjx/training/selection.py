@@ -7,8 +7,10 @@ saved checkpoints on more seeds of the scenario it must hold, still from VALIDAT
 
     python -m hopper_mjx.training.selection runs/paper --scenario push_random --seeds 100 --export runs/paper/policy_push_random.npz
 
-One compiled rollout serves every checkpoint (the weights are data). The rows are written beside the run as
-selection_<scenario>_<seeds>.json; the export records the choice in its metadata ("selection").
+Several scenarios (`--scenario push_random,push32_dirs`) rank the checkpoints by their mean survival over them.
+One compiled rollout per scenario serves every checkpoint (the weights are data). The rows are written beside
+the run as selection_<scenarios joined by +>_<seeds>.json; the export records the choice in its metadata
+("selection") with the run's own training command.
 """
 
 from __future__ import annotations
@@ -32,41 +34,52 @@ def checkpoint_steps(run_dir: str | Path) -> list[int]:
 
 def validate_checkpoints(
     run_dir: str | Path,
-    scenario: str,
+    scenarios: str | Sequence[str],
     seeds: int,
     steps: Sequence[int] | None = None,
     physics: str | None = None,
     log: Callable[[str], None] = print,
 ) -> list[dict]:
-    """Each checkpoint's deployed actor on `seeds` validation seeds of `scenario` (40 s, the run's own
-    validation length): one row per step with its survival, mean time up (s), mean hops and wall-clock (s)."""
+    """Each checkpoint's deployed actor on `seeds` validation seeds of each scenario (40 s, the run's own
+    validation length): one row per step with its survival, mean time up (s) and mean hops, each the mean over
+    the scenarios, its wall-clock (s), and with several scenarios each one's own figures ("by_scenario")."""
     from hopper_mjx.evaluation.setup import policy_params
     from hopper_mjx.training.validation import Validator
 
+    names = [scenarios] if isinstance(scenarios, str) else list(scenarios)
+    if not names or len(set(names)) != len(names):
+        raise ConfigError(f"scenarios must be distinct and at least one, got {names}")
     steps = list(steps) if steps else checkpoint_steps(run_dir)
     cfg = checkpoint.load_config(run_dir)
-    cfg = replace(cfg, train={"eval_scenario": scenario, "eval_seeds": seeds})
     if physics:
         cfg = replace(cfg, robot={"physics": physics})
-    validator = Validator(cfg)  # checks the scenario and the seed count before anything runs
+    # every scenario and the seed count are checked before anything runs
+    validators = {name: Validator(replace(cfg, train={"eval_scenario": name, "eval_seeds": seeds})) for name in names}
     rows = []
     for step in steps:
-        policy = checkpoint.load_policy_from_checkpoint(run_dir, step)
-        result = validator.run(policy_params(policy), step)
-        rows.append(
-            {
-                "iteration": step,
+        params = policy_params(checkpoint.load_policy_from_checkpoint(run_dir, step))
+        results = {}
+        for name, validator in validators.items():
+            result = validator.run(params, step)
+            results[name] = {
                 "survival": result.survival,
                 "time_up_s": result.time_up_s,
                 "hops": result.hops,
                 "seconds": result.seconds,
             }
-        )
-        log(
-            f"checkpoint {step:>6}: {result.survival:6.1%} of {seeds} seeds survive {scenario} "
-            f"(mean time up {result.time_up_s:.1f} s, {result.seconds:.0f} s)"
-        )
+            log(
+                f"checkpoint {step:>6}: {result.survival:6.1%} of {seeds} seeds survive {name} "
+                f"(mean time up {result.time_up_s:.1f} s, {result.seconds:.0f} s)"
+            )
+        row = {"iteration": step, **{k: sum(r[k] for r in results.values()) / len(names) for k in AVERAGED}}
+        row["seconds"] = sum(r["seconds"] for r in results.values())
+        if len(names) > 1:
+            row["by_scenario"] = results
+        rows.append(row)
     return rows
+
+
+AVERAGED = ("survival", "time_up_s", "hops")  # a row's figures over its scenarios
 
 
 def best(rows: Sequence[dict]) -> dict:
@@ -83,7 +96,11 @@ def build_parser() -> argparse.ArgumentParser:
         allow_abbrev=False,
     )
     p.add_argument("run_dir", type=Path, help="a training run directory (with checkpoints/ and config.json)")
-    p.add_argument("--scenario", default="flat", help="a scenario of eval.py (not push_sweep); default flat")
+    p.add_argument(
+        "--scenario",
+        default="flat",
+        help="a scenario of eval.py (not push_sweep), or several comma-separated, ranked by mean survival; default flat",
+    )
     p.add_argument("--seeds", type=int, default=100, help="validation seeds per checkpoint (from 2,000,000)")
     p.add_argument("--steps", default="", help="comma-separated checkpoint steps (default: every saved one)")
     p.add_argument("--physics", choices=("mjx", "mujoco-c"), help="physics to validate on (default: the run's)")
@@ -98,23 +115,26 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError:
         print(f"error: --steps expects comma-separated integers, got {args.steps!r}", file=sys.stderr)
         return 2
+    scenarios = [s.strip() for s in args.scenario.split(",")]
     try:
-        rows = validate_checkpoints(args.run_dir, args.scenario, args.seeds, steps, args.physics)
+        rows = validate_checkpoints(args.run_dir, scenarios, args.seeds, steps, args.physics)
         chosen = best(rows)
         record = {"scenario": args.scenario, "seeds": args.seeds, "physics": args.physics, "rows": rows}
-        out = args.run_dir / f"selection_{args.scenario}_{args.seeds}.json"
+        out = args.run_dir / f"selection_{'+'.join(scenarios)}_{args.seeds}.json"
         out.write_text(json.dumps(record, indent=1) + "\n")
-        print(f"best: checkpoint {chosen['iteration']} ({chosen['survival']:.1%}); wrote {out}")
+        mean = " (mean over the scenarios)" if len(scenarios) > 1 else ""
+        print(f"best: checkpoint {chosen['iteration']} ({chosen['survival']:.1%}{mean}); wrote {out}")
         if args.export:
             cfg, learner, step = checkpoint.restore_learner(args.run_dir, chosen["iteration"])
             selection = {"scenario": args.scenario, "seeds": args.seeds, **chosen}
+            trained_by = json.loads((args.run_dir / checkpoint.CONFIG_FILE).read_text()).get("command", "")
             path = checkpoint.export_policy(
                 deployed_actor(learner, cfg.ddpg),
                 learner.normalizer,
                 cfg,
                 args.export,
                 " ".join(["python -m hopper_mjx.training.selection", *(argv if argv is not None else sys.argv[1:])]),
-                {"iterations": step, "selection": selection},
+                {"iterations": step, "selection": selection, "training_command": trained_by},
             )
             print(f"exported checkpoint {step} -> {path}")
     except (ConfigError, checkpoint.CheckpointError, OSError) as error:

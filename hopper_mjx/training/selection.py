@@ -32,6 +32,9 @@ def checkpoint_steps(run_dir: str | Path) -> list[int]:
     return sorted(int(s) for s in mngr.all_steps())
 
 
+AVERAGED = ("survival", "time_up_s", "hops")  # a row's figures, each the mean over its scenarios
+
+
 def validate_checkpoints(
     run_dir: str | Path,
     scenarios: str | Sequence[str],
@@ -77,9 +80,6 @@ def validate_checkpoints(
             row["by_scenario"] = results
         rows.append(row)
     return rows
-
-
-AVERAGED = ("survival", "time_up_s", "hops")  # a row's figures over its scenarios
 
 
 def best(rows: Sequence[dict]) -> dict:

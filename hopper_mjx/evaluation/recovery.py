@@ -33,7 +33,7 @@ from hopper_mjx.config import Config, ConfigError, replace
 from hopper_mjx.env import ACTION_DIM, EnvState, HopperEnv
 from hopper_mjx.evaluation.rollout import schedule_for
 from hopper_mjx.evaluation.scenarios import SCENARIOS
-from hopper_mjx.evaluation.setup import FIRST_EVAL_SEED, EvalError, check_seeds, eval_config
+from hopper_mjx.evaluation.setup import FIRST_EVAL_SEED, EvalError, check_seeds, enable_compilation_cache, eval_config
 
 LEAD_S = 0.1  # s simulated from the copied state before the push begins (nothing added there)
 
@@ -175,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", help="also write the record here (JSON)")
     args = vars(p.parse_args(argv))
     out = args.pop("out")
+    enable_compilation_cache()  # one process per seed: the next seed loads the compiled rollouts from disk
     try:
         record = search_recovery(Search(**args))
     except (EvalError, ConfigError) as error:

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hopper_mjx.config import Config, ConfigError, DisturbanceConfig, EnvConfig, config_from_dict, replace
+from hopper_mjx.config import MODEL_PATH, Config, ConfigError, DisturbanceConfig, EnvConfig, config_from_dict, replace
 from hopper_mjx.env import ACTION_DIM
 from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError
 from hopper_mjx.sim.robot import model_sha256
@@ -38,7 +38,10 @@ class EvalError(Exception):
     """A user-facing problem (bad seed, policy, checkpoint); the message is one line that says what to do."""
 
 
-def enable_compilation_cache(path: str | Path) -> None:
+REPO_CACHE = MODEL_PATH.parent.parent / ".jax_cache"  # the one train.py and eval.py use
+
+
+def enable_compilation_cache(path: str | Path = REPO_CACHE) -> None:
     """Keep compiled rollouts on disk: a second run of the same config skips most of the 20-60 s compile."""
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)

@@ -109,7 +109,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from hopper_mjx.evaluation.setup import enable_compilation_cache
+
     args = build_parser().parse_args(argv)
+    enable_compilation_cache()  # the validation rollouts train.py compiled (or an earlier selection) load from disk
     try:
         steps = [int(s) for s in args.steps.split(",") if s.strip()]
     except ValueError:

@@ -81,6 +81,7 @@ def validate_numbers(obj: object, section: str, bounds: dict[str, Bounds]) -> No
 
 
 PHYSICS_BACKENDS = ("mjx", "mujoco-c")
+C_BRIDGES = ("auto", "ffi", "callback")
 REWARDS = ("paper", "paper_fixed", "balance", "steady")
 OBS_FRAMES = ("world", "heading")
 TOE_HEIGHTS = ("world", "ground")
@@ -135,11 +136,15 @@ class RobotConfig:
     """CG line-search iterations (MuJoCo default 50)."""
     physics: str = "mjx"
     """Physics backend: 'mjx' (MJX under jit/vmap; any device) or 'mujoco-c' (MuJoCo's C engine for all lanes
-    per step via mujoco.batch, called from the jitted step; CPU, one JAX device; fastest on a CPU)."""
+    per step, called from the jitted step through robot.c_bridge; CPU, one JAX device; fastest on a CPU)."""
     impl: str = "jax"
     """MJX implementation when physics='mjx': 'jax' (default) or 'warp' (the `warp` extra; HopperEnv does not run it yet)."""
     c_threads: int = 0
     """Threads of MuJoCo's C engine when physics='mujoco-c'; 0 = one per CPU core."""
+    c_bridge: str = "auto"
+    """How the jitted step reaches the C engine when physics='mujoco-c': 'ffi' (an XLA FFI handler in C++, built
+    with the system's C++ compiler on first use), 'callback' (jax.pure_callback into mujoco.batch; slower per
+    substep) or 'auto' (ffi where it builds, else callback with a warning). Both give the same numbers."""
 
     def __post_init__(self) -> None:
         positive = ("torso_mass", "arm_mass", "link_mass", "toe_mass")
@@ -157,6 +162,7 @@ class RobotConfig:
             self.physics in PHYSICS_BACKENDS, f"robot.physics must be one of {PHYSICS_BACKENDS}, got {self.physics!r}"
         )
         _check(self.physics == "mjx" or self.impl == "jax", "robot.impl='warp' needs robot.physics='mjx'")
+        _check(self.c_bridge in C_BRIDGES, f"robot.c_bridge must be one of {C_BRIDGES}, got {self.c_bridge!r}")
 
 
 @dataclass(frozen=True)

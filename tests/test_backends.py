@@ -96,6 +96,27 @@ def test_c_step_carries_the_warm_start_and_flags_diverging_lanes(c_robot):
     assert np.all(np.isfinite(out.qpos[0])) and np.all(np.isnan(out.qpos[1])) and np.all(np.isnan(out.qvel[1]))
 
 
+def test_c_bridges_agree(c_robot):
+    """The FFI handler (c_step.cc) and the pure_callback bridge give the same numbers, bit for bit, for a batch of
+    lanes in contact, pushed and controlled differently, and both flag a lane that MuJoCo resets; the handler also
+    flags one reset at time 0 (the callback's time check cannot tell that one, so lane 4 is not compared)."""
+    from hopper_mjx.sim.c_physics import CStep
+
+    model = c_robot.mj_model
+    data = mjx.put_data(model, _in_contact(model))
+    batch = jax.tree.map(lambda x: jnp.stack([x] * 5), data)
+    ctrl = jnp.asarray(np.random.default_rng(0).uniform(-1.0, 1.0, (5, model.nu)), jnp.float32)
+    batch = batch.replace(ctrl=ctrl, qvel=batch.qvel.at[3].set(1e30), time=batch.time.at[4].set(0.0))
+    batch = batch.replace(qvel=batch.qvel.at[4].set(1e30))  # lane 4 blows up from time 0
+    ffi, callback = (jax.jit(jax.vmap(CStep(model, 2, bridge))) for bridge in ("ffi", "callback"))
+    a, b = ffi(batch), callback(batch)
+    for f in ("time", "qpos", "qvel", "act", "qacc_warmstart", "sensordata"):
+        assert np.array_equal(np.asarray(getattr(a, f))[:4], np.asarray(getattr(b, f))[:4], equal_nan=True), f
+    assert np.all(np.isfinite(a.qpos[:3])) and np.all(np.isnan(a.qpos[3:])) and np.all(np.isnan(a.qvel[3:]))
+    stepped = jax.jit(jax.vmap(lambda d: CStep(model, 1, "ffi")(CStep(model, 1, "ffi")(d))))(batch)
+    assert np.array_equal(stepped.qpos[:3], jax.vmap(CStep(model, 2, "ffi"))(a).qpos[:3]), "threads do not matter"
+
+
 def test_env_backends_agree(baseline_env, baseline_step, c_robot):
     """The same env (baseline controllers) on MJX and on the C engine from the same reset: equal observations
     before the first touchdown (float32 round-off), then both hop on, touchdown for touchdown."""
@@ -171,6 +192,28 @@ def test_bad_backend_inputs(tmp_path):
         RobotConfig(physics="mujoco-c", impl="warp")
     with pytest.raises(ConfigError, match="c_threads"):
         RobotConfig(c_threads=-1)
+    with pytest.raises(ConfigError, match="c_bridge must be one of"):
+        RobotConfig(c_bridge="ctypes")
+    # No compiler: 'auto' warns once and takes the callback, 'ffi' is refused in one line (a fresh build dir).
+    script = (
+        "import warnings; from hopper_mjx.sim.c_physics import c_step; from hopper_mjx.sim.robot import load_robot\n"
+        "from hopper_mjx.config import RobotConfig, ConfigError\n"
+        "m = load_robot(RobotConfig(physics='mujoco-c')).mj_model\n"
+        "with warnings.catch_warnings(record=True) as w:\n"
+        "    warnings.simplefilter('always'); print(c_step(m, 1, 'auto').bridge, len(w), 'compiler' in str(w[0].message))\n"
+        "try:\n    c_step(m, 1, 'ffi')\nexcept ConfigError as e:\n    print('refused', 'compiler' in str(e))\n"
+    )
+    no_compiler = {**os.environ, "CXX": "/nonexistent/c++", "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    result = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, env=no_compiler, timeout=300
+    )
+    assert result.stdout.split() == ["callback", "1", "True", "refused", "True"], result.stderr[-2000:]
+    # A build directory that cannot be made (the cache "dir" is a file): the same fallback, saying where.
+    (tmp_path / "not_a_dir").write_text("")
+    unwritable = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "not_a_dir")}
+    result = subprocess.run([sys.executable, "-c", script.replace("'compiler'", "'not_a_dir'")], capture_output=True,
+                            text=True, env=unwritable, timeout=300)  # fmt: skip
+    assert result.stdout.split() == ["callback", "1", "True", "refused", "True"], result.stderr[-2000:]
     # Two devices: the C engine runs on the host's threads, so the CLI refuses in one line.
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
     result = subprocess.run(

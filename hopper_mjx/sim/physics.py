@@ -34,7 +34,7 @@ def lane_step(robot: Robot) -> Callable[[mjx.Data], mjx.Data]:
     if robot.cfg.physics == "mujoco-c":
         from hopper_mjx.sim.c_physics import c_step
 
-        return c_step(robot.mj_model, robot.cfg.c_threads)
+        return c_step(robot.mj_model, robot.cfg.c_threads, robot.cfg.c_bridge)
     return partial(mjx.step, robot.mjx_model)
 
 

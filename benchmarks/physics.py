@@ -1,5 +1,6 @@
 """Physics throughput of the hopper: MJX (jax, warp) and physics='mujoco-c' (MuJoCo C called from the jitted
-step, "jax+mujoco-c") against MuJoCo's own C stepping (mujoco.batch, 2 threads) on the same MjModel.
+step through its FFI handler, "jax+mujoco-c", and through the pure_callback, "jax+mujoco-c-callback": robot.c_bridge)
+against MuJoCo's own C stepping (mujoco.batch, 2 threads) on the same MjModel.
 
 Every backend steps the same lanes (the robot's rest pose lifted 0.2 m, small random tilt, speed and arm
 angles) under the same bounded random torques (|T1| <= 3 N*m, |T2|, |T3| <= 1 N*m, new each call), one
@@ -132,7 +133,7 @@ def case_mjx(case: dict[str, Any]) -> dict[str, Any]:
     from hopper_mjx.sim.robot import load_robot
 
     lanes, calls, impl, warmup = case["lanes"], case["calls"], case["impl"], case.get("warmup", 0)
-    overrides = {k: case[k] for k in ("solver_iterations", "ls_iterations", "physics") if k in case}
+    overrides = {k: case[k] for k in ("solver_iterations", "ls_iterations", "physics", "c_bridge") if k in case}
     robot = load_robot(RobotConfig(impl=impl, **overrides))
     model = robot.mj_model
     step = make_physics_step(robot, n_substeps=N_SUBSTEPS)
@@ -366,8 +367,10 @@ def plan(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Plan:
             cases.append(Case(label, skip=warp_missing))
         else:
             cases.append(physics_case({"kind": "mjx", "impl": "warp", **base}, label))
-        label = {"backend": "jax+mujoco-c", "lanes": lanes}  # physics='mujoco-c': C steps inside the jitted step
-        cases.append(physics_case({"kind": "mjx", "impl": "jax", "physics": "mujoco-c", **base}, label))
+        for bridge, name in (("ffi", "jax+mujoco-c"), ("callback", "jax+mujoco-c-callback")):
+            label = {"backend": name, "lanes": lanes}  # physics='mujoco-c': C steps inside the jitted step
+            spec = {"kind": "mjx", "impl": "jax", "physics": "mujoco-c", "c_bridge": bridge, **base}
+            cases.append(physics_case(spec, label))
         cases.append(c_batch_case(lanes, calls, args.warmup_calls))
     single = SINGLE_CALLS_QUICK if args.quick else SINGLE_CALLS_FULL
     cases.append(

@@ -77,17 +77,23 @@ def physics(p: dict[str, Any]) -> str:
     lanes = sorted({r["lanes"] for r in p["results"] if r["lanes"] > 1})
     warp = any(r["backend"] == "mjx-warp" and not r.get("skipped") for r in p["results"])
     header = ["lanes", 'MJX `impl="jax"`'] + (['MJX `impl="warp"`'] if warp else [])
-    header += ['`physics="mujoco-c"` (jitted)', "MuJoCo C `mujoco.batch`, 2 threads", "MJX / C"]
-    header += (["MJX-Warp / C"] if warp else []) + ["jitted C / C"]
+    callback = any(r["backend"] == "jax+mujoco-c-callback" for r in p["results"])
+    jitted = ['`physics="mujoco-c"` (jitted, FFI)'] + (["(jitted, callback)"] if callback else [])
+    header += [*jitted, "MuJoCo C `mujoco.batch`, 2 threads", "MJX / C"]
+    header += (["MJX-Warp / C"] if warp else []) + ["jitted C / C"] + (["callback / C"] if callback else [])
     rows = []
     for n in lanes:
         mjx, wrp = _one(p, backend="mjx-jax", lanes=n), _one(p, backend="mjx-warp", lanes=n)
         jc, c = _one(p, backend="jax+mujoco-c", lanes=n), _one(p, backend="mujoco-c", lanes=n)
+        cb = _one(p, backend="jax+mujoco-c-callback", lanes=n)
         rate = [number(mjx.get("steps_per_s"))] + ([number(wrp.get("steps_per_s"))] if warp else [])
-        rate += [number(jc.get("steps_per_s")), number(c.get("steps_per_s"))]
+        rate += [number(jc.get("steps_per_s"))] + ([number(cb.get("steps_per_s"))] if callback else [])
+        rate += [number(c.get("steps_per_s"))]
         ratios = [_ratio(mjx.get("steps_per_s"), c.get("steps_per_s"))]
         ratios += [_ratio(wrp.get("steps_per_s"), c.get("steps_per_s"))] if warp else []
-        rows.append([str(n), *rate, *ratios, _ratio(jc.get("steps_per_s"), c.get("steps_per_s"))])
+        ratios += [_ratio(jc.get("steps_per_s"), c.get("steps_per_s"))]
+        ratios += [_ratio(cb.get("steps_per_s"), c.get("steps_per_s"))] if callback else []
+        rows.append([str(n), *rate, *ratios])
     single = _one(p, backend="mujoco-c-single")
     bad = sum(r.get("nonfinite_lanes") or 0 for r in p["results"])
     hung = [f"{r['backend']} at {r['lanes']}" for r in p["results"] if r.get("hang")]
@@ -140,6 +146,7 @@ def env(p: dict[str, Any]) -> str:
 
 def substep(p: dict[str, Any]) -> str:
     """Per physics substep of mujoco-c, ms: MuJoCo's step inside the env, the host copies, the rest."""
+    ffi = all("env_ffi_total_ms" in r for r in p["results"] if r.get("env_total_ms") is not None)
     rows = []
     for r in p["results"]:
         if r.get("env_total_ms") is None:
@@ -155,11 +162,12 @@ def substep(p: dict[str, Any]) -> str:
                 f"{r['physics_total_ms']:.3f}",
                 f"{r['physics_outside_ms']:.3f}",
                 f"{r['env_to_c_alone']:.2f}",
+                *([f"{r['env_ffi_total_ms']:.3f}", f"{r['env_ffi_to_c_alone']:.2f}"] if ffi else []),
             ]
         )
-    header = ["lanes", "C batch alone", "env step", "its C step", "host copies", "outside the callback",
+    header = ["lanes", "C batch alone", "env step (callback)", "its C step", "host copies", "outside the callback",
               "bare physics", "its outside", "env speed / C"]  # fmt: skip
-    return table(header, rows)
+    return table(header + (["env step (FFI)", "FFI env speed / C"] if ffi else []), rows)
 
 
 def train(p: dict[str, Any]) -> str:
@@ -279,28 +287,31 @@ def headline(train_payload: dict[str, Any], physics_payload: dict[str, Any]) -> 
     """The README's: training throughput per backend and its ratio to C batch stepping, and raw physics."""
     rows = [r for r in train_payload["results"] if "preset" in r and "train_steps_per_s" in r]
     lanes = sorted({r["lanes"] for r in rows})
-    header = ["training, control steps/s"] + [f"{n} lanes" for n in lanes] + [f"/ C batch, {n}" for n in lanes]
+    header = ["training, control steps/s"] + [f"{n} lanes" for n in lanes] + [f"/ C batch, {n} lanes" for n in lanes]
     body = []
     for backend in dict.fromkeys(r["physics"] for r in rows):
         at = {r["lanes"]: r for r in rows if r["physics"] == backend}
         rates = [number(at.get(n, {}).get("train_steps_per_s")) for n in lanes]
-        ratios = [f"{at[n]['ratio_to_c']:.2f}" if "ratio_to_c" in at.get(n, {}) else "-" for n in lanes]
+        ratios = [  # each case times its own C reference (its process, its rounds): the one its ratio divides by
+            f"{at[n]['ratio_to_c']:.2f} (C: {number(at[n]['c_batch_control_steps_per_s'])})"
+            if "ratio_to_c" in at.get(n, {})
+            else "-"
+            for n in lanes
+        ]
         body.append([f"`{backend}`", *rates, *ratios])
-    c_rates = {r["lanes"]: r.get("c_batch_control_steps_per_s") for r in rows}
-    body.append(
-        ["MuJoCo's own C batch (one thread per core)", *(number(c_rates.get(n)) for n in lanes), *("1" for _ in lanes)]
-    )
     at_1024 = {r["backend"]: r.get("steps_per_s") for r in physics_payload["results"] if r["lanes"] in (1, 1024)}
+    through = at_1024.get("jax+mujoco-c-callback")
+    callback = f" (through the FFI handler; {number(through)} through the callback)" if through else ""
     line = (
         f"Physics alone at 1024 lanes, steps/s: MJX {number(at_1024.get('mjx-jax'))}, MuJoCo C inside the jitted "
-        f"step {number(at_1024.get('jax+mujoco-c'))}, MuJoCo's C batch {number(at_1024.get('mujoco-c'))}; "
+        f"step {number(at_1024.get('jax+mujoco-c'))}{callback}, MuJoCo's C batch {number(at_1024.get('mujoco-c'))}; "
         f"one `MjData` in a Python loop {number(at_1024.get('mujoco-c-single'))}."
     )
     shares = [
-        f"{r['lanes']} lanes: physics {r['share_physics']:.0%}, env and actor beyond it "
+        f"`{r['physics']}` at {r['lanes']} lanes: physics {r['share_physics']:.0%}, env and actor beyond it "
         f"{r['share_env_beyond_physics']:.0%}, the {r['updates_per_iter']} updates {r['share_updates']:.0%}"
         for r in rows
-        if r["physics"] == "mujoco-c" and r.get("share_physics") is not None
+        if r["physics"].startswith("mujoco-c") and r.get("share_physics") is not None
     ]
     if shares:
         line += f" Where a `mujoco-c` iteration goes (each part timed alone): {'; '.join(shares)}."

@@ -8,6 +8,8 @@ and copy_out; everything else per substep is "outside": XLA's kernels (controlle
 observation, actor-free here) plus JAX's callback machinery (turning buffers into arrays and back). MuJoCo's
 own batch stepping of the same lanes and the same number of steps, timed in the same rounds, is c_alone:
 c_step - c_alone is what MuJoCo loses by being called from inside XLA (threads woken per call, caches).
+The callback bridge is the one split here (robot.c_bridge='callback'); the same env through the FFI handler
+(c_bridge='ffi', the default) is timed in the same rounds as one number per substep (env_ffi_total_ms).
 
     python -m benchmarks.substep --quick --json /tmp/s.json   # 128 lanes, a smoke run
     python -m benchmarks.substep                              # 128 and 1024 lanes
@@ -40,15 +42,21 @@ def case(lanes: int, reps: int, seed: int) -> dict[str, Any]:
     from hopper_mjx.env import HopperEnv
     from hopper_mjx.sim.physics import make_physics_step
 
-    env = HopperEnv(replace(PRESETS["quick"], robot={"physics": "mujoco-c"}))
+    env = HopperEnv(replace(PRESETS["quick"], robot={"physics": "mujoco-c", "c_bridge": "callback"}))
     stepper, n_sub = env._physics_step, env.n_substeps
     substeps = CONTROL_STEPS * n_sub
 
-    def env_scan(state: Any, key: jax.Array) -> Any:
-        def body(s: Any, k: jax.Array) -> tuple[Any, None]:
-            return env.step(s, jax.random.uniform(k, (lanes, env.action_dim), minval=-1.0, maxval=1.0)), None
+    def env_scan_of(subject: Any) -> Any:
+        """K control steps of `subject` under random actions drawn from `key` (the same actions for every env)."""
 
-        return jax.lax.scan(body, state, jax.random.split(key, CONTROL_STEPS))[0]
+        def env_scan(state: Any, key: jax.Array) -> Any:
+            def body(s: Any, k: jax.Array) -> tuple[Any, None]:
+                action = jax.random.uniform(k, (lanes, subject.action_dim), minval=-1.0, maxval=1.0)
+                return subject.step(s, action), None
+
+            return jax.lax.scan(body, state, jax.random.split(key, CONTROL_STEPS))[0]
+
+        return jax.jit(env_scan)
 
     physics_step = make_physics_step(env.robot, n_sub)
 
@@ -57,12 +65,16 @@ def case(lanes: int, reps: int, seed: int) -> dict[str, Any]:
         body = lambda d, _: (physics_step(d, ctrl, zeros, ground_pos, ground_quat), None)  # noqa: E731
         return jax.lax.scan(body, data, None, length=CONTROL_STEPS)[0]
 
-    env_run, physics_run = jax.jit(env_scan), jax.jit(physics_scan)
+    env_run, physics_run = env_scan_of(env), jax.jit(physics_scan)
+    # The same env through the FFI handler (robot.c_bridge='ffi', the default where it builds): one number per
+    # substep, since no Python runs inside it to split the time.
+    ffi_run = env_scan_of(HopperEnv(replace(env.cfg, robot={"c_bridge": "ffi"})))
     state = env.reset(jax.random.PRNGKey(seed), lanes)
     for i in range(3):  # compile, then lanes spread over flight and stance
         state = jax.block_until_ready(env_run(state, jax.random.PRNGKey(i)))
     physics_args = (state.lanes.data, state.lanes.ground_pos, state.lanes.ground_quat)
     jax.block_until_ready(physics_run(*physics_args))
+    jax.block_until_ready(ffi_run(state, jax.random.PRNGKey(0)))
     progress(0, reps)
 
     batch = Batch(env.robot.mj_model, nsim=lanes, nthread=stepper.threads)
@@ -78,12 +90,15 @@ def case(lanes: int, reps: int, seed: int) -> dict[str, Any]:
         return seconds, parts
 
     rounds: dict[str, list[dict[str, float]]] = {"env": [], "physics": []}
-    c_alone = []
+    c_alone, ffi_s = [], []
     for i in range(reps):
         seconds, parts = timed(env_run, state, jax.random.PRNGKey(100 + i))
         rounds["env"].append({"total": seconds, **parts})
         seconds, parts = timed(physics_run, *physics_args)
         rounds["physics"].append({"total": seconds, **parts})
+        begin = time.perf_counter()
+        jax.block_until_ready(ffi_run(state, jax.random.PRNGKey(100 + i)))
+        ffi_s.append(time.perf_counter() - begin)
         for name, value in start_state.items():
             fields[name][...] = value
         begin = time.perf_counter()
@@ -106,6 +121,8 @@ def case(lanes: int, reps: int, seed: int) -> dict[str, Any]:
         result[f"{loop}_to_c_alone"] = round(
             statistics.median(c / r["total"] for c, r in zip(c_alone, rows, strict=True)), 3
         )
+    result["env_ffi_total_ms"] = per_substep_ms(ffi_s)
+    result["env_ffi_to_c_alone"] = round(statistics.median(c / f for c, f in zip(c_alone, ffi_s, strict=True)), 3)
     return result
 
 
@@ -148,6 +165,8 @@ BENCHMARK = Benchmark(
         ("physics_total_ms", "bare physics ms"),
         ("physics_outside_ms", "bare: outside"),
         ("env_to_c_alone", "env speed / C alone"),
+        ("env_ffi_total_ms", "env ms, FFI"),
+        ("env_ffi_to_c_alone", "FFI env speed / C alone"),
         ("hang", "hang"),
     ),
 )

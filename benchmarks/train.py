@@ -25,7 +25,8 @@ batch stepping at 128 lanes and 0.75 at 1024 (ratio_to_c). The C reference is ti
 the same rounds as training: `mujoco.batch.Batch` (one thread per core, same MJCF and lanes) stepping the
 K * n_substeps physics steps of an iteration from the warmed-up training lanes' own states, so ratio_to_c
 (the median of per-round ratios) does not see the +-25% this machine drifts by between processes.
-Every case runs on each --physics backend (default mjx and mujoco-c).
+Every case runs on each --physics backend (default mjx, and mujoco-c through its FFI handler and through the
+callback: robot.c_bridge).
 
     python -m benchmarks.train --quick --json /tmp/t.json   # lanes 64: a smoke run, ~3 min cold cache
     python -m benchmarks.train                              # quick at 128 lanes, paper at 512 (their own)
@@ -56,6 +57,8 @@ from benchmarks.harness import (
 
 GOAL_RATIO = 0.6
 GOALS_TO_C = {128: 0.6, 1024: 0.75}  # issue 17: training / MuJoCo's C batch stepping, same lanes and rounds
+# robot.physics, with mujoco-c through each bridge (robot.c_bridge): "mujoco-c-ffi" is what `mujoco-c` runs by default
+BACKENDS = ("mjx", "mujoco-c-ffi", "mujoco-c-callback")
 
 
 DEFAULT_PRESETS = ("quick", "paper")
@@ -125,7 +128,8 @@ def case(preset: str, lanes: int, reps: int, warmup: int, seed: int, physics: st
     from hopper_mjx.ddpg import noise_reset, noise_sample, replay_sample
     from hopper_mjx.training import make_train
 
-    cfg = replace(PRESETS[preset], train={"lanes": lanes, "warmup_iters": 0}, robot={"physics": physics})
+    robot = {"physics": "mujoco-c", "c_bridge": physics.removeprefix("mujoco-c-")} if "-c-" in physics else {}
+    cfg = replace(PRESETS[preset], train={"lanes": lanes, "warmup_iters": 0}, robot=robot or {"physics": physics})
     tcfg, dcfg = cfg.train, cfg.ddpg
     k_steps, n_updates = tcfg.env_steps_per_iter, tcfg.updates_per_iter
     trainer = make_train(cfg)
@@ -296,20 +300,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--reps", type=int, help=f"timed rounds (default {FULL_REPS}, quick {QUICK_REPS})")
     parser.add_argument(
-        "--physics", nargs="+", default=["mjx", "mujoco-c"], help="backends (robot.physics; default mjx mujoco-c)"
+        "--physics",
+        nargs="+",
+        default=list(BACKENDS),
+        help=f"backends (default {' '.join(BACKENDS)}: robot.physics, and mujoco-c through each robot.c_bridge)",
     )
 
 
 def plan(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Plan:
-    from hopper_mjx.config import PHYSICS_BACKENDS, PRESETS  # light: no JAX work in the parent
+    from hopper_mjx.config import PRESETS  # light: no JAX work in the parent
 
     unknown = sorted(set(args.presets) - set(PRESETS))
     if unknown:
         parser.error(f"unknown presets {unknown}; choose from {sorted(PRESETS)}")
-    if set(args.physics) - set(PHYSICS_BACKENDS):
-        parser.error(
-            f"unknown --physics {sorted(set(args.physics) - set(PHYSICS_BACKENDS))}; choose from {PHYSICS_BACKENDS}"
-        )
+    if set(args.physics) - set(BACKENDS):
+        parser.error(f"unknown --physics {sorted(set(args.physics) - set(BACKENDS))}; choose from {BACKENDS}")
     reps = args.reps or (QUICK_REPS if args.quick else FULL_REPS)
     warmup = QUICK_WARMUP if args.quick else FULL_WARMUP
     cases = []

@@ -52,6 +52,7 @@ def _physics_payload() -> dict:
         {"backend": "mjx-jax", "lanes": 1024, "steps_per_s": 50_000.0, "nonfinite_lanes": 0},
         {"backend": "mjx-warp", "lanes": 1024, "skipped": True, "reason": "not installed"},
         {"backend": "jax+mujoco-c", "lanes": 1024, "steps_per_s": 150_000.0, "nonfinite_lanes": 0},
+        {"backend": "jax+mujoco-c-callback", "lanes": 1024, "steps_per_s": 100_000.0, "nonfinite_lanes": 0},
         {"backend": "mujoco-c", "lanes": 1024, "steps_per_s": 200_000.0, "nonfinite_lanes": 1},
         {"backend": "mujoco-c-single", "lanes": 1, "steps_per_s": 70_000.0, "nonfinite_lanes": 0},
     ]
@@ -61,7 +62,7 @@ def _physics_payload() -> dict:
 def test_the_physics_table_divides_by_the_c_batch_of_the_same_run(tmp_path) -> None:
     (tmp_path / "physics.json").write_text(json.dumps(_physics_payload()))
     text = render.render_table("physics", tmp_path)
-    assert "| 1024 | 50,000 | 150,000 | 200,000 | 0.25 | 0.75 |" in text  # 50k / 200k, 150k / 200k
+    assert "| 1024 | 50,000 | 150,000 | 100,000 | 200,000 | 0.25 | 0.75 | 0.50 |" in text  # each / 200k
     assert "70,000 steps/s" in text and "Non-finite lanes: 1." in text and "skipped: mjx-warp" in text
     assert "MJCF sha256 abababababab..." in text and "commit abc1234" in text
 

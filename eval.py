@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     from hopper_mjx.evaluation.scenarios import ScenarioError
     from hopper_mjx.numpy_policy import PolicyFileError
 
-    enable_compilation_cache(REPO / ".jax_cache")
+    enable_compilation_cache()  # REPO_CACHE, the one train.py uses
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -510,6 +510,15 @@ class DDPGConfig:
     """Clip of that target noise, in action units."""
     policy_delay: int = 1
     """Update the actor and the targets every this many critic updates (TD3: 2; 1 = plain DDPG)."""
+    critic_atoms: int = 0
+    """A distributional critic (C51, as in D4PG and FastTD3): the return as a categorical distribution over this many
+    values evenly spaced in [critic_v_min, critic_v_max], trained by cross-entropy to the projected Bellman target;
+    the actor follows its mean. 0 = the scalar critic (the paper's)."""
+    critic_v_min: float = -10.0
+    """Smallest return the distributional critic represents (a living step of the `steady` reward pays 0.2-1, so
+    returns lie in [0, 1 / (1 - gamma)]; targets outside the range are clipped to it)."""
+    critic_v_max: float = 110.0
+    """Largest return the distributional critic represents."""
 
     def __post_init__(self) -> None:
         bounds = {
@@ -535,8 +544,14 @@ class DDPGConfig:
             "actor_average": FRACTION,
             "actor_start": NON_NEGATIVE,
             "n_step": AT_LEAST_ONE,
+            "critic_atoms": NON_NEGATIVE,
         }
         validate_numbers(self, "ddpg", bounds)
+        _check(self.critic_atoms != 1, "ddpg.critic_atoms must be 0 (a scalar critic) or at least 2, got 1")
+        _check(
+            self.critic_v_min < self.critic_v_max,
+            f"ddpg.critic_v_min ({self.critic_v_min}) must be below critic_v_max ({self.critic_v_max})",
+        )
         _check(
             self.buffer_size >= self.batch_size, f"ddpg.buffer_size {self.buffer_size} < batch_size {self.batch_size}"
         )

@@ -13,6 +13,7 @@ from toy_tasks import ACTION_DIM, OBS_DIM, evaluate, make_point_mass_trainer
 from hopper_mjx.config import ConfigError, DDPGConfig
 from hopper_mjx.ddpg import (
     Transition,
+    categorical_projection,
     critic_target,
     deployed_actor,
     lane_scales,
@@ -480,6 +481,88 @@ def test_td3_options_take_the_smaller_target_and_delay_the_actor():
         jax.tree.leaves(held.target_critic_params), jax.tree.leaves(after.target_critic_params), strict=True
     ):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_categorical_projection_splits_each_shifted_atom_between_its_neighbours():
+    support = jnp.array([0.0, 1.0, 2.0, 3.0])
+    at_two = jnp.array([0.0, 0.0, 1.0, 0.0])  # all mass at a return of 2
+    # 0.25 + 0.5 * 2 = 1.25: three quarters to the atom at 1, a quarter to the atom at 2 (by hand)
+    np.testing.assert_allclose(
+        categorical_projection(at_two, support, 0.25, 0.0, 0.5, 1.0), [0, 0.75, 0.25, 0], atol=1e-6
+    )
+    # a fall: no bootstrap, every atom lands on 0.25
+    np.testing.assert_allclose(
+        categorical_projection(at_two, support, 0.25, 1.0, 0.5, 1.0), [0.75, 0.25, 0, 0], atol=1e-6
+    )
+    # two steps of a 2-step return: 0.25 + 0.5**2 * 2 = 0.75; reward_scale 2 doubles the reward: 0.5 + 1 = 1.5
+    np.testing.assert_allclose(
+        categorical_projection(at_two, support, 0.25, 0.0, 0.5, 1.0, steps=2.0), [0.25, 0.75, 0, 0], atol=1e-6
+    )
+    np.testing.assert_allclose(
+        categorical_projection(at_two, support, 0.25, 0.0, 0.5, 2.0), [0, 0.5, 0.5, 0], atol=1e-6
+    )
+    # beyond the support's ends: clipped onto them
+    np.testing.assert_allclose(categorical_projection(at_two, support, 9.0, 0.0, 0.5, 1.0), [0, 0, 0, 1], atol=1e-6)
+    np.testing.assert_allclose(categorical_projection(at_two, support, -9.0, 0.0, 0.5, 1.0), [1, 0, 0, 0], atol=1e-6)
+    # batched, and inside the support the mean is exactly the Bellman target of the mean
+    probs = jax.nn.softmax(jax.random.normal(jax.random.key(0), (5, 4)))
+    reward = jnp.linspace(0.0, 1.0, 5)
+    projected = categorical_projection(probs, support, reward, jnp.zeros(5), 0.6, 1.0)
+    assert projected.shape == (5, 4)
+    np.testing.assert_allclose(jnp.sum(projected, axis=-1), 1.0, rtol=1e-6)
+    np.testing.assert_allclose(projected @ support, reward + 0.6 * (probs @ support), rtol=1e-5)
+
+
+def test_distributional_critic_learns_the_returns_and_the_actor_follows_its_mean():
+    cfg = DDPGConfig(
+        actor_hidden=(16,),
+        critic_hidden=(64, 64),
+        batch_size=128,
+        buffer_size=128,
+        gamma=0.9,
+        twin_critics=True,
+        critic_atoms=121,
+        critic_v_min=-10.0,
+        critic_v_max=110.0,
+    )
+    ddpg = make_ddpg(OBS_DIM, ACTION_DIM, cfg)
+    state = ddpg.init(jax.random.key(0))
+    support = jnp.linspace(-10.0, 110.0, 121)
+    assert ddpg.critic.apply(state.critic_params[0], jnp.zeros((3, OBS_DIM)), jnp.zeros((3, ACTION_DIM))).shape == (
+        3,
+        121,
+    )
+
+    def falls_paying(key: jax.Array) -> Transition:  # terminal steps whose reward depends on the first action
+        batch = _random_batch(key, 128, terminated=1.0)
+        return batch.replace(reward=20.0 + 10.0 * batch.action[:, 0])
+
+    update = jax.jit(ddpg.update)
+    for i in range(400):
+        state, metrics = update(state, falls_paying(jax.random.key(100 + i)))
+    held_out = falls_paying(jax.random.key(7))
+    obs = normalize(state.normalizer, held_out.obs)
+    for params in state.critic_params:  # each critic's mean tracks the return of the action taken
+        q = np.asarray(jax.nn.softmax(ddpg.critic.apply(params, obs, held_out.action)) @ support)
+        error, correlation = np.mean(np.abs(q - held_out.reward)), np.corrcoef(q, held_out.reward)[0, 1]
+        print(f"critic: mean |Q - return| {error:.2f} (returns 10-30), correlation {correlation:.3f}")
+        assert error < 1.5 and correlation > 0.95
+
+    after, metrics = update(state, held_out)  # update_count 400: an actor step (policy_delay 1)
+    first_mean = jax.nn.softmax(
+        ddpg.critic.apply(after.critic_params[0], obs, ddpg.actor.apply(state.actor_params, obs))
+    )
+    np.testing.assert_allclose(metrics["actor_loss"], -jnp.mean(first_mean @ support), rtol=1e-5)
+    np.testing.assert_allclose(metrics["target_q_mean"], jnp.mean(held_out.reward), rtol=1e-5)
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [({"critic_atoms": 1}, "critic_atoms"), ({"critic_v_min": 5.0, "critic_v_max": 5.0}, "critic_v_min")],
+)
+def test_distributional_critic_settings_are_checked(changes: dict, message: str):
+    with pytest.raises(ConfigError, match=message):
+        DDPGConfig(**changes)
 
 
 def test_action_l2_adds_the_mean_squared_action_to_the_actor_loss():

@@ -86,6 +86,32 @@ def critic_target(
     return reward_scale * reward + gamma**steps * (1.0 - terminated) * next_q
 
 
+def categorical_projection(
+    probs: jax.Array,
+    support: jax.Array,
+    reward: jax.Array,
+    terminated: jax.Array,
+    gamma: float,
+    reward_scale: float,
+    steps: jax.Array | float = 1.0,
+) -> jax.Array:
+    """The distribution of the Bellman target (critic_target of every atom) put back on `support` (C51's projection).
+
+    probs [..., atoms]: the next state's return distribution over `support` [atoms] (evenly spaced); reward,
+    terminated, steps [...]. Each shifted atom, clipped to the support's ends, splits its mass between the two
+    atoms beside it in proportion to how close it lies to each. Returns [..., atoms], summing to 1.
+    """
+
+    def per_atom(x: jax.Array | float) -> jax.Array:  # [...] -> [..., 1]
+        return jnp.expand_dims(jnp.asarray(x, jnp.float32), -1)
+
+    shifted = critic_target(per_atom(reward), per_atom(terminated), support, gamma, reward_scale, per_atom(steps))
+    shifted = jnp.clip(shifted, support[0], support[-1])  # [..., atoms]
+    spacing = support[1] - support[0]
+    share = jnp.clip(1.0 - jnp.abs(shifted[..., :, None] - support) / spacing, 0.0, 1.0)  # [..., from, to]
+    return jnp.einsum("...i,...ij->...j", probs, share)
+
+
 def soft_update(target: Params, online: Params, tau: float) -> Params:
     """Polyak averaging: move every target parameter a fraction tau toward the online one."""
     return jax.tree.map(lambda t, o: t + tau * (o - t), target, online)
@@ -99,7 +125,7 @@ def _copy(tree: Params) -> Params:
 def ddpg_init(key: jax.Array, obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPGState:
     """Fresh networks, targets equal to (copies of) them, zeroed optimizer state, empty normalizer."""
     actor = Actor(hidden=tuple(cfg.actor_hidden), action_dim=action_dim)
-    critic = Critic(hidden=tuple(cfg.critic_hidden))
+    critic = Critic(hidden=tuple(cfg.critic_hidden), atoms=max(cfg.critic_atoms, 1))
     actor_key, critic_key = jax.random.split(key)
     dummy_obs = jnp.zeros((1, obs_dim), jnp.float32)
     dummy_action = jnp.zeros((1, action_dim), jnp.float32)
@@ -125,8 +151,10 @@ def ddpg_init(key: jax.Array, obs_dim: int, action_dim: int, cfg: DDPGConfig) ->
 def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
     """Build init / act / update for these dimensions and hyper-parameters (all pure and jit-able)."""
     actor = Actor(hidden=tuple(cfg.actor_hidden), action_dim=action_dim)
-    critic = Critic(hidden=tuple(cfg.critic_hidden))
+    critic = Critic(hidden=tuple(cfg.critic_hidden), atoms=max(cfg.critic_atoms, 1))
     actor_opt, critic_opt = _optimizers(cfg)
+    distributional = cfg.critic_atoms > 0
+    support = jnp.linspace(cfg.critic_v_min, cfg.critic_v_max, max(cfg.critic_atoms, 2))  # [atoms] returns
 
     def init(key: jax.Array) -> DDPGState:
         return ddpg_init(key, obs_dim, action_dim, cfg)
@@ -135,11 +163,15 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
         """Deterministic action mu(normalize(obs)); obs [obs_dim] or [B, obs_dim] -> [action_dim] or [B, action_dim]."""
         return actor.apply(state.actor_params, normalize(state.normalizer, obs))
 
-    def q_values(params: Params, obs: jax.Array, action: jax.Array) -> jax.Array:
-        """[n_critics, B]: one row per critic (one row for plain DDPG)."""
+    def critic_outputs(params: Params, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """[n_critics, B] values, or [n_critics, B, atoms] logits: one row per critic (one row for plain DDPG)."""
         if cfg.twin_critics:
             return jnp.stack([critic.apply(p, obs, action) for p in params])
         return critic.apply(params, obs, action)[None]
+
+    def mean_q(outputs: jax.Array) -> jax.Array:
+        """The critic's values from its outputs: themselves, or the mean of each distribution."""
+        return jax.nn.softmax(outputs) @ support if distributional else outputs
 
     def update(state: DDPGState, batch: Transition) -> tuple[DDPGState, dict[str, jax.Array]]:
         """One critic step, then (every `policy_delay` steps) one actor step against the updated critic and
@@ -157,13 +189,28 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
                 cfg.target_noise_clip,
             )
             next_action = jnp.clip(next_action + eps, -1.0, 1.0)
-        next_q = jnp.min(q_values(state.target_critic_params, next_obs, next_action), axis=0)  # [B]
-        y = critic_target(batch.reward, batch.terminated, next_q, cfg.gamma, cfg.reward_scale, batch.steps)
-        y = jax.lax.stop_gradient(y)  # [B]
+        next_outputs = critic_outputs(state.target_critic_params, next_obs, next_action)
+        if distributional:  # static: the target distribution of the critic whose mean is smaller (clipped double Q)
+            next_probs = jax.nn.softmax(next_outputs)  # [n_critics, B, atoms]
+            smaller = jnp.argmin(next_probs @ support, axis=0)  # [B]
+            next_probs = jnp.take_along_axis(next_probs, smaller[None, :, None], axis=0)[0]  # [B, atoms]
+            target = categorical_projection(
+                next_probs, support, batch.reward, batch.terminated, cfg.gamma, cfg.reward_scale, batch.steps
+            )
+            target = jax.lax.stop_gradient(target)  # [B, atoms]
+            y = target @ support  # [B], for the metrics
+        else:
+            next_q = jnp.min(next_outputs, axis=0)  # [B]
+            y = critic_target(batch.reward, batch.terminated, next_q, cfg.gamma, cfg.reward_scale, batch.steps)
+            y = jax.lax.stop_gradient(y)  # [B]
 
         def critic_loss_fn(params: Params) -> tuple[jax.Array, jax.Array]:
-            q = q_values(params, obs, batch.action)  # [n_critics, B]
-            return jnp.mean(jnp.sum(jnp.square(q - y), axis=0)), q[0]
+            outputs = critic_outputs(params, obs, batch.action)
+            if distributional:  # cross-entropy to the projected target, summed over the critics
+                loss = -jnp.sum(target * jax.nn.log_softmax(outputs), axis=-1)  # [n_critics, B]
+            else:
+                loss = jnp.square(outputs - y)  # [n_critics, B]
+            return jnp.mean(jnp.sum(loss, axis=0)), mean_q(outputs[0])
 
         (critic_loss, q), critic_grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(state.critic_params)
         critic_updates, critic_opt_state = critic_opt.update(critic_grads, state.critic_opt_state, state.critic_params)
@@ -172,7 +219,7 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
         def actor_loss_fn(params: Params) -> jax.Array:
             action = actor.apply(params, obs)
             first_critic = critic_params[0] if cfg.twin_critics else critic_params  # TD3: the actor follows Q1 only
-            loss = -jnp.mean(critic.apply(first_critic, obs, action))
+            loss = -jnp.mean(mean_q(critic.apply(first_critic, obs, action)))
             if cfg.action_l2 > 0:  # static choice
                 loss = loss + cfg.action_l2 * jnp.mean(jnp.sum(jnp.square(action), axis=-1))
             return loss

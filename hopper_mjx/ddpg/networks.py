@@ -43,19 +43,23 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """Action value Q(s, a): ReLU MLP on the concatenated observation and action."""
+    """Action value Q(s, a): ReLU MLP on the concatenated observation and action.
+
+    atoms = 1: the scalar Q. atoms > 1: the logits of a categorical distribution of the return over that many
+    fixed values (ddpg.critic_atoms; the learner owns the support)."""
 
     hidden: tuple[int, ...]
+    atoms: int = 1
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
-        """obs [..., obs_dim] (normalized), action [..., action_dim] -> Q [...]."""
+        """obs [..., obs_dim] (normalized), action [..., action_dim] -> Q [...] (atoms 1) or logits [..., atoms]."""
         x = jnp.concatenate([obs, action], axis=-1)
         for width in self.hidden:
             x = nn.relu(nn.Dense(width)(x))
         init = symmetric_uniform(FINAL_INIT_SCALE)
-        q = nn.Dense(1, kernel_init=init, bias_init=init)(x)
-        return q[..., 0]
+        q = nn.Dense(self.atoms, kernel_init=init, bias_init=init)(x)
+        return q[..., 0] if self.atoms == 1 else q
 
 
 def actor_layers(actor_params: dict) -> list[tuple[jax.Array, jax.Array]]:

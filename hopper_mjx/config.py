@@ -738,14 +738,23 @@ PRESETS: dict[str, Config] = {
     ),
     # policies/robust.npz: the paper's split of work trained with disturbances from scratch (starting from a paper
     # run's learner, --train.init-from runs/paper@best, collapsed first and did worse: docs/learning.md),
-    # validated on 32 N pushes from 8 headings. 5-step returns: as good or better than one-step on every test
-    # scenario (docs/learning.md).
+    # validated on 32 N pushes from 8 headings. 5-step returns and per-lane exploration scales; 1,024 lanes with
+    # minibatches of 2,048 (as in Parallel Q-Learning and FastTD3) and a distributional critic (C51, 51 atoms):
+    # each measured in docs/learning.md. 300 iterations = 6.1 M env steps, ~6 min here.
     "robust": Config(
         robot=C_ROBOT,
         env=PURE_ENV,
-        ddpg=dataclasses.replace(PURE_DDPG, n_step=5, noise_sigma_max=0.3),  # per-lane exploration: docs/learning.md
+        ddpg=dataclasses.replace(
+            PURE_DDPG, n_step=5, noise_sigma_max=0.3, batch_size=2048, buffer_size=1_000_000, critic_atoms=51
+        ),
         disturbances=ROBUST_DISTURBANCES,
-        train=TrainConfig(lanes=128, iterations=2000, keep_checkpoints=20, eval_scenario="push32_dirs", **VALIDATED),
+        train=TrainConfig(
+            lanes=1024,
+            iterations=300,
+            keep_checkpoints=12,
+            eval_scenario="push32_dirs",
+            **(VALIDATED | {"eval_every": 25, "checkpoint_every": 25, "log_every": 5}),
+        ),
     ),
 }
 

@@ -159,6 +159,7 @@ def test_bad_command_lines_fail_in_one_line(tmp_path):
         (["--disturbances.tilt-max-deg", "nan"], "disturbances.tilt_max_deg must be a finite number"),
         (["--controller.landing-kp=-inf"], "controller.landing_kp must be a finite number"),
         (["--train.lanes", "100000000"], "GiB free"),
+        (["--ddpg.critic-atoms", "100000"], "100000 critic atoms would need"),
         (["--ddpg.freeze-normalizer", "true"], "ddpg.freeze_normalizer needs train.init_from or train.clone_steps"),
         (["--ddpg.n-step", "30"], "ddpg.n_step 30 must be <= train.env_steps_per_iter 20"),
     ):

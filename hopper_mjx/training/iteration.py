@@ -183,10 +183,11 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
     abstract = jax.eval_shape(init, jax.random.PRNGKey(0))
     per_host = tree_bytes(abstract) // jax.process_count()
     collected = tree_bytes(jax.eval_shape(lambda: env.reset(jax.random.PRNGKey(0), lanes))) * tcfg.env_steps_per_iter
+    projection = 4 * dcfg.batch_size * dcfg.critic_atoms**2  # the distributional critic's [B, atoms, atoms] float32
     check_fits(
-        2 * per_host + collected // jax.process_count(),  # the state, its successor, one iteration's lane states
-        f"training {lanes:,} lanes with {capacity:,} replay slots",
-        "lower train.lanes or ddpg.buffer_size",
+        2 * per_host + collected // jax.process_count() + projection,  # the state, its successor, one iteration's lanes
+        f"training {lanes:,} lanes with {capacity:,} replay slots and {max(dcfg.critic_atoms, 1)} critic atoms",
+        "lower train.lanes, ddpg.buffer_size or ddpg.critic_atoms",
     )
     if mesh is None:
         return Trainer(cfg, env, ddpg, init=jax.jit(init), iteration=jax.jit(iteration, donate_argnums=0))

@@ -386,6 +386,9 @@ def test_recovery_search_refuses_bad_settings():
         ({"phases": "stance"}, "--phases"),
         ({"samples": 1}, "--samples"),
         ({"sigma": 0.0}, "--sigma"),
+        ({"push_force": -1.0}, "--push-force"),
+        ({"push_force": float("nan")}, "--push-force"),
+        ({"push_force": float("inf")}, "--push-force"),
     ):
         with pytest.raises(ev.EvalError, match=message):
             Search(**bad)

@@ -11,13 +11,15 @@ round samples around the sequences that stayed up longest in the round before.
     python -m hopper_mjx.evaluation.recovery --scenario push_random --seed 1000006 --samples 256
 
 The sequences start when the push does (none acts before it), are piecewise constant over `--knot-s`, and are
-Gaussian with `--sigma` (action units, clipped to the torque limit). Lane 0 adds nothing: the classical
-controller alone, which must fall for the question to mean anything. A survivor is a proof that a controller
+Gaussian with `--sigma` (action units, clipped to the torque limit). `--push-force` replaces the scenario's force
+(push32 at 36 N: 1.2x the classical controller's sweep threshold). Lane 0 adds nothing: the classical controller
+alone, which must fall for the question to mean anything. A survivor is a proof that a controller
 acting in those phases can survive the disturbance from that state; no survivor proves nothing.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
@@ -52,12 +54,15 @@ class Search:
     sigma: float = 0.5  # spread of the first round's torques, action units (1 = the torque limit)
     after_s: float = 10.0  # s after the push begins a lane must stay up to count
     rng_seed: int = 0
+    push_force: float = 0.0  # N; above 0 it replaces the scenario's push force (push32 at 36 N: the sweep's question)
 
     def __post_init__(self) -> None:
         if self.phases not in ("flight", "all"):
             raise EvalError(f"--phases must be 'flight' or 'all', got {self.phases!r}")
         if self.samples < 2 or self.iterations < 1 or not self.sigma > 0:
             raise EvalError(f"--samples must be >= 2, --iterations >= 1 and --sigma > 0, got {self}")
+        if not 0.0 <= self.push_force < float("inf"):
+            raise EvalError(f"--push-force must be a finite force >= 0 N (0 = the scenario's), got {self.push_force}")
 
 
 def recovery_env(search: Search) -> HopperEnv:
@@ -78,6 +83,8 @@ def state_before_push(env: HopperEnv, search: Search) -> tuple[EnvState, float]:
     check_seeds(search.seed, 1)
     plan, _ = scenario.lane_plan([search.seed], 40.0)
     push = plan[0]
+    if search.push_force > 0.0:
+        push = dataclasses.replace(push, push_force=search.push_force)
     if push.push_force <= 0.0:
         raise EvalError(f"scenario {search.scenario!r} has no push")
     state = env.reset(jax.random.PRNGKey(search.seed), 1, schedule_for([push]))

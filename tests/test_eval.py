@@ -397,8 +397,8 @@ def test_recovery_search_refuses_bad_settings():
 @pytest.mark.slow  # compiles the env step for 4 lanes and a one-seed evaluation rollout on the C engine (~2 min)
 def test_recovery_search_starts_from_the_classical_controllers_own_fall():
     """The search's lane 0 adds no torque: it must fall in the very control step eval.py's classical controller
-    falls in on that seed (the state copied from before the push is the evaluation's own), and the search must
-    refuse a scenario without a push."""
+    falls in on that seed (the state copied from before the push is the evaluation's own), the search must
+    refuse a scenario without a push, and --push-force must change the push the lane falls to."""
     from hopper_mjx.config import replace
     from hopper_mjx.evaluation.recovery import Search, search_recovery
 
@@ -411,3 +411,13 @@ def test_recovery_search_starts_from_the_classical_controllers_own_fall():
     assert record["rounds"][0]["classical_up_s"] == pytest.approx(fell_at - record["push_start_s"], abs=1e-6)
     with pytest.raises(ev.EvalError, match="push"):
         search_recovery(Search(scenario="drop3", samples=4), log=lambda _: None)
+    with pytest.raises(ev.EvalError, match="push"):  # a force alone does not make a push (no time, no heading)
+        search_recovery(Search(scenario="drop3", samples=4, push_force=30.0), log=lambda _: None)
+    # --push-force is the push's force: push32's seed 1,000,002 falls 1.33 s after 32 N, 1.17 s after 36 N
+    up = {
+        f: search_recovery(
+            Search(scenario="push32", seed=1_000_002, samples=4, after_s=4.0, push_force=f), log=lambda _: None
+        )["rounds"][0]["classical_up_s"]
+        for f in (0.0, 36.0)
+    }
+    assert up[0.0] == pytest.approx(1.33, abs=0.006) and up[36.0] == pytest.approx(1.17, abs=0.006)

@@ -83,10 +83,10 @@ def state_before_push(env: HopperEnv, search: Search) -> tuple[EnvState, float]:
     check_seeds(search.seed, 1)
     plan, _ = scenario.lane_plan([search.seed], 40.0)
     push = plan[0]
-    if search.push_force > 0.0:
-        push = dataclasses.replace(push, push_force=search.push_force)
     if push.push_force <= 0.0:
         raise EvalError(f"scenario {search.scenario!r} has no push")
+    if search.push_force > 0.0:
+        push = dataclasses.replace(push, push_force=search.push_force)
     state = env.reset(jax.random.PRNGKey(search.seed), 1, schedule_for([push]))
     steps = int(round((push.push_start - LEAD_S) / env.cfg.env.control_dt))
     state, fell = _advance(env, state, jnp.int32(steps))

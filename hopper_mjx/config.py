@@ -83,6 +83,10 @@ def validate_numbers(obj: object, section: str, bounds: dict[str, Bounds]) -> No
 PHYSICS_BACKENDS = ("mjx", "mujoco-c")
 C_BRIDGES = ("auto", "ffi", "callback")
 REWARDS = ("paper", "paper_fixed", "balance", "steady")
+STATIONARY_REWARDS = (
+    "balance",
+    "steady",
+)  # no time factor, every term but alive <= 0; the others are Eq. 6's 60 t [terms] Ts
 OBS_FRAMES = ("world", "heading")
 TOE_HEIGHTS = ("world", "ground")
 MAX_EPISODE_STEPS = 2**31 - 1  # control steps: the env counts them in int32
@@ -516,7 +520,8 @@ class DDPGConfig:
     the actor follows its mean. 0 = the scalar critic (the paper's)."""
     critic_v_min: float = -10.0
     """Smallest return the distributional critic represents (a living step of the `steady` reward pays 0.2-1, so
-    returns lie in [0, 1 / (1 - gamma)]; targets outside the range are clipped to it)."""
+    returns lie in [0, 1 / (1 - gamma)]; targets outside the range are clipped to it, so a bounded reward whose
+    largest return exceeds critic_v_max is refused)."""
     critic_v_max: float = 110.0
     """Largest return the distributional critic represents."""
 
@@ -653,6 +658,15 @@ class Config:
             self.ddpg.n_step <= self.train.env_steps_per_iter,
             f"ddpg.n_step {self.ddpg.n_step} must be <= train.env_steps_per_iter {self.train.env_steps_per_iter}",
         )
+        dcfg = self.ddpg
+        if dcfg.critic_atoms and self.env.reward in STATIONARY_REWARDS:
+            # a living step pays at most the alive term: the largest return the support must hold, else it clips
+            largest = dcfg.reward_scale * (1.0 + self.env.alive_bonus) / (1.0 - dcfg.gamma)
+            _check(
+                dcfg.critic_v_max >= largest,
+                f"ddpg.critic_v_max {dcfg.critic_v_max:g} is below the largest return of the {self.env.reward!r} reward, "
+                f"{largest:.4g} = reward_scale * (1 + env.alive_bonus) / (1 - gamma {dcfg.gamma:g}): raise it",
+            )
 
     @property
     def n_substeps(self) -> int:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from hopper_mjx.config import STATIONARY_REWARDS
 from hopper_mjx.sim.signals import Signals
 
 REWARD_TERMS = (
@@ -22,7 +23,6 @@ REWARD_TERMS = (
     "spin",
     "alive",
 )
-STATIONARY_REWARDS = ("balance", "steady")  # no time factor; the others are Eq. 6's 60 t [terms] Ts
 
 
 def reward_terms(

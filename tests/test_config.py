@@ -110,6 +110,17 @@ def test_defaults_and_presets_are_valid():
         cf.replace(cf.Config(), env={"control_dt": 0.005}, robot={"timestep": 0.003})
 
 
+def test_the_distributional_support_must_hold_the_largest_return():
+    robust = cf.PRESETS["robust"]  # 'steady', gamma 0.99: returns up to 1 / 0.01 = 100, support up to 110
+    assert robust.ddpg.critic_atoms and robust.ddpg.critic_v_max >= 100.0
+    # gamma 0.995: up to 200 (by hand); alive_bonus 0.2: 1.2 / 0.01 = 120; either would clip the targets
+    for changes, largest in (({"ddpg": {"gamma": 0.995}}, "200"), ({"env": {"alive_bonus": 0.2}}, "120")):
+        with pytest.raises(cf.ConfigError, match=f"critic_v_max 110 is below the largest return .*, {largest} ="):
+            cf.replace(robust, **changes)
+    assert cf.replace(robust, ddpg={"gamma": 0.995, "critic_v_max": 210.0}).ddpg.critic_v_max == 210.0
+    assert cf.replace(robust, ddpg={"gamma": 0.995, "critic_atoms": 0}).ddpg.gamma == 0.995  # a scalar critic
+
+
 SCENARIO_PARAMS = {
     sc.push: {
         "force": st.floats(max_value=-1e-6),

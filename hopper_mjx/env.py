@@ -19,6 +19,7 @@ from hopper_mjx import control as ctl
 from hopper_mjx.config import Config, ConfigError
 from hopper_mjx.control import disturbances as dist
 from hopper_mjx.reward import REWARD_TERMS, reward_terms, step_reward
+from hopper_mjx.sim.c_physics import CData, LaneData
 from hopper_mjx.sim.engine import mjx, mujoco
 from hopper_mjx.sim.physics import apply_inputs, check_lanes, lane_is_finite, lane_step
 from hopper_mjx.sim.robot import Robot, load_robot
@@ -32,7 +33,7 @@ IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
 class LaneState:
     """Everything one lane carries from step to step."""
 
-    data: mjx.Data
+    data: LaneData  # mjx.Data on MJX; on MuJoCo's C engine only the fields it steps (c_physics.CData)
     obs: jax.Array  # (24,) Table 1 observation after this step (of the new episode if the lane was reset)
     final_obs: jax.Array  # (24,) observation that ended this step, before any reset: bootstrap from it
     reward: jax.Array  # reward of this step, Eq. 6
@@ -157,8 +158,15 @@ class HopperEnv:
             key=key,
         )
 
-    def _fresh_data(self, qpos: jax.Array, qvel: jax.Array, ground_pos: jax.Array, ground_quat: jax.Array) -> mjx.Data:
-        """mjx.Data at (qpos, qvel) with positions, velocities and sensors computed; no forces (the robot starts in the air)."""
+    def _fresh_data(self, qpos: jax.Array, qvel: jax.Array, ground_pos: jax.Array, ground_quat: jax.Array) -> LaneData:
+        """A lane's data at (qpos, qvel) with positions, velocities and sensors computed by MJX; no forces (the robot
+        starts in the air). On `mujoco-c`, only the fields the C engine steps (CData)."""
+        data = self._fresh_mjx_data(qpos, qvel, ground_pos, ground_quat)
+        return CData.of(data) if self.robot.cfg.physics == "mujoco-c" else data
+
+    def _fresh_mjx_data(
+        self, qpos: jax.Array, qvel: jax.Array, ground_pos: jax.Array, ground_quat: jax.Array
+    ) -> mjx.Data:
         model, ids = self.robot.mjx_model, self.robot.ids
         data = self._template.replace(
             qpos=qpos,

@@ -18,6 +18,7 @@ from mujoco import mjx
 
 from hopper_mjx.config import ConfigError, RobotConfig, replace
 from hopper_mjx.env import HopperEnv
+from hopper_mjx.sim.c_physics import OUTPUT_FIELDS, CData
 from hopper_mjx.sim.physics import lane_step, make_physics_step
 from hopper_mjx.sim.robot import load_robot
 from hopper_mjx.training import checkpoint, make_train
@@ -76,6 +77,12 @@ def test_c_step_is_mj_step(c_robot):
     batch = batch.replace(ctrl=batch.ctrl.at[1].set(0.0), xfrc_applied=batch.xfrc_applied.at[1].set(0.0))
     both = jax.jit(jax.vmap(lane_step(c_robot)))(batch)
     assert np.array_equal(both.qpos[0], out.qpos) and np.array_equal(both.qpos[1], bare.qpos)
+    # What a lane carries on this backend (CData: the fields the C engine reads and writes) steps bit for bit
+    # as the whole mjx.Data does.
+    slim = step(CData.of(jax_data))
+    assert isinstance(slim, CData)
+    for name in OUTPUT_FIELDS:
+        assert np.array_equal(np.asarray(getattr(slim, name)), np.asarray(getattr(out, name))), name
 
 
 def test_c_step_carries_the_warm_start_and_flags_diverging_lanes(c_robot):
@@ -124,6 +131,8 @@ def test_env_backends_agree(baseline_env, baseline_step, c_robot):
     c_step = jax.jit(c_env.step)
     key = jax.random.PRNGKey(3)
     a, b = baseline_env.reset(key, ENV_LANES), c_env.reset(key, ENV_LANES)
+    assert isinstance(b.lanes.data, CData) and isinstance(a.lanes.data, mjx.Data)
+    assert np.array_equal(a.lanes.data.sensordata, b.lanes.data.sensordata), "both reset through MJX's sensors"
     action = jnp.zeros((ENV_LANES, 2))
     first_errors, hops = [], []
     for _ in range(300):  # 3 s

@@ -22,6 +22,10 @@ uses qpos/qvel and sensors only). The other mjx.Data fields (xpos, contacts, ...
 the warm start carried, a step equals mj_step from the same float64 numbers; the state is float32 in JAX
 between steps, as in MJX.
 
+On this backend a lane carries `CData`, those fields alone, not the whole mjx.Data: the rest would only ride
+along stale (~9 KB a lane, 85 arrays), and carrying it through every step and reset cost ~7% of an env step at
+1,024 lanes here (docs/performance.md). `CStep` takes either.
+
 A lane that MuJoCo rejects (an error, or its instability check resetting it) comes back as NaN, so the
 env's non-finite check resets and counts it instead of silently keeping MuJoCo's reset state.
 """
@@ -37,6 +41,7 @@ import warnings
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 from mujoco.batch import Batch, SimulationError
 
 from hopper_mjx.config import ConfigError
@@ -44,9 +49,34 @@ from hopper_mjx.sim import c_ffi
 from hopper_mjx.sim.engine import mjx, mujoco
 
 STATE_FIELDS = ("time", "qpos", "qvel", "act", "qacc_warmstart")  # carried in the JAX pytree, float32
-INPUT_FIELDS = ("ctrl", "xfrc_applied", "mocap_pos", "mocap_quat")  # held in mjx.Data by physics.apply_inputs
+INPUT_FIELDS = ("ctrl", "xfrc_applied", "mocap_pos", "mocap_quat")  # held in the data by physics.apply_inputs
 OUTPUT_FIELDS = ("time", "qpos", "qvel", "act", "qacc_warmstart", "sensordata")
 _REGISTERED: list[CStep] = []  # every CStep the FFI handler knows (see CStep.__init__)
+
+
+@struct.dataclass
+class CData:
+    """One lane's (or a batch's) part of mjx.Data that the C engine reads or writes, under mjx.Data's names and
+    shapes: all a lane carries on `mujoco-c` (signals.read_signals reads qpos, qvel and sensordata only)."""
+
+    time: jax.Array  # s
+    qpos: jax.Array
+    qvel: jax.Array
+    act: jax.Array
+    qacc_warmstart: jax.Array
+    ctrl: jax.Array
+    xfrc_applied: jax.Array  # (nbody, 6) N, N*m
+    mocap_pos: jax.Array
+    mocap_quat: jax.Array
+    sensordata: jax.Array
+
+    @classmethod
+    def of(cls, data: mjx.Data) -> CData:
+        """These fields of `data` (e.g. a fresh lane's, with its sensors computed by MJX)."""
+        return cls(**{name: getattr(data, name) for name in cls.__dataclass_fields__})
+
+
+LaneData = mjx.Data | CData  # what a lane carries: the whole mjx.Data on MJX, CData on MuJoCo's C engine
 
 
 class CStep:
@@ -87,7 +117,7 @@ class CStep:
         if c_ffi.field_widths(self._ffi, self.model) != expected:
             raise RuntimeError("c_step.cc and c_physics.py step different fields: they must come from one commit")
 
-    def __call__(self, data: mjx.Data) -> mjx.Data:
+    def __call__(self, data: LaneData) -> LaneData:
         """One physics step with the controls, applied forces and mocap poses held in `data`."""
         lead = data.qpos.shape[:-1]  # () for one lane (inside vmap), else the batch shape
         inputs = [getattr(data, f).astype(jnp.float32) for f in STATE_FIELDS + INPUT_FIELDS]

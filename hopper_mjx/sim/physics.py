@@ -9,16 +9,17 @@ import jax
 import jax.numpy as jnp
 
 from hopper_mjx.config import ConfigError
+from hopper_mjx.sim.c_physics import LaneData
 from hopper_mjx.sim.engine import mjx
 from hopper_mjx.sim.robot import Robot
 
-PhysicsStep = Callable[[mjx.Data, jax.Array, jax.Array, jax.Array, jax.Array], mjx.Data]
+PhysicsStep = Callable[[LaneData, jax.Array, jax.Array, jax.Array, jax.Array], LaneData]
 
 
 def apply_inputs(
-    robot: Robot, data: mjx.Data, ctrl: jax.Array, push: jax.Array, ground_pos: jax.Array, ground_quat: jax.Array
-) -> mjx.Data:
-    """Write one lane's controls (nu,), torso force (3,) N, and ground pose (3,), (4,) into its mjx.Data."""
+    robot: Robot, data: LaneData, ctrl: jax.Array, push: jax.Array, ground_pos: jax.Array, ground_quat: jax.Array
+) -> LaneData:
+    """Write one lane's controls (nu,), torso force (3,) N, and ground pose (3,), (4,) into its data."""
     ids = robot.ids
     xfrc = data.xfrc_applied.at[ids.torso_body, :3].set(push)
     return data.replace(
@@ -29,7 +30,7 @@ def apply_inputs(
     )
 
 
-def lane_step(robot: Robot) -> Callable[[mjx.Data], mjx.Data]:
+def lane_step(robot: Robot) -> Callable[[LaneData], LaneData]:
     """One physics step of one lane (vmappable) on the configured backend: mjx.step, or MuJoCo's C engine."""
     if robot.cfg.physics == "mujoco-c":
         from hopper_mjx.sim.c_physics import c_step
@@ -49,8 +50,8 @@ def make_physics_step(robot: Robot, n_substeps: int) -> PhysicsStep:
     step = lane_step(robot)
 
     def lane(
-        data: mjx.Data, ctrl: jax.Array, push: jax.Array, ground_pos: jax.Array, ground_quat: jax.Array
-    ) -> mjx.Data:
+        data: LaneData, ctrl: jax.Array, push: jax.Array, ground_pos: jax.Array, ground_quat: jax.Array
+    ) -> LaneData:
         data = apply_inputs(robot, data, ctrl, push, ground_pos, ground_quat)
         data, _ = jax.lax.scan(lambda d, _: (step(d), None), data, None, length=n_substeps)
         return data
@@ -65,7 +66,7 @@ def check_lanes(lanes: int) -> int:
     return lanes
 
 
-def lane_is_finite(data: mjx.Data) -> jax.Array:
+def lane_is_finite(data: LaneData) -> jax.Array:
     """True for each lane whose state has no NaN or inf (batched data -> bool[N])."""
     finite = jnp.all(jnp.isfinite(data.qpos), axis=-1) & jnp.all(jnp.isfinite(data.qvel), axis=-1)
     return finite & jnp.all(jnp.abs(data.qvel) < 1e4, axis=-1)

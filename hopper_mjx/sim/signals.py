@@ -1,4 +1,4 @@
-"""The robot's measured signals, read from one lane's mjx.Data, and the paper's 24 observations (Table 1)."""
+"""The robot's measured signals, read from one lane's data (mjx.Data, or c_physics.CData), and the paper's 24 observations (Table 1)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from hopper_mjx.sim.engine import mjx
+from hopper_mjx.sim.c_physics import LaneData
 from hopper_mjx.sim.robot import RobotIds
 
 # Table 1 of the paper, in its order: (name, unit, meaning).
@@ -95,7 +95,7 @@ def _elevation(direction: jax.Array) -> jax.Array:
     return jnp.arctan2(direction[2], jnp.linalg.norm(direction[:2]))
 
 
-def read_signals(ids: RobotIds, data: mjx.Data) -> Signals:
+def read_signals(ids: RobotIds, data: LaneData) -> Signals:
     """Signals of one lane from qpos/qvel and sensordata only, the two things every physics backend returns.
 
     Joint values are the current qpos/qvel; frame values are sensors of the last step's kinematics.

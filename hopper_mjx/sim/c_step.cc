@@ -11,6 +11,7 @@
 #include <algorithm>
 #include <array>
 #include <atomic>
+#include <chrono>
 #include <condition_variable>
 #include <cstdint>
 #include <functional>
@@ -30,9 +31,30 @@ namespace {
 
 constexpr int64_t kLanesPerTake = 4;
 
-// A fixed set of threads that run one job at a time with the caller (worker 0), woken per call instead of
-// spawned per call (the two measured the same here at 128 lanes; a pool does not pay the OS's thread creation
-// on every physics substep wherever that is dearer).
+// A fixed set of threads that run one job at a time with the caller (worker 0). Between calls a worker spins for
+// up to kSpin before it sleeps: the env calls again after ~0.03-0.2 ms of XLA work per physics substep, and waking
+// a sleeping thread cost more than stepping 16 lanes here (probe: 2 threads stepped 16 lanes slower than 1).
+constexpr auto kSpin = std::chrono::microseconds(300);
+
+inline void Pause() {
+#if defined(__x86_64__) || defined(__i386__)
+  __builtin_ia32_pause();
+#else
+  std::this_thread::yield();
+#endif
+}
+
+// Spin until ready() holds or kSpin has passed; true if it holds.
+template <typename Ready>
+bool SpinFor(Ready ready) {
+  const auto until = std::chrono::steady_clock::now() + kSpin;
+  for (int i = 0;; ++i) {
+    if (ready()) return true;
+    if ((i & 63) == 0 && std::chrono::steady_clock::now() > until) return false;
+    Pause();
+  }
+}
+
 class Pool {
  public:
   explicit Pool(int size) : size_(size) {
@@ -46,27 +68,32 @@ class Pool {
     {
       std::lock_guard<std::mutex> guard(mutex_);
       job_ = &job;
-      pending_ = size_ - 1;
-      ++generation_;
+      pending_.store(size_ - 1, std::memory_order_relaxed);
+      generation_.fetch_add(1, std::memory_order_release);  // a spinning worker sees job_ once it sees this
     }
     start_.notify_all();
     job(0);
+    auto finished = [this] { return pending_.load(std::memory_order_acquire) == 0; };
+    if (SpinFor(finished)) return;
     std::unique_lock<std::mutex> lock(mutex_);
-    done_.wait(lock, [this] { return pending_ == 0; });
+    done_.wait(lock, finished);
   }
 
  private:
   void Serve(int w) {
     uint64_t seen = 0;
-    std::unique_lock<std::mutex> lock(mutex_);
     for (;;) {
-      start_.wait(lock, [&] { return generation_ != seen; });
-      seen = generation_;
-      const std::function<void(int)>* job = job_;
-      lock.unlock();
-      (*job)(w);
-      lock.lock();
-      if (--pending_ == 0) done_.notify_one();
+      auto called = [&] { return generation_.load(std::memory_order_acquire) != seen; };
+      if (!SpinFor(called)) {
+        std::unique_lock<std::mutex> lock(mutex_);
+        start_.wait(lock, called);
+      }
+      seen = generation_.load(std::memory_order_acquire);
+      (*job_)(w);
+      if (pending_.fetch_sub(1, std::memory_order_acq_rel) == 1) {
+        std::lock_guard<std::mutex> guard(mutex_);  // the caller checks `finished` under the mutex before it sleeps
+        done_.notify_one();
+      }
     }
   }
 
@@ -74,8 +101,8 @@ class Pool {
   std::mutex mutex_;
   std::condition_variable start_, done_;
   const std::function<void(int)>* job_ = nullptr;
-  int pending_ = 0;
-  uint64_t generation_ = 0;
+  std::atomic<int> pending_{0};
+  std::atomic<uint64_t> generation_{0};
 };
 
 // One registered model, an mjData per thread and the threads, kept between calls. Every lane's whole state comes

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 
 from hopper_mjx.config import ConfigError
-from hopper_mjx.sim.c_physics import LaneData
+from hopper_mjx.sim.c_physics import LaneData, c_step
 from hopper_mjx.sim.engine import mjx
 from hopper_mjx.sim.robot import Robot
 
@@ -33,8 +33,6 @@ def apply_inputs(
 def lane_step(robot: Robot) -> Callable[[LaneData], LaneData]:
     """One physics step of one lane (vmappable) on the configured backend: mjx.step, or MuJoCo's C engine."""
     if robot.cfg.physics == "mujoco-c":
-        from hopper_mjx.sim.c_physics import c_step
-
         return c_step(robot.mj_model, robot.cfg.c_threads, robot.cfg.c_bridge)
     return partial(mjx.step, robot.mjx_model)
 

@@ -83,10 +83,8 @@ def validate_numbers(obj: object, section: str, bounds: dict[str, Bounds]) -> No
 PHYSICS_BACKENDS = ("mjx", "mujoco-c")
 C_BRIDGES = ("auto", "ffi", "callback")
 REWARDS = ("paper", "paper_fixed", "balance", "steady")
-STATIONARY_REWARDS = (
-    "balance",
-    "steady",
-)  # no time factor, every term but alive <= 0; the others are Eq. 6's 60 t [terms] Ts
+# No time factor, every term but alive <= 0; the others are Eq. 6's 60 t [terms] Ts.
+STATIONARY_REWARDS = ("balance", "steady")
 OBS_FRAMES = ("world", "heading")
 TOE_HEIGHTS = ("world", "ground")
 MAX_EPISODE_STEPS = 2**31 - 1  # control steps: the env counts them in int32

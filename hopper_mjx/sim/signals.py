@@ -1,13 +1,18 @@
-"""The robot's measured signals, read from one lane's data (mjx.Data, or c_physics.CData), and the paper's 24 observations (Table 1)."""
+"""The robot's measured signals, read from one lane's data (mjx.Data or c_physics.CData), and the paper's 24
+observations (Table 1)."""
 
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from hopper_mjx.sim.c_physics import LaneData
 from hopper_mjx.sim.robot import RobotIds
+
+if TYPE_CHECKING:  # a type only: the signals do not depend on the C engine's module
+    from hopper_mjx.sim.c_physics import LaneData
 
 # Table 1 of the paper, in its order: (name, unit, meaning).
 OBSERVATIONS: tuple[tuple[str, str, str], ...] = (

@@ -371,6 +371,10 @@ class EnvConfig:
     (saturated at the arm limit), so the actor can also act between a late push and the next lift-off; 0 = the
     paper's stance PD alone. Ignored with policy_in_all_phases (the action is then the whole torque) and when
     no policy acts (flight_controller 'baseline' or 'none')."""
+    stance_correction_cost: float = 0.0
+    """Our extension: reward charged per control step that ends in stance for the stance correction, this much per
+    arm at a full correction (linearly in |stance_correction x action| / the arm torque limit), so that the actor
+    adds torque in stance only where it pays; 0 = not charged. Only with stance_correction > 0."""
     flight_controller: str = "policy"
     """Who sets T2, T3 in flight: 'policy' (the action, as in the paper), 'residual' (baseline + action),
     'baseline' (the classical PD alone), or 'none' (zero torque). Under 'residual' the reward's torque terms
@@ -419,6 +423,7 @@ class EnvConfig:
             "init_yaw_deg": Bounds(0.0, 180.0),
             "init_arm_deg": Bounds(0.0, 80.0),  # the stops are at 90
             "arm_travel_scale": Bounds(0.0, math.pi / 2, lo_open=True),  # rad
+            "stance_correction_cost": Bounds(0.0, 10.0),  # per arm and step; the alive term is 1
         }
         validate_numbers(self, "env", bounds)
         _check(

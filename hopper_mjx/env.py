@@ -256,6 +256,17 @@ class HopperEnv:
             seen = seen.replace(toe_position=seen.toe_position.at[2].set(height))
         return observation(seen, torques)
 
+    @property
+    def _learned(self) -> bool:
+        """The action sets (part of) the flight arm torques."""
+        return self.cfg.env.flight_controller in ("policy", "residual")
+
+    @property
+    def _corrects_stance(self) -> bool:
+        """The action also adds env.stance_correction of itself to the stance PD's arm torques."""
+        ecfg = self.cfg.env
+        return self._learned and ecfg.stance_correction > 0.0 and not ecfg.policy_in_all_phases
+
     def _arm_torques(self, s: Signals, seen: Signals, action: jax.Array, phase: jax.Array) -> jax.Array:
         """(T2, T3): the flight controller's in flight, the stance PD's in contact (N*m).
 
@@ -269,12 +280,11 @@ class HopperEnv:
             "residual": ctl.saturate(baseline + action, ccfg.arm_torque_limit),
             "none": jnp.zeros(2),
         }[ecfg.flight_controller]
-        learned = ecfg.flight_controller in ("policy", "residual")  # the action sets (part of) the flight torque
-        if ecfg.policy_in_all_phases and learned:
+        if ecfg.policy_in_all_phases and self._learned:
             return flight
         # arm 1 turns about y (pairs with the leg angle about y), arm 2 about x.
         stance = ctl.arm_torque(seen.arm_world_angles, seen.arm_world_rates, seen.leg_angles[::-1], ccfg)
-        if ecfg.stance_correction > 0.0 and learned:
+        if self._corrects_stance:
             stance = ctl.saturate(stance + ecfg.stance_correction * action, ccfg.arm_torque_limit)
         return jnp.where(phase == ctl.FLIGHT, flight, stance)
 
@@ -303,7 +313,8 @@ class HopperEnv:
         mean_toe_force: jax.Array,
         steps: jax.Array,
     ) -> tuple[jax.Array, dict]:
-        """This control step's reward and its terms (env.reward), from the signals at its end."""
+        """This control step's reward and its terms (env.reward), from the signals at its end; with
+        env.stance_correction_cost the reward is less the stance correction's charge (not one of the terms)."""
         ecfg = self.cfg.env
         charged = torques  # the torque terms charge the learner for the torque it chose
         if ecfg.flight_controller == "residual":  # ... which, on top of the baseline, is only its addition
@@ -319,7 +330,12 @@ class HopperEnv:
             self.cfg.controller.arm_torque_limit,
             ecfg.arm_travel_scale,
         )
-        return step_reward(terms, ecfg.reward, steps * ecfg.control_dt, ecfg.control_dt), terms
+        reward = step_reward(terms, ecfg.reward, steps * ecfg.control_dt, ecfg.control_dt)
+        if self._corrects_stance and ecfg.stance_correction_cost > 0.0:
+            limit = self.cfg.controller.arm_torque_limit
+            used = jnp.minimum(jnp.abs(ecfg.stance_correction * action) / limit, 1.0).sum()  # 0-2 arms' worth
+            reward = reward - ecfg.stance_correction_cost * jnp.where(phase == ctl.FLIGHT, 0.0, used)
+        return reward, terms
 
     def has_fallen(self, s: Signals, ground_pos: jax.Array, ground_quat: jax.Array) -> jax.Array:
         """Termination: the leg tilted past env.max_leg_tilt about x or y, or the torso near its ground."""

@@ -255,17 +255,15 @@ def run_isolated(
 def write_results(
     name: str, payload: dict[str, Any], json_path: str | None = None, machine: dict[str, Any] | None = None
 ) -> Path:
-    """Write `payload` to benchmarks/results/<name>.json (and `json_path`), after the machine info: `machine`,
-    taken when the run started (its commit and load), or read now."""
+    """Write `payload` to benchmarks/results/<name>.json, or to `json_path` instead (a probe, or a run of a few
+    cases, then leaves the committed results and the tables rendered from them alone), after the machine
+    info: `machine`, taken when the run started (its commit and load), or read now."""
     payload = {"benchmark": name, "machine": machine or machine_info(), **payload}
     text = json.dumps(payload, indent=2, default=_json_default) + "\n"
-    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
-    copy = RESULTS_DIR / f"{name}.json"
-    copy.write_text(text)
-    if json_path:
-        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(json_path).write_text(text)
-    return copy
+    path = Path(json_path) if json_path else RESULTS_DIR / f"{name}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    return path
 
 
 def _json_default(value: Any) -> Any:
@@ -346,7 +344,9 @@ def make_parser(bench: Benchmark) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=f"python -m {bench.module}", description=bench.doc, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--json", metavar="PATH", help="also write the results JSON here")
+    parser.add_argument(
+        "--json", metavar="PATH", help="write the results JSON here instead of benchmarks/results/<name>.json"
+    )
     parser.add_argument(
         "--quick", action="store_true", help="small sizes and few repetitions (a smoke run, not for quoting)"
     )
@@ -384,5 +384,5 @@ def main(bench: Benchmark, argv: list[str] | None = None) -> int:
     path = write_results(name, payload, args.json, machine)
     print()
     print(markdown_table(results, list(bench.columns)))
-    print(f"\nwrote {path.relative_to(REPO)}" + (f" and {args.json}" if args.json else ""))
+    print(f"\nwrote {path.relative_to(REPO) if path.is_relative_to(REPO) else path}")
     return 0 if all(not r.get("hang") and "error" not in r for r in results) else 1

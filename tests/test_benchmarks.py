@@ -38,6 +38,17 @@ def test_results_record_the_model_the_versions_and_the_commit() -> None:
     assert info["commit"] is None or len(info["commit"].split("+")[0]) >= 7
 
 
+def test_json_writes_there_instead_of_the_committed_results(tmp_path, monkeypatch) -> None:
+    """--json PATH (a probe, a few cases) leaves benchmarks/results/<name>.json, and the tables it renders, alone."""
+    monkeypatch.setattr(harness, "RESULTS_DIR", tmp_path / "results")
+    machine = {"commit": "abc1234"}
+    probe = harness.write_results("probe", {"results": [1]}, str(tmp_path / "p.json"), machine)
+    assert probe == tmp_path / "p.json" and json.loads(probe.read_text())["results"] == [1]
+    assert not (tmp_path / "results").exists()
+    kept = harness.write_results("probe", {"results": [2]}, None, machine)
+    assert kept == tmp_path / "results" / "probe.json" and json.loads(kept.read_text())["machine"] == machine
+
+
 def test_the_docs_tables_are_the_ones_their_results_json_renders() -> None:
     """A table typed by hand, or a JSON rerun without `python -m benchmarks.render`, fails here."""
     pages = [p for p in render.DOCS.glob("*.md") if render.BLOCK.search(p.read_text())]

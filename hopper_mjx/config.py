@@ -613,6 +613,11 @@ class TrainConfig:
     the stance arm PD in stance instead; 0 = off (the paper's policies learn from scratch)."""
     clone_demo_s: float = 20.0
     """Seconds of demonstration per lane (train.lanes lanes, the run's disturbances) for the cloning."""
+    clone_demos: str = ""
+    """Recorded recoveries (`python -m hopper_mjx.evaluation.recovery --demos-out`) the cloning also fits, for an
+    actor that corrects the stance PD (env.stance_correction): a warm start from a search's demonstrations."""
+    clone_demo_share: float = 0.5
+    """The share of each cloning minibatch drawn from train.clone_demos (the rest: the teacher's own steps)."""
     init_from: str = ""
     """Start the learner (networks, targets, optimizers, normalizer) from this run directory's newest
     checkpoint, from RUN_DIR@STEP, or from RUN_DIR@best (the checkpoint it validated best) instead of fresh
@@ -632,6 +637,7 @@ class TrainConfig:
         bounds |= {"eval_every": NON_NEGATIVE, "eval_seeds": AT_LEAST_ONE, "eval_duration_s": POSITIVE}
         bounds |= {"stop_at_survival": Bounds(0.0, 1.0)}
         bounds |= {"clone_steps": NON_NEGATIVE, "clone_demo_s": Bounds(0.0, 600.0, lo_open=True)}
+        bounds |= {"clone_demo_share": Bounds(0.0, 1.0, hi_open=True)}
         validate_numbers(self, "train", bounds)
         _check(
             self.eval_every % self.log_every == 0,
@@ -653,6 +659,10 @@ class Config:
 
     def __post_init__(self) -> None:
         self.n_substeps  # noqa: B018 -- refuses a control period that is not a multiple of the timestep
+        _check(
+            not self.train.clone_demos or (self.train.clone_steps > 0 and self.env.stance_correction > 0),
+            "train.clone_demos needs train.clone_steps > 0 and env.stance_correction > 0 (the recoveries act in stance)",
+        )
         _check(
             not self.ddpg.freeze_normalizer or bool(self.train.init_from) or self.train.clone_steps > 0,
             "ddpg.freeze_normalizer needs train.init_from or train.clone_steps (else it would freeze an empty normalizer)",

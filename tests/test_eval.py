@@ -421,3 +421,35 @@ def test_recovery_search_starts_from_the_classical_controllers_own_fall():
         for f in (0.0, 36.0)
     }
     assert up[0.0] == pytest.approx(1.33, abs=0.006) and up[36.0] == pytest.approx(1.17, abs=0.006)
+
+
+@pytest.mark.slow  # compiles the env step and the search's rollouts on the C engine for a policy (~2 min)
+def test_recovery_demonstrations_record_what_the_policy_and_the_search_applied():
+    """--demos-out on top of a learned policy: the seeds it survives alone are skipped; in the lead before the
+    push (nothing added) a recorded step's target is the policy's own action in flight and no correction in
+    stance; over the window the search's survivors are recorded, each a lead plus window of steps."""
+    from hopper_mjx.evaluation.recovery import LEAD_S, Search, record_demonstrations
+    from hopper_mjx.numpy_policy import NumpyPolicy
+
+    path = REPO / "policies" / "robust.npz"
+    search = Search(
+        policy=str(path),
+        phases="all",
+        scenario="push32",
+        push_force=36.0,
+        seed=3_000_368,
+        seeds=2,
+        samples=64,
+        iterations=3,
+        after_s=4.0,
+        keep=2,
+    )  # 36 N just before a touchdown: 3,000,369 falls to it, 3,000,368 (pushed in stance) does not
+    rows, demos = record_demonstrations(search, log=lambda _: None)
+    assert [row["seed"] for row in rows] == [3_000_369] and 1 <= rows[0]["recorded"] <= 2
+    recorded, steps = rows[0]["recorded"], int(round(LEAD_S / 0.01)) + int(round(search.window_s / 0.01))
+    assert demos["obs"].shape == (recorded * steps, 24) and demos["target"].shape == (recorded * steps, 2)
+    lead = (steps * np.arange(recorded)[:, None] + np.arange(10)).ravel()
+    own = NumpyPolicy.load(path)(demos["obs"][lead]).clip(-1.0, 1.0)
+    expected = np.where(demos["flight"][lead, None], own, 0.0)
+    np.testing.assert_allclose(demos["target"][lead], expected, atol=1e-5)
+    assert demos["flight"][lead].any()  # the push lands just before a touchdown: the lead is in flight

@@ -474,6 +474,64 @@ def test_cloning_a_flight_policy_imitates_it_in_flight_and_the_stance_pd_in_stan
     assert 0.3 < own.mean() < 0.95  # flight steps are the teacher's; stance steps (the PD's) are not
 
 
+def test_recorded_demonstrations_are_checked_before_they_are_fitted(tmp_path):
+    """train.clone_demos: a missing file, the wrong shapes, non-finite values or targets past the torque limit are
+    refused with the file named; and the option needs a cloning that corrects the stance PD."""
+    from hopper_mjx.config import ConfigError
+    from hopper_mjx.training.imitation import load_demos
+
+    def demos(name: str, obs: np.ndarray, target: np.ndarray) -> str:
+        np.savez(tmp_path / name, obs=obs, target=target)
+        return str(tmp_path / name)
+
+    good = demos("good.npz", np.zeros((5, 24)), np.full((5, 2), 0.5))
+    obs, target = load_demos(good, 24, 2)
+    assert obs.shape == (5, 24) and target.shape == (5, 2)
+    for path, message in (
+        (str(tmp_path / "none.npz"), "not a demonstrations file"),
+        (demos("short.npz", np.zeros((5, 23)), np.zeros((5, 2))), r"needs obs \(N, 24\)"),
+        (demos("rows.npz", np.zeros((5, 24)), np.zeros((4, 2))), r"needs obs \(N, 24\)"),
+        (demos("empty.npz", np.zeros((0, 24)), np.zeros((0, 2))), r"N > 0"),
+        (demos("nan.npz", np.full((5, 24), np.nan), np.zeros((5, 2))), "finite"),
+        (demos("far.npz", np.zeros((5, 24)), np.full((5, 2), 1.5)), r"within \[-1, 1\]"),
+    ):
+        with pytest.raises(ConfigError, match=message) as caught:
+            load_demos(path, 24, 2)
+        assert path in str(caught.value)
+    with pytest.raises(ConfigError, match="train.clone_demos needs"):
+        replace(tiny_config(), train={"clone_demos": good, "clone_steps": 10})  # no stance correction
+    replace(tiny_config(), train={"clone_demos": good, "clone_steps": 10}, env={"stance_correction": 1.0})
+
+
+@pytest.mark.slow  # compiles a rollout and a cloning of their own (~60 s on 2 cores)
+def test_cloning_for_a_stance_correction_fits_no_correction_and_the_recorded_recoveries(tmp_path):
+    """With env.stance_correction the teacher's stance steps ask for no correction (0), its flight steps for its
+    own torques; recorded recoveries (train.clone_demos) are fitted alongside: the cloned actor comes at least
+    twice as close to them as the teacher is."""
+    from hopper_mjx.ddpg import normalize
+    from hopper_mjx.training import imitation
+
+    cfg = replace(
+        tiny_config(),
+        train={"clone_steps": 400, "clone_demo_s": 1.0},
+        env={"episode_s": 2.0, "stance_correction": 1.0},
+    )
+    trainer = make_train(cfg)
+    learner = trainer.init(jax.random.PRNGKey(0)).ddpg
+    teacher = lambda o: trainer.ddpg.actor.apply(learner.actor_params, normalize(learner.normalizer, o))  # noqa: E731
+    obs, targets = imitation.demonstrations(cfg, jax.random.PRNGKey(2), teacher)
+    own = np.all(np.abs(targets - np.asarray(teacher(obs))) < 1e-5, axis=-1)
+    none = np.all(targets == 0.0, axis=-1)
+    assert 0.3 < own.mean() < 0.95 and np.all(own | none)  # flight: the teacher's; stance: no correction
+    recorded = np.clip(np.asarray(teacher(obs[:200])) + 0.6 * np.sign(obs[:200, :2]), -1.0, 1.0)  # a recovery
+    np.savez(tmp_path / "demos.npz", obs=obs[:200], target=recorded)
+    cfg = replace(cfg, train={"clone_demos": str(tmp_path / "demos.npz"), "init_from": "x"})
+    cloned, _ = imitation.clone_actor(learner, trainer.ddpg, cfg, jax.random.PRNGKey(1), from_flight_policy=True)
+    fitted = np.asarray(trainer.ddpg.actor.apply(cloned.actor_params, normalize(cloned.normalizer, obs[:200])))
+    mse = lambda a: float(np.mean(np.sum((a - recorded) ** 2, axis=-1)))  # noqa: E731
+    assert mse(fitted) < 0.5 * mse(np.asarray(teacher(obs[:200])))
+
+
 @pytest.mark.slow  # compiles a training iteration of its own (~50 s on 2 cores)
 def test_n_step_returns_reach_the_replay():
     """ddpg.n_step 3 over K = 5 collected steps, against the one-step run of the same lanes (the first iteration

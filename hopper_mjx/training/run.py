@@ -142,16 +142,17 @@ def train(
             if is_writer:
                 print(f"learner initialized from {cfg.train.init_from}")
         if cfg.train.clone_steps:
-            from hopper_mjx.training.imitation import clone_actor
+            from hopper_mjx.training import imitation
 
             key = jax.random.fold_in(jax.random.PRNGKey(cfg.train.seed), 1)
             teacher = bool(cfg.train.init_from)  # the initialized actor in flight, the stance PD in stance
-            cloned, error = clone_actor(state.ddpg, trainer.ddpg, cfg, key, from_flight_policy=teacher)
+            cloned, error = imitation.clone_actor(state.ddpg, trainer.ddpg, cfg, key, from_flight_policy=teacher)
             state = state.replace(ddpg=parallel.place(cloned, _learner_shardings(trainer)))
             if is_writer:
-                source = (
-                    f"{cfg.train.init_from}'s flight actor and the stance PD" if teacher else "the classical controller"
-                )
+                stance = "no stance correction" if imitation.corrects_stance(cfg) else "the stance PD"
+                source = f"{cfg.train.init_from}'s flight actor and {stance}" if teacher else "the classical controller"
+                if cfg.train.clone_demos:
+                    source += f", and the recoveries in {cfg.train.clone_demos}"
                 print(f"actor cloned from {source}: mean squared error {error:.4f} (action units)")
         if is_writer:
             checkpoint.save_config(run_dir, cfg, command)

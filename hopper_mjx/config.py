@@ -614,8 +614,9 @@ class TrainConfig:
     clone_demo_s: float = 20.0
     """Seconds of demonstration per lane (train.lanes lanes, the run's disturbances) for the cloning."""
     clone_demos: str = ""
-    """Recorded recoveries (`python -m hopper_mjx.evaluation.recovery --demos-out`) the cloning also fits, for an
-    actor that corrects the stance PD (env.stance_correction): a warm start from a search's demonstrations."""
+    """Recorded recoveries (`python -m hopper_mjx.evaluation.recovery --demos-out`; several files comma-separated)
+    the cloning also fits, for an actor that corrects the stance PD (env.stance_correction): a warm start from a
+    search's demonstrations."""
     clone_demo_share: float = 0.5
     """The share of each cloning minibatch drawn from train.clone_demos (the rest: the teacher's own steps)."""
     init_from: str = ""

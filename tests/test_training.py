@@ -487,6 +487,7 @@ def test_recorded_demonstrations_are_checked_before_they_are_fitted(tmp_path):
     good = demos("good.npz", np.zeros((5, 24)), np.full((5, 2), 0.5))
     obs, target = load_demos(good, 24, 2)
     assert obs.shape == (5, 24) and target.shape == (5, 2)
+    assert load_demos(f"{good},{good}", 24, 2)[0].shape == (10, 24)  # several files, comma-separated
     for path, message in (
         (str(tmp_path / "none.npz"), "not a demonstrations file"),
         (demos("short.npz", np.zeros((5, 23)), np.zeros((5, 2))), r"needs obs \(N, 24\)"),
@@ -496,7 +497,7 @@ def test_recorded_demonstrations_are_checked_before_they_are_fitted(tmp_path):
         (demos("far.npz", np.zeros((5, 24)), np.full((5, 2), 1.5)), r"within \[-1, 1\]"),
     ):
         with pytest.raises(ConfigError, match=message) as caught:
-            load_demos(path, 24, 2)
+            load_demos(f"{good},{path}", 24, 2)
         assert path in str(caught.value)
     with pytest.raises(ConfigError, match="train.clone_demos needs"):
         replace(tiny_config(), train={"clone_demos": good, "clone_steps": 10})  # no stance correction

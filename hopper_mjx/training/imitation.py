@@ -45,8 +45,14 @@ def corrects_stance(cfg: Config) -> bool:
     )
 
 
-def load_demos(path: str, obs_dim: int, action_dim: int) -> tuple[np.ndarray, np.ndarray]:
-    """(observations [N, obs_dim], target actions [N, action_dim]) from a recovery search's --demos-out file."""
+def load_demos(paths: str, obs_dim: int, action_dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """(observations [N, obs_dim], target actions [N, action_dim]) from recovery searches' --demos-out files
+    (several: comma-separated), each checked."""
+    parts = [_load_one(path, obs_dim, action_dim) for path in paths.split(",")]
+    return np.concatenate([o for o, _ in parts]), np.concatenate([t for _, t in parts])
+
+
+def _load_one(path: str, obs_dim: int, action_dim: int) -> tuple[np.ndarray, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as npz:
             obs, target = np.asarray(npz["obs"], np.float32), np.asarray(npz["target"], np.float32)

@@ -2,8 +2,8 @@
 as benchmarks/results/eval_<name>.json (each scenario's summary, without the per-lane arrays) for the tables
 that `python -m benchmarks.render` writes into README.md and docs/evaluation.md.
 
-    python -m benchmarks.evaluation                      # run all four evaluations (~40 min on 2 cores)
-    python -m benchmarks.evaluation --only paper robust  # the committed policies only
+    python -m benchmarks.evaluation                      # run all five evaluations (~50 min on 2 cores)
+    python -m benchmarks.evaluation --only paper robust beyond  # the committed policies only
     python -m benchmarks.evaluation --from out           # keep what eval.py already wrote to out/eval_<name>/
     python -m benchmarks.evaluation --quick              # 8 seeds each: eval_<name>_quick.json (a smoke run)
 
@@ -31,6 +31,7 @@ RUNS: dict[str, tuple[str, list[str]]] = {
     "baseline": ("baseline", ["--controller", "baseline", "--physics", "mujoco-c", "--scenario", "all"]),
     "paper": ("paper policy", ["--policy", "policies/paper.npz", "--scenario", "all"]),
     "robust": ("robust policy", ["--policy", "policies/robust.npz", "--scenario", "all"]),
+    "beyond": ("beyond policy", ["--policy", "policies/beyond.npz", "--scenario", "all"]),
 }
 DROPPED = ("per_lane",)  # per-seed arrays: in eval.py's own results.json, not in the summary
 

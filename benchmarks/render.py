@@ -318,7 +318,7 @@ def headline(train_payload: dict[str, Any], physics_payload: dict[str, Any]) -> 
     return table(header, body) + "\n\n" + line
 
 
-EVALUATIONS = ("eval_none", "eval_baseline", "eval_paper", "eval_robust")
+EVALUATIONS = ("eval_none", "eval_baseline", "eval_paper", "eval_robust", "eval_beyond")
 
 
 def results(*payloads: dict[str, Any]) -> str:

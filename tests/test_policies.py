@@ -1,5 +1,6 @@
-"""The committed policies are what the README says they are: learned actors in the paper's split of work (the
-actor alone sets the flight arm torques), never a residual on a hand-written flight controller. And they load with NumPy alone and fit this env."""
+"""The committed policies are what the README says they are: learned actors that set the flight arm torques
+themselves (paper, robust: the paper's split of work; beyond: also a correction added to the stance PD), never a
+residual on a hand-written flight controller. And they load with NumPy alone and fit this env."""
 
 from __future__ import annotations
 
@@ -14,7 +15,8 @@ from hopper_mjx.sim.robot import model_sha256
 from hopper_mjx.sim.signals import OBS_DIM, OBS_NAMES
 
 POLICIES = Path(__file__).resolve().parent.parent / "policies"
-ALL_PHASES = {"paper.npz": False, "robust.npz": False}
+ALL_PHASES = {"paper.npz": False, "robust.npz": False, "beyond.npz": False}
+STANCE_CORRECTION = {"paper.npz": 0.0, "robust.npz": 0.0, "beyond.npz": 1.0}  # share of the action added in stance
 
 
 @pytest.mark.parametrize("name", sorted(ALL_PHASES))
@@ -23,6 +25,7 @@ def test_committed_policy_is_pure_ddpg_on_this_model(name):
     env = policy.metadata["config"]["env"]
     assert env["flight_controller"] == "policy", "a committed policy sets the flight torques itself"
     assert env["policy_in_all_phases"] is ALL_PHASES[name]
+    assert env["stance_correction"] == STANCE_CORRECTION[name]
     assert policy.obs_dim == OBS_DIM and tuple(policy.obs_names) == OBS_NAMES and policy.action_dim == 2
     assert policy.metadata["model_sha256"] == model_sha256(MODEL_PATH), "trained on another MJCF than the committed one"
     # chosen on validation seeds: by training's own validation, or afterwards among the checkpoints (selection)

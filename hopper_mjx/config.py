@@ -661,8 +661,10 @@ class Config:
     def __post_init__(self) -> None:
         self.n_substeps  # noqa: B018 -- refuses a control period that is not a multiple of the timestep
         _check(
-            not self.train.clone_demos or (self.train.clone_steps > 0 and self.env.stance_correction > 0),
-            "train.clone_demos needs train.clone_steps > 0 and env.stance_correction > 0 (the recoveries act in stance)",
+            not self.train.clone_demos
+            or (self.train.clone_steps > 0 and self.env.stance_correction > 0 and not self.env.policy_in_all_phases),
+            "train.clone_demos needs train.clone_steps > 0 and env.stance_correction > 0 without "
+            "env.policy_in_all_phases (the recordings' stance targets are corrections to the stance PD)",
         )
         _check(
             not self.ddpg.freeze_normalizer or bool(self.train.init_from) or self.train.clone_steps > 0,

@@ -501,6 +501,12 @@ def test_recorded_demonstrations_are_checked_before_they_are_fitted(tmp_path):
         assert path in str(caught.value)
     with pytest.raises(ConfigError, match="train.clone_demos needs"):
         replace(tiny_config(), train={"clone_demos": good, "clone_steps": 10})  # no stance correction
+    with pytest.raises(ConfigError, match="train.clone_demos needs"):  # no stance PD to correct
+        replace(
+            tiny_config(),
+            train={"clone_demos": good, "clone_steps": 10},
+            env={"stance_correction": 1.0, "policy_in_all_phases": True},
+        )
     replace(tiny_config(), train={"clone_demos": good, "clone_steps": 10}, env={"stance_correction": 1.0})
 
 

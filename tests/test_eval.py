@@ -389,9 +389,31 @@ def test_recovery_search_refuses_bad_settings():
         ({"push_force": -1.0}, "--push-force"),
         ({"push_force": float("nan")}, "--push-force"),
         ({"push_force": float("inf")}, "--push-force"),
+        ({"push_force": 0.0, "force_max": 40.0}, "--force-max"),
+        ({"push_force": 36.0, "force_max": 32.0}, "--force-max"),
+        ({"seeds": 0}, "--seeds"),
+        ({"keep": 0}, "--keep"),
     ):
         with pytest.raises(ev.EvalError, match=message):
             Search(**bad)
+
+
+def test_recovery_search_refuses_a_policy_it_cannot_add_to(tmp_path):
+    """--policy: a missing file, and a policy acting in every phase (no stance PD to add to), are refused
+    before anything compiles, the file named."""
+    from hopper_mjx.evaluation.recovery import Search, make_base
+
+    missing = tmp_path / "missing.npz"
+    with pytest.raises(ev.EvalError, match="no policy file"):
+        make_base(Search(policy=str(missing)))
+    robust = np.load(REPO / "policies" / "robust.npz")
+    arrays = {k: robust[k] for k in robust.files}
+    metadata = json.loads(str(arrays["metadata"]))
+    metadata["config"]["env"]["policy_in_all_phases"] = True
+    arrays["metadata"] = np.asarray(json.dumps(metadata))
+    np.savez(tmp_path / "all_phases.npz", **arrays)
+    with pytest.raises(ev.EvalError, match="all_phases.npz: a policy acting in all phases"):
+        make_base(Search(policy=str(tmp_path / "all_phases.npz")))
 
 
 @pytest.mark.slow  # compiles the env step for 4 lanes and a one-seed evaluation rollout on the C engine (~2 min)

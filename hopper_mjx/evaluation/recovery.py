@@ -106,13 +106,9 @@ class Base:
     corrects_stance: bool  # the actor's action is also its stance correction (env.stance_correction)
 
 
-def recovery_env(search: Search) -> HopperEnv:
-    """The classical controller with an added torque: in flight, or in every phase (stance PD + the addition)."""
-    return make_base(search).env
-
-
 def make_base(search: Search) -> Base:
-    """The base controller's env, with the stance PD taking the addition (env.stance_correction 1) where needed."""
+    """The base controller: the classical one (its torques plus the addition: in flight, or in every phase, stance
+    PD + the addition), or a policy's; its env's stance PD takes the addition (env.stance_correction 1) where needed."""
     if not search.policy:
         stance = 1.0 if search.phases == "all" else 0.0
         # The README's classical column: eval.py --controller baseline --physics mujoco-c (the default config's frames).
@@ -120,9 +116,9 @@ def make_base(search: Search) -> Base:
         return Base(HopperEnv(eval_config("residual", 40.0 + search.after_s, base)), None, False)  # past any push
     policy = load_policy(search.policy)
     trained = config_from_policy(policy, log=lambda _: None)
-    corrects = trained.env.stance_correction > 0.0 and not trained.env.policy_in_all_phases
     if trained.env.policy_in_all_phases:
         raise EvalError(f"--policy {search.policy}: a policy acting in all phases has no stance PD to add to")
+    corrects = trained.env.stance_correction > 0.0
     stance = 1.0 if search.phases == "all" or corrects else 0.0
     cfg = replace(trained, robot={"physics": "mujoco-c"}, env={"stance_correction": stance})
     env = HopperEnv(eval_config("policy", 40.0 + search.after_s, cfg))
@@ -163,10 +159,9 @@ def _push_of(search: Search) -> list[Disturbance]:
 
 
 def state_before_push(
-    env: HopperEnv | Base, search: Search, seed: int | None = None, push: Disturbance | None = None
+    base: Base, search: Search, seed: int | None = None, push: Disturbance | None = None
 ) -> tuple[EnvState, float]:
     """One lane of the scenario's seed, stepped by the base controller to LEAD_S before its push begins."""
-    base = env if isinstance(env, Base) else Base(env, None, False)
     if push is None:
         push = _push_of(dataclasses.replace(search, seeds=1))[0]
     seed = search.seed if seed is None else seed
@@ -190,10 +185,9 @@ def _advance(base: Base, state: EnvState, steps: jax.Array) -> tuple[EnvState, j
     return jax.lax.fori_loop(0, steps, body, (state, jnp.bool_(False)))
 
 
-def make_trial(env: HopperEnv | Base, search: Search) -> tuple[Callable, int, int]:
+def make_trial(base: Base, search: Search) -> tuple[Callable, int, int]:
     """trial(state, knots (lanes, K, 2)) -> (control steps each lane stayed up, capped at the horizon; and over
     the first lead + window steps, each step's observation, flight flag, action and applied arm torques)."""
-    base = env if isinstance(env, Base) else Base(env, None, False)
     cfg = base.env.cfg
     dt = cfg.env.control_dt
     lead, per = int(round(LEAD_S / dt)), int(round(search.knot_s / dt))

@@ -80,6 +80,17 @@ class EnvState:
         return self.lanes.terminated | self.lanes.truncated
 
 
+def corrects_stance(cfg: Config) -> bool:
+    """The action also adds env.stance_correction of itself to the stance PD's arm torques (a learned flight
+    controller that does not act in every phase): the one rule the env, the cloning and the recovery search share."""
+    ecfg = cfg.env
+    return (
+        ecfg.flight_controller in ("policy", "residual")
+        and ecfg.stance_correction > 0.0
+        and not ecfg.policy_in_all_phases
+    )
+
+
 class HopperEnv:
     """Pure functions over `EnvState`; jit them (or the loop that calls them) once."""
 
@@ -263,9 +274,7 @@ class HopperEnv:
 
     @property
     def _corrects_stance(self) -> bool:
-        """The action also adds env.stance_correction of itself to the stance PD's arm torques."""
-        ecfg = self.cfg.env
-        return self._learned and ecfg.stance_correction > 0.0 and not ecfg.policy_in_all_phases
+        return corrects_stance(self.cfg)
 
     def _arm_torques(self, s: Signals, seen: Signals, action: jax.Array, phase: jax.Array) -> jax.Array:
         """(T2, T3): the flight controller's in flight, the stance PD's in contact (N*m).

@@ -40,7 +40,7 @@ import numpy as np
 
 from hopper_mjx import control as ctl
 from hopper_mjx.config import Config, ConfigError, replace
-from hopper_mjx.env import ACTION_DIM, EnvState, HopperEnv
+from hopper_mjx.env import ACTION_DIM, EnvState, HopperEnv, corrects_stance
 from hopper_mjx.evaluation.rollout import schedule_for
 from hopper_mjx.evaluation.scenarios import SCENARIOS, Disturbance
 from hopper_mjx.evaluation.setup import (
@@ -118,7 +118,7 @@ def make_base(search: Search) -> Base:
     trained = config_from_policy(policy, log=lambda _: None)
     if trained.env.policy_in_all_phases:
         raise EvalError(f"--policy {search.policy}: a policy acting in all phases has no stance PD to add to")
-    corrects = trained.env.stance_correction > 0.0
+    corrects = corrects_stance(trained)
     stance = 1.0 if search.phases == "all" or corrects else 0.0
     cfg = replace(trained, robot={"physics": "mujoco-c"}, env={"stance_correction": stance})
     env = HopperEnv(eval_config("policy", 40.0 + search.after_s, cfg))

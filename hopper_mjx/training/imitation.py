@@ -29,20 +29,10 @@ import optax
 from hopper_mjx import control as ctl
 from hopper_mjx.config import Config, ConfigError, replace
 from hopper_mjx.ddpg import DDPG, DDPGState, deployed_actor, normalize, normalizer_update
-from hopper_mjx.env import HopperEnv
+from hopper_mjx.env import HopperEnv, corrects_stance
 
 CLONE_LR = 1e-3  # Adam's rate for the supervised fit
 CLONE_BATCH = 1024
-
-
-def corrects_stance(cfg: Config) -> bool:
-    """The actor's action is also added to the stance PD (env.stance_correction), as HopperEnv applies it."""
-    ecfg = cfg.env
-    return (
-        ecfg.flight_controller in ("policy", "residual")
-        and ecfg.stance_correction > 0
-        and not ecfg.policy_in_all_phases
-    )
 
 
 def load_demos(paths: str, obs_dim: int, action_dim: int) -> tuple[np.ndarray, np.ndarray]:

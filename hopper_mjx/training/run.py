@@ -14,6 +14,7 @@ from jax.sharding import Mesh
 
 from hopper_mjx.config import Config, ConfigError
 from hopper_mjx.ddpg import deployed_actor
+from hopper_mjx.env import corrects_stance
 from hopper_mjx.numpy_policy import NumpyPolicy
 from hopper_mjx.training import TrainState, checkpoint, make_train, parallel
 
@@ -149,7 +150,7 @@ def train(
             cloned, error = imitation.clone_actor(state.ddpg, trainer.ddpg, cfg, key, from_flight_policy=teacher)
             state = state.replace(ddpg=parallel.place(cloned, _learner_shardings(trainer)))
             if is_writer:
-                stance = "no stance correction" if imitation.corrects_stance(cfg) else "the stance PD"
+                stance = "no stance correction" if corrects_stance(cfg) else "the stance PD"
                 source = f"{cfg.train.init_from}'s flight actor and {stance}" if teacher else "the classical controller"
                 if cfg.train.clone_demos:
                     source += f", and the recoveries in {cfg.train.clone_demos}"

@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import re
 from pathlib import Path
 
 import mujoco
@@ -414,6 +415,24 @@ def test_recovery_search_refuses_a_policy_it_cannot_add_to(tmp_path):
     np.savez(tmp_path / "all_phases.npz", **arrays)
     with pytest.raises(ev.EvalError, match="all_phases.npz: a policy acting in all phases"):
         make_base(Search(policy=str(tmp_path / "all_phases.npz")))
+
+
+def test_recovery_search_refuses_an_output_it_could_not_write(tmp_path, capsys):
+    """--out / --demos-out: a wrong suffix or a folder that cannot be made is refused before the search runs (exit
+    2, the flag named); a missing folder is made."""
+    from hopper_mjx.evaluation.recovery import _check_output, main
+
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    for argv, message in (
+        (["--demos-out", str(tmp_path / "demos.txt")], "--demos-out .*must end in .npz"),
+        (["--out", str(tmp_path / "record.npz")], "--out .*must end in .json"),
+        (["--demos-out", str(blocker / "demos.npz")], "--demos-out .*cannot make its folder"),
+    ):
+        assert main(argv) == 2
+        assert re.search(message, capsys.readouterr().err)
+    _check_output(str(tmp_path / "new" / "demos.npz"), "--demos-out", ".npz")
+    assert (tmp_path / "new").is_dir()
 
 
 @pytest.mark.slow  # compiles the env step for 4 lanes and a one-seed evaluation rollout on the C engine (~2 min)

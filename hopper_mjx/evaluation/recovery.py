@@ -28,11 +28,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from functools import partial
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -324,6 +326,21 @@ def record_demonstrations(
     return rows, demos
 
 
+def _check_output(path: str | None, flag: str, suffix: str) -> None:
+    """Refuse an output file the run could not write before the search spends its minutes (its folder made)."""
+    if not path:
+        return
+    target = Path(path)
+    if target.suffix != suffix:
+        raise EvalError(f"{flag} {path!r}: the file name must end in {suffix}")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise EvalError(f"{flag} {path!r}: cannot make its folder ({error})") from None
+    if target.is_dir() or not os.access(target.parent, os.W_OK):
+        raise EvalError(f"{flag} {path!r}: not a writable file path")
+
+
 def main(argv: list[str] | None = None) -> int:
     from hopper_mjx.cli import OneLineParser
 
@@ -340,6 +357,8 @@ def main(argv: list[str] | None = None) -> int:
     enable_compilation_cache()  # one process per seed: the next seed loads the compiled rollouts from disk
     try:
         search = Search(**args)
+        _check_output(out, "--out", ".json")
+        _check_output(demos_out, "--demos-out", ".npz")
         if demos_out:
             rows, demos = record_demonstrations(search)
             record = {"search": asdict(search), "seeds": rows, "demonstrations": int(len(demos["flight"]))}

@@ -527,6 +527,11 @@ class DDPGConfig:
     largest return exceeds critic_v_max is refused)."""
     critic_v_max: float = 110.0
     """Largest return the distributional critic represents."""
+    demo_weight: float = 0.0
+    """Keep the recorded recoveries (train.clone_demos) in the actor's loss while DDPG trains, as in DDPG from
+    demonstrations: the loss adds this times their mean squared error (action units; batch_size recorded steps per
+    update), and the critic's term is divided by its mean |Q| (as in TD3+BC) so that the weight does not depend on
+    the returns' scale. 0 = off (plain DDPG)."""
 
     def __post_init__(self) -> None:
         bounds = {
@@ -553,6 +558,7 @@ class DDPGConfig:
             "actor_start": NON_NEGATIVE,
             "n_step": AT_LEAST_ONE,
             "critic_atoms": NON_NEGATIVE,
+            "demo_weight": NON_NEGATIVE,
         }
         validate_numbers(self, "ddpg", bounds)
         _check(self.critic_atoms != 1, "ddpg.critic_atoms must be 0 (a scalar critic) or at least 2, got 1")
@@ -660,11 +666,16 @@ class Config:
 
     def __post_init__(self) -> None:
         self.n_substeps  # noqa: B018 -- refuses a control period that is not a multiple of the timestep
+        uses_demos = self.train.clone_steps > 0 or self.ddpg.demo_weight > 0
         _check(
             not self.train.clone_demos
-            or (self.train.clone_steps > 0 and self.env.stance_correction > 0 and not self.env.policy_in_all_phases),
-            "train.clone_demos needs train.clone_steps > 0 and env.stance_correction > 0 without "
-            "env.policy_in_all_phases (the recordings' stance targets are corrections to the stance PD)",
+            or (uses_demos and self.env.stance_correction > 0 and not self.env.policy_in_all_phases),
+            "train.clone_demos needs train.clone_steps > 0 or ddpg.demo_weight > 0, and env.stance_correction > 0 "
+            "without env.policy_in_all_phases (the recordings' stance targets are corrections to the stance PD)",
+        )
+        _check(
+            self.ddpg.demo_weight == 0 or bool(self.train.clone_demos),
+            "ddpg.demo_weight needs train.clone_demos (the recordings it keeps in the actor's loss)",
         )
         _check(
             not self.ddpg.freeze_normalizer or bool(self.train.init_from) or self.train.clone_steps > 0,

@@ -441,6 +441,35 @@ def test_actor_start_holds_the_actor_while_the_critic_and_its_target_learn():
     assert not same(states[2].actor_params, states[3].actor_params)
 
 
+def test_demo_weight_fits_the_actor_to_recorded_steps_beside_the_critic():
+    """ddpg.demo_weight: the metric is the recordings' mean squared error at the actor before the step (computed
+    here by hand), the critic's term of the loss is scaled into [-1, 1], and updates with a large weight bring the
+    actor onto the recorded actions, which plain DDPG (weight 0, the recordings passed and ignored) does not."""
+    key_obs, key_target = jax.random.split(jax.random.key(7))
+    demos = (
+        jax.random.normal(key_obs, (8, OBS_DIM)),
+        jax.random.uniform(key_target, (8, ACTION_DIM), minval=-0.8, maxval=0.8),
+    )
+    errors = {}
+    for weight in (0.0, 20.0):
+        cfg = dataclasses.replace(SMALL_CFG, demo_weight=weight, actor_lr=1e-2)
+        ddpg = make_ddpg(OBS_DIM, ACTION_DIM, cfg)
+        update = jax.jit(ddpg.update)
+        state = ddpg.init(jax.random.key(0))
+        first = jnp.mean(jnp.sum(jnp.square(ddpg.act(state, demos[0]) - demos[1]), axis=-1))
+        state, metrics = update(state, _random_batch(jax.random.key(1), 8), demos)
+        if weight:
+            np.testing.assert_allclose(metrics["actor_demo_error"], first, rtol=1e-5)
+            assert -1.0 - 1e-5 <= float(metrics["actor_loss"] - weight * metrics["actor_demo_error"]) <= 1.0 + 1e-5
+        else:
+            assert "actor_demo_error" not in metrics
+        for k in range(200):
+            state, metrics = update(state, _random_batch(jax.random.key(k + 2), 8), demos)
+        errors[weight] = (float(first), float(jnp.mean(jnp.sum(jnp.square(ddpg.act(state, demos[0]) - demos[1]), -1))))
+    assert errors[20.0][1] < 0.1 * errors[20.0][0]  # fitted
+    assert errors[0.0][1] > 0.5 * errors[0.0][0]  # not pulled toward them
+
+
 def test_td3_options_take_the_smaller_target_and_delay_the_actor():
     cfg = DDPGConfig(
         actor_hidden=(16,),

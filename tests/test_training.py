@@ -476,7 +476,8 @@ def test_cloning_a_flight_policy_imitates_it_in_flight_and_the_stance_pd_in_stan
 
 def test_recorded_demonstrations_are_checked_before_they_are_fitted(tmp_path):
     """train.clone_demos: a missing file, the wrong shapes, non-finite values or targets past the torque limit are
-    refused with the file named; and the option needs a cloning that corrects the stance PD."""
+    refused with the file named; the option needs a cloning (or ddpg.demo_weight) that corrects the stance PD, and
+    ddpg.demo_weight needs the recordings and one device."""
     from hopper_mjx.config import ConfigError
     from hopper_mjx.training.imitation import load_demos
 
@@ -508,6 +509,17 @@ def test_recorded_demonstrations_are_checked_before_they_are_fitted(tmp_path):
             env={"stance_correction": 1.0, "policy_in_all_phases": True},
         )
     replace(tiny_config(), train={"clone_demos": good, "clone_steps": 10}, env={"stance_correction": 1.0})
+    with pytest.raises(ConfigError, match="ddpg.demo_weight needs train.clone_demos"):
+        replace(tiny_config(), ddpg={"demo_weight": 1.0}, env={"stance_correction": 1.0})
+    with pytest.raises(ConfigError, match="demo_weight"):
+        replace(tiny_config(), ddpg={"demo_weight": -1.0})
+    kept = replace(
+        tiny_config(), train={"clone_demos": good}, ddpg={"demo_weight": 1.0}, env={"stance_correction": 1.0}
+    )
+    from hopper_mjx.training import make_train, parallel
+
+    with pytest.raises(ConfigError, match="ddpg.demo_weight trains on one device"):
+        make_train(kept, mesh=parallel.lane_mesh(1))
 
 
 @pytest.mark.slow  # compiles a rollout and a cloning of their own (~60 s on 2 cores)

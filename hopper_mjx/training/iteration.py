@@ -5,6 +5,7 @@
         (ddpg.n_step > 1: each sums up to n rewards of its lane within those K steps)
         normalizer <- new observations; replay <- transitions (non-finite lanes left out)
         lax.scan over U gradient steps: sample, critic + actor update, soft targets (after warm-up)
+            (ddpg.demo_weight > 0: each update also draws a minibatch of the recorded recoveries for the actor)
         noise scale decays
 
 Nothing in the iteration touches the host; the host loop (train.py) logs, checkpoints and exports.
@@ -12,6 +13,7 @@ Nothing in the iteration touches the host; the host loop (train.py) logs, checkp
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -91,6 +93,13 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
         parallel.check_divisible(lanes, capacity, mesh)
         if dcfg.batch_size % mesh.size:
             raise ConfigError(f"ddpg.batch_size {dcfg.batch_size} must be a multiple of the {mesh.size} devices")
+        if dcfg.demo_weight > 0:
+            raise ConfigError("ddpg.demo_weight trains on one device (--devices 1): the recordings are not sharded")
+    demos = None  # (raw observations, target actions) of the recorded recoveries the actor keeps fitting
+    if dcfg.demo_weight > 0:
+        from hopper_mjx.training.imitation import load_demos  # the cloning's reader and checks
+
+        demos = tuple(jnp.asarray(x) for x in load_demos(cfg.train.clone_demos, env.obs_dim, env.action_dim))
 
     def init(key: jax.Array) -> TrainState:
         k_ddpg, k_env, k_run = jax.random.split(key, 3)
@@ -130,16 +139,20 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
         noise = noise_reset(noise, next_state.done)
         return (next_state, noise, key, learner), (transition, valid, next_state.done, next_state.metrics)
 
-    def learn(learner: DDPGState, replay: ReplayBuffer, key: jax.Array) -> tuple[DDPGState, dict]:
+    def learn(learner: DDPGState, replay: ReplayBuffer, key: jax.Array, demos: tuple | None) -> tuple[DDPGState, dict]:
         def one_update(learner: DDPGState, k: jax.Array) -> tuple[DDPGState, dict]:
+            k, k_demo = jax.random.split(k)
             batch = replay_sample(replay, k, dcfg.batch_size)
             if mesh is not None:  # data-parallel learner: each device takes its share of the minibatch
                 batch = jax.lax.with_sharding_constraint(batch, NamedSharding(mesh, PartitionSpec(parallel.LANES)))
-            return ddpg.update(learner, batch)
+            if demos is None:
+                return ddpg.update(learner, batch)
+            rows = jax.random.randint(k_demo, (dcfg.batch_size,), 0, demos[0].shape[0])
+            return ddpg.update(learner, batch, (demos[0][rows], demos[1][rows]))
 
         return jax.lax.scan(one_update, learner, jax.random.split(key, tcfg.updates_per_iter))
 
-    def iteration(state: TrainState) -> tuple[TrainState, dict]:
+    def iteration(state: TrainState, demos: tuple | None = None) -> tuple[TrainState, dict]:
         key, k_collect, k_learn = jax.random.split(state.key, 3)
         (env_state, noise, _, _), (transitions, valid, done, env_metrics) = jax.lax.scan(
             collect, (state.env, state.noise, k_collect, state.ddpg), None, length=tcfg.env_steps_per_iter
@@ -153,11 +166,11 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
             learner = learner.replace(normalizer=normalizer_update(learner.normalizer, flat.obs))
         replay = replay_insert(state.replay, flat, valid=flat_valid)
         if tcfg.updates_per_iter > 0:
-            shapes = jax.eval_shape(learn, learner, replay, k_learn)[1]
+            shapes = jax.eval_shape(learn, learner, replay, k_learn, demos)[1]
             skipped = jax.tree.map(lambda s: jnp.full(s.shape, jnp.nan, s.dtype), shapes)
             learner, learn_metrics = jax.lax.cond(
                 state.iteration >= tcfg.warmup_iters,
-                lambda: learn(learner, replay, k_learn),
+                lambda: learn(learner, replay, k_learn, demos),
                 lambda: (learner, skipped),
             )
             # the actor's metrics are NaN on the updates that skip it: averaged over the others
@@ -190,7 +203,10 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
         "lower train.lanes, ddpg.buffer_size or ddpg.critic_atoms",
     )
     if mesh is None:
-        return Trainer(cfg, env, ddpg, init=jax.jit(init), iteration=jax.jit(iteration, donate_argnums=0))
+        step = jax.jit(iteration, donate_argnums=0)
+        if demos is not None:  # an argument, not a closed-over constant in the compiled program
+            step = functools.partial(step, demos=demos)
+        return Trainer(cfg, env, ddpg, init=jax.jit(init), iteration=step)
     shardings = parallel.state_shardings(abstract, mesh)
     replicated = NamedSharding(mesh, PartitionSpec())
     return Trainer(

@@ -141,7 +141,8 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
 
     def learn(learner: DDPGState, replay: ReplayBuffer, key: jax.Array, demos: tuple | None) -> tuple[DDPGState, dict]:
         def one_update(learner: DDPGState, k: jax.Array) -> tuple[DDPGState, dict]:
-            k, k_demo = jax.random.split(k)
+            if demos is not None:  # static; without recordings the minibatches are drawn as they always were
+                k, k_demo = jax.random.split(k)
             batch = replay_sample(replay, k, dcfg.batch_size)
             if mesh is not None:  # data-parallel learner: each device takes its share of the minibatch
                 batch = jax.lax.with_sharding_constraint(batch, NamedSharding(mesh, PartitionSpec(parallel.LANES)))

@@ -28,7 +28,7 @@ def test_groups_and_settings_are_checked():
         evolution.Evolution(str(BEYOND), (evolution.Group("push32", 36.0, 0.0, 2_000_000, 8),))
     with pytest.raises(EvalError, match="at least one --group"):
         evolution.Evolution(str(BEYOND), ())
-    for bad in ({"sigma": 0.0}, {"lr": float("nan")}, {"pairs": 0}, {"after_s": 60.0}):
+    for bad in ({"sigma": 0.0}, {"lr": float("nan")}, {"pairs": 0}, {"after_s": 60.0}, {"keep_weight": -1.0}):
         with pytest.raises(EvalError):
             evolution.Evolution(str(BEYOND), (group,), **bad)
     assert evolution.main(["--policy", str(BEYOND), "--out", "x.json", "--group", "push32:36:0:3000000:8"]) == 2

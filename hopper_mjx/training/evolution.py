@@ -5,9 +5,10 @@ The late-flight pushes that the cloned beyond policy loses stand on an edge: a s
 or loses them, and fitting the search's recordings further loses them (docs/learning.md). So this optimizes the
 outcome itself. From each training seed's state 0.1 s before its push (the policy's own lead, as the recovery
 search copies it), many lanes run the policy with antithetic Gaussian perturbations of its output layer for
-`after_s` seconds; each perturbation scores the fraction of that time its lanes stayed up, averaged over the
-groups alike; the centred ranks give the gradient (OpenAI's ES), and Adam takes the step. The seeds are the ones
-the policy falls on plus `anchors` survivors per group, so that what it keeps is scored too.
+`after_s` seconds. Each perturbation scores the fraction of that time its lanes stayed up, averaged over each
+group's falls and (weighted by `keep_weight`) its survivors; the centred ranks give the gradient (OpenAI's ES),
+and Adam takes the step. The seeds are the ones the policy falls on plus `anchors` survivors per group, so that
+what it keeps is scored too.
 
     python -m hopper_mjx.training.evolution --policy policies/beyond.npz --out runs/es.npz \
         --group push32:36:40:3300000:300 --group push32_dirs:32:0:3600000:240 --group push_random:0:0:3500000:240
@@ -75,6 +76,7 @@ class Evolution:
     lr: float = 0.003  # Adam's rate on the ES gradient
     after_s: float = 3.0  # s after each push that are scored
     anchors: int = 40  # survivors per group scored beside the falls
+    keep_weight: float = 1.0  # weight of the survivors' score against the falls' in each group
     rng_seed: int = 0
 
     def __post_init__(self) -> None:
@@ -86,9 +88,11 @@ class Evolution:
                     f"--group {g.name}: seeds must be training seeds (from {FIRST_TRAINING_SEED:,}; the test and "
                     f"validation seeds lie below), at least one, got {g.seeds} from {g.first_seed:,}"
                 )
-        finite = all(np.isfinite(x) for x in (self.sigma, self.lr, self.after_s))
-        if not (self.pairs >= 1 and self.generations >= 1 and self.anchors >= 0 and finite):
-            raise EvalError(f"--pairs and --generations must be >= 1, --anchors >= 0, the rest finite: {self}")
+        finite = all(np.isfinite(x) for x in (self.sigma, self.lr, self.after_s, self.keep_weight))
+        if not (self.pairs >= 1 and self.generations >= 1 and self.anchors >= 0 and finite and self.keep_weight >= 0):
+            raise EvalError(
+                f"--pairs and --generations must be >= 1, --anchors and --keep-weight >= 0, all finite: {self}"
+            )
         if not (self.sigma > 0 and self.lr > 0 and 0 < self.after_s <= 30):
             raise EvalError(f"--sigma and --lr must be > 0 and --after-s in (0, 30] s, got {self}")
 
@@ -170,8 +174,13 @@ def evolve(ev: Evolution, log: Callable[[str], None] = print) -> tuple[np.ndarra
     chosen = np.concatenate([fell, *anchors]).astype(int)
     if not len(fell):
         raise EvalError("the policy falls on none of these seeds: nothing to evolve against")
-    groups_of = group[chosen]
-    present = np.unique(groups_of)
+    groups_of, is_fall = group[chosen], np.arange(len(chosen)) < len(fell)
+    parts = [  # (lanes, weight): each group's falls and its survivors
+        (mask, weight)
+        for g in np.unique(groups_of)
+        for mask, weight in (((groups_of == g) & is_fall, 1.0), ((groups_of == g) & ~is_fall, ev.keep_weight))
+        if mask.any()
+    ]
     members, seeds = 2 * ev.pairs + 1, len(chosen)
     state = _stack([states[i] for i in chosen], members)
     log(f"scoring {len(fell)} falls and {seeds - len(fell)} survivors, {members * seeds:,} lanes per generation")
@@ -188,7 +197,7 @@ def evolve(ev: Evolution, log: Callable[[str], None] = print) -> tuple[np.ndarra
         w = jnp.repeat(pop[:, : w0.size].reshape(members, *w0.shape), seeds, axis=0)
         b = jnp.repeat(pop[:, w0.size :], seeds, axis=0)
         up = np.asarray(score(state, w, b)).reshape(members, seeds) / horizon
-        fitness = np.mean([up[:, groups_of == g].mean(1) for g in present], axis=0)  # every group alike
+        fitness = sum(w * up[:, m].mean(1) for m, w in parts) / sum(w for _, w in parts)
         ranks = np.argsort(np.argsort(fitness[1:])) / (2 * ev.pairs - 1) - 0.5  # centred, in [-0.5, 0.5]
         gradient = -((ranks[: ev.pairs] - ranks[ev.pairs :]) @ np.asarray(eps)) / (2 * ev.pairs * ev.sigma)
         updates, opt_state = optimizer.update(jnp.asarray(gradient, jnp.float32), opt_state, theta)

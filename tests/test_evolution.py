@@ -32,6 +32,8 @@ def test_groups_and_settings_are_checked():
         with pytest.raises(EvalError):
             evolution.Evolution(str(BEYOND), (group,), **bad)
     assert evolution.main(["--policy", str(BEYOND), "--out", "x.json", "--group", "push32:36:0:3000000:8"]) == 2
+    robust = str(REPO / "policies" / "robust.npz")  # flight only: no stance correction to evolve with
+    assert evolution.main(["--policy", robust, "--out", "x.npz", "--group", "push32:36:0:3000000:8"]) == 2
 
 
 def test_the_evolved_file_changes_only_the_output_layer_and_says_how(tmp_path):
@@ -56,9 +58,10 @@ def test_the_evolved_file_changes_only_the_output_layer_and_says_how(tmp_path):
 
 
 @pytest.mark.slow  # compiles the recovery search's trial and the scorer (~1-2 min on 2 cores)
-def test_the_scorer_runs_the_policy_as_the_recovery_search_does():
+def test_the_scorer_runs_the_policy_as_the_recovery_search_does(tmp_path):
     """With the policy's own output layer in every lane, the scorer keeps each seed up exactly as long as the
-    recovery search's trial with nothing added (which runs the policy through mlp_forward)."""
+    recovery search's trial with nothing added (which runs the policy through mlp_forward); one generation of the
+    command on those seeds writes a policy whose hidden layers are the source's."""
     from hopper_mjx.evaluation import recovery
 
     search = recovery.Search(
@@ -76,3 +79,10 @@ def test_the_scorer_runs_the_policy_as_the_recovery_search_does():
     )
     np.testing.assert_array_equal(np.asarray(got), np.asarray(expected))
     assert (np.asarray(expected) < horizon).any() and (np.asarray(expected) == horizon).any()  # falls and survivors
+    out = tmp_path / "evolved.npz"
+    group = "push32:40:0:3000360:12"
+    flags = ["--pairs", "1", "--generations", "1", "--after-s", "2", "--anchors", "1"]
+    assert evolution.main(["--policy", str(BEYOND), "--out", str(out), "--group", group, *flags]) == 0
+    evolved, source = NumpyPolicy.load(out), NumpyPolicy.load(BEYOND)
+    np.testing.assert_array_equal(evolved.kernels[0], source.kernels[0])
+    assert not np.array_equal(evolved.kernels[-1], source.kernels[-1])

@@ -111,7 +111,10 @@ def _states(ev: Evolution) -> tuple[recovery.Base, list, np.ndarray]:
             seeds=g.seeds,
             after_s=ev.after_s,
         )
-        base = base or recovery.make_base(search)
+        if base is None:
+            base = recovery.make_base(search)
+            if base.params is None or not base.corrects_stance:  # before the minutes spent on the states
+                raise EvalError(f"--policy {ev.policy}: needs a policy that also corrects the stance PD (beyond)")
         pushes = recovery._push_of(search)
         for seed, push in zip(range(g.first_seed, g.first_seed + g.seeds), pushes, strict=True):
             states.append(recovery.state_before_push(base, search, seed, push)[0])
@@ -156,8 +159,6 @@ def evolve(ev: Evolution, log: Callable[[str], None] = print) -> tuple[np.ndarra
     """(output kernel, output bias, a record per generation) after `ev.generations` steps."""
     start = time.perf_counter()
     base, states, group = _states(ev)
-    if base.params is None or not base.corrects_stance:
-        raise EvalError(f"--policy {ev.policy}: needs a policy that also corrects the stance PD (the beyond policy)")
     dt = base.env.cfg.env.control_dt
     horizon = int(round((recovery.LEAD_S + ev.after_s) / dt))
     score = make_scorer(base, horizon)
@@ -176,10 +177,10 @@ def evolve(ev: Evolution, log: Callable[[str], None] = print) -> tuple[np.ndarra
         raise EvalError("the policy falls on none of these seeds: nothing to evolve against")
     groups_of, is_fall = group[chosen], np.arange(len(chosen)) < len(fell)
     parts = [  # (lanes, weight): each group's falls and its survivors
-        (mask, weight)
+        (lanes, weight)
         for g in np.unique(groups_of)
-        for mask, weight in (((groups_of == g) & is_fall, 1.0), ((groups_of == g) & ~is_fall, ev.keep_weight))
-        if mask.any()
+        for lanes, weight in (((groups_of == g) & is_fall, 1.0), ((groups_of == g) & ~is_fall, ev.keep_weight))
+        if lanes.any()
     ]
     members, seeds = 2 * ev.pairs + 1, len(chosen)
     state = _stack([states[i] for i in chosen], members)
@@ -197,7 +198,7 @@ def evolve(ev: Evolution, log: Callable[[str], None] = print) -> tuple[np.ndarra
         w = jnp.repeat(pop[:, : w0.size].reshape(members, *w0.shape), seeds, axis=0)
         b = jnp.repeat(pop[:, w0.size :], seeds, axis=0)
         up = np.asarray(score(state, w, b)).reshape(members, seeds) / horizon
-        fitness = sum(w * up[:, m].mean(1) for m, w in parts) / sum(w for _, w in parts)
+        fitness = sum(weight * up[:, lanes].mean(1) for lanes, weight in parts) / sum(wt for _, wt in parts)
         ranks = np.argsort(np.argsort(fitness[1:])) / (2 * ev.pairs - 1) - 0.5  # centred, in [-0.5, 0.5]
         gradient = -((ranks[: ev.pairs] - ranks[ev.pairs :]) @ np.asarray(eps)) / (2 * ev.pairs * ev.sigma)
         updates, opt_state = optimizer.update(jnp.asarray(gradient, jnp.float32), opt_state, theta)

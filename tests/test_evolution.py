@@ -22,10 +22,14 @@ enable_compilation_cache(REPO / ".jax_cache")
 def test_groups_and_settings_are_checked():
     group = evolution.Group.parse("push32:36:40:3000000:8")
     assert group == evolution.Group("push32", 36.0, 40.0, 3_000_000, 8)
-    with pytest.raises(EvalError, match="SCENARIO:FORCE_MIN"):
-        evolution.Group.parse("push32:36:3000000:8")
+    assert evolution.Group.parse("push32:36:40:3000000:8:5").anchors == 5  # this group's own anchors
+    for bad in ("push32:36:3000000:8", "push32:36:40:3000000:8:5:5"):
+        with pytest.raises(EvalError, match="SCENARIO:FORCE_MIN"):
+            evolution.Group.parse(bad)
     with pytest.raises(EvalError, match="training seeds"):  # the validation seeds are not trained on
         evolution.Evolution(str(BEYOND), (evolution.Group("push32", 36.0, 0.0, 2_000_000, 8),))
+    with pytest.raises(EvalError, match="anchors must be >= 0"):
+        evolution.Evolution(str(BEYOND), (evolution.Group.parse("push32:36:40:3000000:8:-2"),))
     with pytest.raises(EvalError, match="at least one --group"):
         evolution.Evolution(str(BEYOND), ())
     for bad in ({"sigma": 0.0}, {"lr": float("nan")}, {"pairs": 0}, {"after_s": 60.0}, {"keep_weight": -1.0}):

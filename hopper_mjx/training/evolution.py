@@ -13,8 +13,8 @@ what it keeps is scored too.
     python -m hopper_mjx.training.evolution --policy policies/beyond.npz --out runs/es.npz \
         --group push32:36:40:3300000:300 --group push32_dirs:32:0:3600000:240 --group push_random:0:0:3500000:240
 
-A group is SCENARIO:FORCE_MIN:FORCE_MAX:FIRST_SEED:SEEDS (the recovery search's --scenario, --push-force,
---force-max, --seed and --seeds; 0 keeps the scenario's force). Training seeds only: 3,000,000 and up.
+A group is SCENARIO:FORCE_MIN:FORCE_MAX:FIRST_SEED:SEEDS[:ANCHORS] (the recovery search's --scenario,
+--push-force, --force-max, --seed and --seeds; 0 keeps the scenario's force; ANCHORS replaces --anchors there). Training seeds only: 3,000,000 and up.
 """
 
 from __future__ import annotations
@@ -49,15 +49,20 @@ class Group:
     force_max: float  # N; above 0 each seed's force is drawn from [force_min, force_max]
     first_seed: int
     seeds: int
+    anchors: int = -1  # survivors scored; -1 = Evolution.anchors
 
     @classmethod
     def parse(cls, text: str) -> Group:
         parts = text.split(":")
         try:
-            scenario, fmin, fmax, first, n = parts
-            return cls(scenario, float(fmin), float(fmax), int(first), int(n))
+            scenario, fmin, fmax, first, n, *anchors = parts
+            if len(anchors) > 1:
+                raise ValueError
+            return cls(scenario, float(fmin), float(fmax), int(first), int(n), *(int(a) for a in anchors))
         except ValueError:
-            raise EvalError(f"--group {text!r}: expected SCENARIO:FORCE_MIN:FORCE_MAX:FIRST_SEED:SEEDS") from None
+            raise EvalError(
+                f"--group {text!r}: expected SCENARIO:FORCE_MIN:FORCE_MAX:FIRST_SEED:SEEDS[:ANCHORS]"
+            ) from None
 
     @property
     def name(self) -> str:
@@ -83,6 +88,8 @@ class Evolution:
         if not self.groups:
             raise EvalError("give at least one --group")
         for g in self.groups:
+            if g.anchors < -1:
+                raise EvalError(f"--group {g.name}: its anchors must be >= 0, got {g.anchors}")
             if g.first_seed < FIRST_TRAINING_SEED or g.seeds < 1:
                 raise EvalError(
                     f"--group {g.name}: seeds must be training seeds (from {FIRST_TRAINING_SEED:,}; the test and "
@@ -170,7 +177,8 @@ def evolve(ev: Evolution, log: Callable[[str], None] = print) -> tuple[np.ndarra
     anchors = []
     for i, g in enumerate(ev.groups):
         kept = np.flatnonzero((alone >= horizon) & (group == i))
-        anchors.append(rng.choice(kept, size=min(len(kept), ev.anchors), replace=False))
+        wanted = ev.anchors if g.anchors < 0 else g.anchors
+        anchors.append(rng.choice(kept, size=min(len(kept), wanted), replace=False))
         log(f"{g.name}: the policy falls on {int(((alone < horizon) & (group == i)).sum())} of {g.seeds} seeds")
     chosen = np.concatenate([fell, *anchors]).astype(int)
     if not len(fell):
@@ -246,7 +254,9 @@ def main(argv: list[str] | None = None) -> int:
     p = OneLineParser(prog="python -m hopper_mjx.training.evolution", description=__doc__.splitlines()[0])
     p.add_argument("--policy", required=True, help="the policy.npz to start from (one that corrects the stance PD)")
     p.add_argument("--out", required=True, help="the evolved policy (.npz)")
-    p.add_argument("--group", action="append", default=[], help="SCENARIO:FORCE_MIN:FORCE_MAX:FIRST_SEED:SEEDS")
+    p.add_argument(
+        "--group", action="append", default=[], help="SCENARIO:FORCE_MIN:FORCE_MAX:FIRST_SEED:SEEDS[:ANCHORS]"
+    )
     for name, value in defaults.items():
         p.add_argument(f"--{name.replace('_', '-')}", type=type(value), default=value)
     args = vars(p.parse_args(argv))

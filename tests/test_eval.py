@@ -420,7 +420,7 @@ def test_recovery_search_refuses_a_policy_it_cannot_add_to(tmp_path):
 def test_recovery_search_refuses_an_output_it_could_not_write(tmp_path, capsys):
     """--out / --demos-out: a wrong suffix or a folder that cannot be made is refused before the search runs (exit
     2, the flag named); a missing folder is made."""
-    from hopper_mjx.evaluation.recovery import _check_output, main
+    from hopper_mjx.evaluation.recovery import check_output, main
 
     blocker = tmp_path / "file"
     blocker.write_text("")
@@ -431,7 +431,7 @@ def test_recovery_search_refuses_an_output_it_could_not_write(tmp_path, capsys):
     ):
         assert main(argv) == 2
         assert re.search(message, capsys.readouterr().err)
-    _check_output(str(tmp_path / "new" / "demos.npz"), "--demos-out", ".npz")
+    check_output(str(tmp_path / "new" / "demos.npz"), "--demos-out", ".npz")
     assert (tmp_path / "new").is_dir()
 
 

@@ -40,6 +40,16 @@ def test_groups_and_settings_are_checked():
     assert evolution.main(["--policy", robust, "--out", "x.npz", "--group", "push32:36:0:3000000:8"]) == 2
 
 
+def test_a_generation_too_large_for_memory_is_refused(monkeypatch):
+    from hopper_mjx import memory
+    from hopper_mjx.config import ConfigError
+
+    monkeypatch.setattr(memory, "available_bytes", lambda: 4 * memory.GIB)
+    evolution.check_lanes_fit(10_000, 1_000, 260)  # ~30 MB
+    with pytest.raises(ConfigError, match="scoring 1,000,000 lanes .* lower --pairs"):
+        evolution.check_lanes_fit(10_000, 1_000_000, 260)  # ~30 GB
+
+
 def test_the_evolved_file_changes_only_the_output_layer_and_says_how(tmp_path):
     ev = evolution.Evolution(str(BEYOND), (evolution.Group("push32", 36.0, 0.0, 3_000_000, 8),))
     source = NumpyPolicy.load(BEYOND)
@@ -72,7 +82,7 @@ def test_the_scorer_runs_the_policy_as_the_recovery_search_does(tmp_path):
         policy=str(BEYOND), phases="all", scenario="push32", push_force=40.0, seed=3_000_360, seeds=12, after_s=2.0
     )
     base = recovery.make_base(search)
-    pushes = recovery._push_of(search)
+    pushes = recovery.pushes_of(search)
     states = [recovery.state_before_push(base, search, 3_000_360 + i, p)[0] for i, p in enumerate(pushes)]
     trial, knots, horizon = recovery.make_trial(base, search)
     stacked = evolution._stack(states)

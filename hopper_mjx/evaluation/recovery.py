@@ -140,7 +140,7 @@ def _actions(base: Base, state: EnvState, added: jax.Array, flight_only: bool) -
     return jnp.clip(own + added, -1.0, 1.0), flight[:, 0]
 
 
-def _push_of(search: Search) -> list[Disturbance]:
+def pushes_of(search: Search) -> list[Disturbance]:
     """Each seed's push (as eval.py gives seeds seed..seed+seeds-1), its force replaced or drawn as asked."""
     scenario = SCENARIOS.get(search.scenario)
     if scenario is None or scenario.kind not in ("fixed", "random_push", "directions"):
@@ -165,7 +165,7 @@ def state_before_push(
 ) -> tuple[EnvState, float]:
     """One lane of the scenario's seed, stepped by the base controller to LEAD_S before its push begins."""
     if push is None:
-        push = _push_of(dataclasses.replace(search, seeds=1))[0]
+        push = pushes_of(dataclasses.replace(search, seeds=1))[0]
     seed = search.seed if seed is None else seed
     state = base.env.reset(jax.random.PRNGKey(seed), 1, schedule_for([push]))
     steps = int(round((push.push_start - LEAD_S) / base.env.cfg.env.control_dt))
@@ -285,7 +285,7 @@ def record_demonstrations(
     base = make_base(search)
     trial, knots, horizon = make_trial(base, search)
     shape = (knots, horizon, base.env.cfg.env.control_dt)
-    pushes = _push_of(search)
+    pushes = pushes_of(search)
     seeds = list(range(search.seed, search.seed + search.seeds))
     states = [state_before_push(base, search, seed, push)[0] for seed, push in zip(seeds, pushes, strict=True)]
     stacked = states[0].replace(lanes=jax.tree.map(lambda *x: jnp.concatenate(x), *(s.lanes for s in states)))
@@ -326,7 +326,7 @@ def record_demonstrations(
     return rows, demos
 
 
-def _check_output(path: str | None, flag: str, suffix: str) -> None:
+def check_output(path: str | None, flag: str, suffix: str) -> None:
     """Refuse an output file the run could not write before the search spends its minutes (its folder made)."""
     if not path:
         return
@@ -357,8 +357,8 @@ def main(argv: list[str] | None = None) -> int:
     enable_compilation_cache()  # one process per seed: the next seed loads the compiled rollouts from disk
     try:
         search = Search(**args)
-        _check_output(out, "--out", ".json")
-        _check_output(demos_out, "--demos-out", ".npz")
+        check_output(out, "--out", ".json")
+        check_output(demos_out, "--demos-out", ".npz")
         if demos_out:
             rows, demos = record_demonstrations(search)
             record = {"search": asdict(search), "seeds": rows, "demonstrations": int(len(demos["flight"]))}

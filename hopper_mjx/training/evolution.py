@@ -33,6 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from hopper_mjx import memory
+from hopper_mjx.config import ConfigError
 from hopper_mjx.evaluation import recovery
 from hopper_mjx.evaluation.setup import EvalError, enable_compilation_cache
 from hopper_mjx.numpy_policy import NORMALIZER_EPS
@@ -122,7 +124,7 @@ def _states(ev: Evolution) -> tuple[recovery.Base, list, np.ndarray]:
             base = recovery.make_base(search)
             if base.params is None or not base.corrects_stance:  # before the minutes spent on the states
                 raise EvalError(f"--policy {ev.policy}: needs a policy that also corrects the stance PD (beyond)")
-        pushes = recovery._push_of(search)
+        pushes = recovery.pushes_of(search)
         for seed, push in zip(range(g.first_seed, g.first_seed + g.seeds), pushes, strict=True):
             states.append(recovery.state_before_push(base, search, seed, push)[0])
             group.append(i)
@@ -134,6 +136,16 @@ def _stack(states: list, copies: int = 1) -> object:
     lanes = jax.tree.map(lambda *x: jnp.concatenate(x), *(s.lanes for s in states))
     lanes = jax.tree.map(lambda x: jnp.tile(x, (copies,) + (1,) * (x.ndim - 1)), lanes)
     return states[0].replace(lanes=lanes)
+
+
+def check_lanes_fit(one_lane_bytes: int, lanes: int, horizon: int) -> None:
+    """Refuse, in one line, a generation whose lanes (the state, its successor and XLA's copy of it, and each step's
+    up flag) would not fit in memory."""
+    memory.check_fits(
+        lanes * (3 * one_lane_bytes + horizon),
+        f"scoring {lanes:,} lanes for {horizon} control steps",
+        "lower --pairs, --anchors or the groups' seeds",
+    )
 
 
 def make_scorer(base: recovery.Base, horizon: int) -> Callable:
@@ -191,6 +203,7 @@ def evolve(ev: Evolution, log: Callable[[str], None] = print) -> tuple[np.ndarra
         if lanes.any()
     ]
     members, seeds = 2 * ev.pairs + 1, len(chosen)
+    check_lanes_fit(memory.tree_bytes(states[0].lanes), members * seeds, horizon)
     state = _stack([states[i] for i in chosen], members)
     log(f"scoring {len(fell)} falls and {seeds - len(fell)} survivors, {members * seeds:,} lanes per generation")
     theta = jnp.concatenate([w0.ravel(), b0.ravel()])
@@ -264,11 +277,11 @@ def main(argv: list[str] | None = None) -> int:
     enable_compilation_cache()
     try:
         ev = Evolution(groups=tuple(Group.parse(g) for g in groups), **args)
-        recovery._check_output(out, "--out", ".npz")
+        recovery.check_output(out, "--out", ".npz")
         kernel, bias, rows = evolve(ev)
         command = "python -m hopper_mjx.training.evolution " + " ".join(sys.argv[1:] if argv is None else argv)
         write_policy(out, ev, kernel, bias, rows, command)
-    except EvalError as error:
+    except (EvalError, ConfigError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     print(f"wrote {out}")

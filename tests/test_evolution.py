@@ -1,5 +1,5 @@
 """Tests of hopper_mjx.training.evolution: its inputs are checked, its scorer runs the policy exactly as the
-recovery search does, and the evolved file is the source policy with only its output layer changed."""
+recovery search does, and the evolved file is the source policy with only its last layers changed."""
 
 from __future__ import annotations
 
@@ -32,12 +32,30 @@ def test_groups_and_settings_are_checked():
         evolution.Evolution(str(BEYOND), (evolution.Group.parse("push32:36:40:3000000:8:-2"),))
     with pytest.raises(EvalError, match="at least one --group"):
         evolution.Evolution(str(BEYOND), ())
-    for bad in ({"sigma": 0.0}, {"lr": float("nan")}, {"pairs": 0}, {"after_s": 60.0}, {"keep_weight": -1.0}):
+    for bad in (
+        {"sigma": 0.0},
+        {"lr": float("nan")},
+        {"pairs": 0},
+        {"after_s": 60.0},
+        {"keep_weight": -1.0},
+        {"layers": 0},
+        {"margin_weight": -0.5},
+        {"margin_weight": float("inf")},
+        {"anchor_choice": "best"},
+    ):
         with pytest.raises(EvalError):
             evolution.Evolution(str(BEYOND), (group,), **bad)
     assert evolution.main(["--policy", str(BEYOND), "--out", "x.json", "--group", "push32:36:0:3000000:8"]) == 2
     robust = str(REPO / "policies" / "robust.npz")  # flight only: no stance correction to evolve with
     assert evolution.main(["--policy", robust, "--out", "x.npz", "--group", "push32:36:0:3000000:8"]) == 2
+
+
+def test_the_riskiest_anchors_are_the_survivors_that_tilted_furthest():
+    kept, peak = np.array([3, 5, 8, 9]), np.array([0.1, 0.4, 0.2, 0.4])
+    rng = np.random.default_rng(0)
+    np.testing.assert_array_equal(evolution.pick_anchors(kept, peak, 3, "riskiest", rng), [5, 9, 8])
+    drawn = evolution.pick_anchors(kept, peak, 9, "random", rng)  # all of them, at most once each
+    np.testing.assert_array_equal(np.sort(drawn), kept)
 
 
 def test_a_generation_too_large_for_memory_is_refused(monkeypatch):
@@ -50,32 +68,37 @@ def test_a_generation_too_large_for_memory_is_refused(monkeypatch):
         evolution.check_lanes_fit(10_000, 1_000_000, 260)  # ~30 GB
 
 
-def test_the_evolved_file_changes_only_the_output_layer_and_says_how(tmp_path):
-    ev = evolution.Evolution(str(BEYOND), (evolution.Group("push32", 36.0, 0.0, 3_000_000, 8),))
+def test_the_evolved_file_changes_only_the_last_layers_and_says_how(tmp_path):
+    ev = evolution.Evolution(str(BEYOND), (evolution.Group("push32", 36.0, 0.0, 3_000_000, 8),), layers=2)
     source = NumpyPolicy.load(BEYOND)
-    kernel, bias = source.kernels[-1] + 0.01, source.biases[-1] - 0.01
+    layers = [(k + 0.01, b - 0.01) for k, b in zip(source.kernels[-2:], source.biases[-2:], strict=True)]
     out = tmp_path / "evolved.npz"
-    evolution.write_policy(out, ev, kernel, bias, [{"generation": 0}], "python -m hopper_mjx.training.evolution ...")
+    evolution.write_policy(out, ev, layers, [{"generation": 0}], "python -m hopper_mjx.training.evolution ...")
     evolved = NumpyPolicy.load(out)
-    for a, b in zip(source.kernels[:-1] + source.biases[:-1], evolved.kernels[:-1] + evolved.biases[:-1], strict=True):
-        np.testing.assert_array_equal(a, b)
-    np.testing.assert_array_equal(evolved.kernels[-1], kernel)
-    np.testing.assert_array_equal(evolved.biases[-1], bias)
+    np.testing.assert_array_equal(source.kernels[0], evolved.kernels[0])
+    np.testing.assert_array_equal(source.biases[0], evolved.biases[0])
+    for (kernel, bias), got_k, got_b in zip(layers, evolved.kernels[-2:], evolved.biases[-2:], strict=True):
+        np.testing.assert_array_equal(got_k, kernel)
+        np.testing.assert_array_equal(got_b, bias)
     with np.load(out) as npz:
         meta = json.loads(str(npz["metadata"]))
     with np.load(BEYOND) as npz:
         assert meta["config"] == json.loads(str(npz["metadata"]))["config"]  # it runs as the source did
     assert meta["source"]["policy"] == str(BEYOND) and len(meta["source"]["sha256"]) == 64
-    assert meta["evolution"]["groups"][0]["first_seed"] == 3_000_000
-    with pytest.raises(EvalError, match="output layer"):
-        evolution.write_policy(out, ev, kernel[:, :1], bias, [], "")
+    assert meta["evolution"]["groups"][0]["first_seed"] == 3_000_000 and meta["evolution"]["layers"] == 2
+    with pytest.raises(EvalError, match="layer 2 is"):
+        evolution.write_policy(out, ev, [(layers[1][0][:, :1], layers[1][1])], [], "")
+    with pytest.raises(EvalError, match="has 3 layers, not 4"):
+        evolution.write_policy(out, ev, layers * 2, [], "")
+    assert evolution.snapshot_path(tmp_path / "es.npz", 0) == tmp_path / "es.g1.npz"
 
 
 @pytest.mark.slow  # compiles the recovery search's trial and the scorer (~1-2 min on 2 cores)
 def test_the_scorer_runs_the_policy_as_the_recovery_search_does(tmp_path):
-    """With the policy's own output layer in every lane, the scorer keeps each seed up exactly as long as the
-    recovery search's trial with nothing added (which runs the policy through mlp_forward); one generation of the
-    command on those seeds writes a policy whose hidden layers are the source's."""
+    """With the policy's own last layers in every lane (one or two of them), the scorer keeps each seed up exactly
+    as long as the recovery search's trial with nothing added (which runs the policy through mlp_forward), and
+    gives a fall the full tilt charge and a survivor less; one generation of the command on those seeds writes a
+    policy whose first layer is the source's, and the same in its snapshot."""
     from hopper_mjx.evaluation import recovery
 
     search = recovery.Search(
@@ -87,16 +110,27 @@ def test_the_scorer_runs_the_policy_as_the_recovery_search_does(tmp_path):
     trial, knots, horizon = recovery.make_trial(base, search)
     stacked = evolution._stack(states)
     expected, _ = trial(stacked, jnp.zeros((len(states), knots, 2), jnp.float32))
-    w, b = base.params[0][-1]
-    got = evolution.make_scorer(base, horizon)(
-        stacked, jnp.repeat(w[None], len(states), 0), jnp.repeat(b[None], len(states), 0)
-    )
-    np.testing.assert_array_equal(np.asarray(got), np.asarray(expected))
-    assert (np.asarray(expected) < horizon).any() and (np.asarray(expected) == horizon).any()  # falls and survivors
+    expected = np.asarray(expected)
+    assert (expected < horizon).any() and (expected == horizon).any()  # falls and survivors
+    for layers in (1, 2):
+        per_lane = [
+            (jnp.repeat(w[None], len(states), 0), jnp.repeat(b[None], len(states), 0))
+            for w, b in base.params[0][-layers:]
+        ]
+        up, peak = evolution.make_scorer(base, horizon, layers)(stacked, per_lane)
+        np.testing.assert_array_equal(np.asarray(up), expected)
+        peak = np.asarray(peak)
+        assert np.all(peak[expected < horizon] == 1.0)
+        assert np.all((peak[expected == horizon] > 0.0) & (peak[expected == horizon] < 1.0))
     out = tmp_path / "evolved.npz"
     group = "push32:40:0:3000360:12"
-    flags = ["--pairs", "1", "--generations", "1", "--after-s", "2", "--anchors", "1"]
+    flags = ["--pairs", "1", "--generations", "1", "--after-s", "2", "--anchors", "1", "--layers", "2"]
+    flags += ["--margin-weight", "0.5", "--anchor-choice", "riskiest", "--snapshots"]
     assert evolution.main(["--policy", str(BEYOND), "--out", str(out), "--group", group, *flags]) == 0
     evolved, source = NumpyPolicy.load(out), NumpyPolicy.load(BEYOND)
     np.testing.assert_array_equal(evolved.kernels[0], source.kernels[0])
     assert not np.array_equal(evolved.kernels[-1], source.kernels[-1])
+    assert not np.array_equal(evolved.kernels[-2], source.kernels[-2])
+    snapshot = NumpyPolicy.load(evolution.snapshot_path(out, 0))  # after the one generation: the same weights
+    for a, c in zip(snapshot.kernels + snapshot.biases, evolved.kernels + evolved.biases, strict=True):
+        np.testing.assert_array_equal(a, c)

@@ -1,14 +1,17 @@
-"""Evolution strategies on a policy's output layer, against the pushes it falls to (our extension, after the
+"""Evolution strategies on a policy's last layers, against the pushes it falls to (our extension, after the
 cloning of hopper_mjx.training.imitation).
 
 The late-flight pushes that the cloned beyond policy loses stand on an edge: a small change of the actor saves
 or loses them, and fitting the search's recordings further loses them (docs/learning.md). So this optimizes the
 outcome itself. From each training seed's state 0.1 s before its push (the policy's own lead, as the recovery
-search copies it), many lanes run the policy with antithetic Gaussian perturbations of its output layer for
-`after_s` seconds. Each perturbation scores the fraction of that time its lanes stayed up, averaged over each
-group's falls and (weighted by `keep_weight`) its survivors; the centred ranks give the gradient (OpenAI's ES),
-and Adam takes the step. The seeds are the ones the policy falls on plus `anchors` survivors per group, so that
-what it keeps is scored too.
+search copies it), many lanes run the policy with antithetic Gaussian perturbations of its last `layers` layers
+(1: the output layer) for `after_s` seconds. Each lane scores the fraction of that time it stayed up, less
+`margin_weight` times its largest leg tilt over the fall's tilt (a survivor that nearly fell scores less, so the
+survivors steer the search before they are lost). Each perturbation's score averages its lanes over each group's
+falls and (weighted by `keep_weight`) its survivors; the centred ranks give the gradient (OpenAI's ES), and Adam
+takes the step. The seeds are the ones the policy falls on plus `anchors` survivors per group, so that what it
+keeps is scored too: drawn at random, or (`anchor_choice="riskiest"`) those the policy tilted furthest on, the few
+a small change loses among the many it keeps.
 
     python -m hopper_mjx.training.evolution --policy policies/beyond.npz --out runs/es.npz \
         --group push32:36:40:3300000:300 --group push32_dirs:32:0:3600000:240 --group push_random:0:0:3500000:240
@@ -26,6 +29,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from functools import partial
 from pathlib import Path
 
 import jax
@@ -38,6 +42,7 @@ from hopper_mjx.config import ConfigError
 from hopper_mjx.evaluation import recovery
 from hopper_mjx.evaluation.setup import EvalError, enable_compilation_cache
 from hopper_mjx.numpy_policy import NORMALIZER_EPS
+from hopper_mjx.sim.signals import read_signals
 
 FIRST_TRAINING_SEED = 3_000_000  # above the test (1,000,000 up) and validation (2,000,000 up) seeds
 
@@ -84,6 +89,9 @@ class Evolution:
     after_s: float = 3.0  # s after each push that are scored
     anchors: int = 40  # survivors per group scored beside the falls
     keep_weight: float = 1.0  # weight of the survivors' score against the falls' in each group
+    layers: int = 1  # the last layers perturbed (1 = the output layer)
+    margin_weight: float = 0.0  # charge on a lane's largest leg tilt / env.max_leg_tilt (1 for a fall)
+    anchor_choice: str = "random"  # the survivors scored: 'random', or 'riskiest' (the largest leg tilt first)
     rng_seed: int = 0
 
     def __post_init__(self) -> None:
@@ -97,11 +105,15 @@ class Evolution:
                     f"--group {g.name}: seeds must be training seeds (from {FIRST_TRAINING_SEED:,}; the test and "
                     f"validation seeds lie below), at least one, got {g.seeds} from {g.first_seed:,}"
                 )
-        finite = all(np.isfinite(x) for x in (self.sigma, self.lr, self.after_s, self.keep_weight))
-        if not (self.pairs >= 1 and self.generations >= 1 and self.anchors >= 0 and finite and self.keep_weight >= 0):
+        finite = all(np.isfinite(x) for x in (self.sigma, self.lr, self.after_s, self.keep_weight, self.margin_weight))
+        counts = self.pairs >= 1 and self.generations >= 1 and self.layers >= 1 and self.anchors >= 0
+        if not (counts and finite and self.keep_weight >= 0 and self.margin_weight >= 0):
             raise EvalError(
-                f"--pairs and --generations must be >= 1, --anchors and --keep-weight >= 0, all finite: {self}"
+                "--pairs, --generations and --layers must be >= 1, --anchors, --keep-weight and --margin-weight "
+                f">= 0, all finite: {self}"
             )
+        if self.anchor_choice not in ("random", "riskiest"):
+            raise EvalError(f"--anchor-choice must be 'random' or 'riskiest', got {self.anchor_choice!r}")
         if not (self.sigma > 0 and self.lr > 0 and 0 < self.after_s <= 30):
             raise EvalError(f"--sigma and --lr must be > 0 and --after-s in (0, 30] s, got {self}")
 
@@ -124,6 +136,8 @@ def _states(ev: Evolution) -> tuple[recovery.Base, list, np.ndarray]:
             base = recovery.make_base(search)
             if base.params is None or not base.corrects_stance:  # before the minutes spent on the states
                 raise EvalError(f"--policy {ev.policy}: needs a policy that also corrects the stance PD (beyond)")
+            if ev.layers > len(base.params[0]):
+                raise EvalError(f"--layers {ev.layers}: the policy has {len(base.params[0])} layers")
         pushes = recovery.pushes_of(search)
         for seed, push in zip(range(g.first_seed, g.first_seed + g.seeds), pushes, strict=True):
             states.append(recovery.state_before_push(base, search, seed, push)[0])
@@ -148,49 +162,88 @@ def check_lanes_fit(one_lane_bytes: int, lanes: int, horizon: int) -> None:
     )
 
 
-def make_scorer(base: recovery.Base, horizon: int) -> Callable:
-    """score(state, W [lanes, hidden, 2], b [lanes, 2]) -> control steps each lane stayed up (at most horizon):
-    the policy with each lane's own output layer."""
-    layers, mean, var, clip = base.params
-    hidden = layers[:-1]
+def pick_anchors(kept: np.ndarray, peak: np.ndarray, wanted: int, choice: str, rng: np.random.Generator) -> np.ndarray:
+    """`wanted` of the survivors `kept` (their largest leg tilts `peak`): at random, or the riskiest first."""
+    if choice == "riskiest":
+        return kept[np.argsort(-peak, kind="stable")[:wanted]]
+    return rng.choice(kept, size=min(len(kept), wanted), replace=False)
 
-    def act(obs: jax.Array, w: jax.Array, b: jax.Array) -> jax.Array:
+
+def make_scorer(base: recovery.Base, horizon: int, layers: int = 1) -> Callable:
+    """score(state, per_lane) -> (control steps each lane stayed up, at most horizon; its largest leg tilt over
+    env.max_leg_tilt while up, 1 for a fall): the policy with each lane's own last `layers` layers, `per_lane` a
+    list of (kernel [lanes, in, out], bias [lanes, out]) from the first of them to the output layer."""
+    weights, mean, var, clip = base.params
+    fixed = weights[:-layers]
+    ids, max_tilt = base.env.robot.ids, base.env.cfg.env.max_leg_tilt
+
+    def act(obs: jax.Array, per_lane: list) -> jax.Array:
         x = jnp.clip((obs - mean) / jnp.sqrt(var + NORMALIZER_EPS), -clip, clip)
-        for kernel, bias in hidden:
+        for kernel, bias in fixed:
             x = jnp.maximum(x @ kernel + bias, 0.0)
-        return jnp.tanh(jnp.einsum("li,lio->lo", x, w) + b)
+        for i, (kernel, bias) in enumerate(per_lane):
+            x = jnp.einsum("li,lio->lo", x, kernel) + bias
+            x = jnp.tanh(x) if i == len(per_lane) - 1 else jnp.maximum(x, 0.0)
+        return x
+
+    def tilt(data: object) -> jax.Array:
+        return jnp.max(jnp.abs(read_signals(ids, data).leg_angles)) / max_tilt
 
     @jax.jit
-    def score(state: object, w: jax.Array, b: jax.Array) -> jax.Array:
+    def score(state: object, per_lane: list) -> tuple[jax.Array, jax.Array]:
         def body(carry: tuple, _: None) -> tuple:
-            s, up = carry
-            s = base.env.step(s, act(s.obs, w, b))
+            s, up, peak = carry
+            s = base.env.step(s, act(s.obs, per_lane))
             up = up & ~s.lanes.terminated  # a lane that fell stays down (the env has reset it)
-            return (s, up), up
+            peak = jnp.where(up, jnp.maximum(peak, jax.vmap(tilt)(s.lanes.data)), 1.0)
+            return (s, up, peak), up
 
-        _, alive = jax.lax.scan(body, (state, jnp.ones(w.shape[0], bool)), None, length=horizon)
-        return jnp.sum(alive, axis=0)
+        lanes = state.lanes.obs.shape[0]
+        start = (state, jnp.ones(lanes, bool), jnp.zeros(lanes))
+        (_, _, peak), alive = jax.lax.scan(body, start, None, length=horizon)
+        return jnp.sum(alive, axis=0), peak
 
     return score
 
 
-def evolve(ev: Evolution, log: Callable[[str], None] = print) -> tuple[np.ndarray, np.ndarray, list[dict]]:
-    """(output kernel, output bias, a record per generation) after `ev.generations` steps."""
+def _unflatten(theta: jax.Array, shapes: list[tuple]) -> list[jax.Array]:
+    """The flat parameter vector(s) [..., n] cut into arrays of `shapes` (leading axes kept)."""
+    out, at = [], 0
+    for shape in shapes:
+        size = int(np.prod(shape))
+        out.append(theta[..., at : at + size].reshape(*theta.shape[:-1], *shape))
+        at += size
+    return out
+
+
+def evolve(
+    ev: Evolution, log: Callable[[str], None] = print, on_generation: Callable[[int, list, list], None] | None = None
+) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[dict]]:
+    """(the last `ev.layers` layers as (kernel, bias), a record per generation) after `ev.generations` steps;
+    `on_generation(g, layers, rows)` gets the layers after each step and the records so far."""
     start = time.perf_counter()
     base, states, group = _states(ev)
     dt = base.env.cfg.env.control_dt
     horizon = int(round((recovery.LEAD_S + ev.after_s) / dt))
-    score = make_scorer(base, horizon)
-    w0, b0 = base.params[0][-1]
+    score = make_scorer(base, horizon, ev.layers)
+    own = [a for layer in base.params[0][-ev.layers :] for a in layer]  # kernel, bias, kernel, bias, ...
+    shapes = [tuple(a.shape) for a in own]
+    theta = jnp.concatenate([a.ravel() for a in own])
+
+    def lanes_of(pop: jax.Array, copies: int) -> list:
+        """Each member's layers, repeated for its `copies` lanes: [(kernel, bias), ...]."""
+        arrays = [jnp.repeat(a, copies, axis=0) for a in _unflatten(pop, shapes)]
+        return list(zip(arrays[::2], arrays[1::2], strict=True))
+
     n = len(states)
-    alone = np.asarray(score(_stack(states), jnp.repeat(w0[None], n, 0), jnp.repeat(b0[None], n, 0)))
+    alone, alone_peak = (np.asarray(a) for a in score(_stack(states), lanes_of(theta[None], n)))
     fell = np.flatnonzero(alone < horizon)
     rng = np.random.default_rng(ev.rng_seed)
     anchors = []
     for i, g in enumerate(ev.groups):
         kept = np.flatnonzero((alone >= horizon) & (group == i))
         wanted = ev.anchors if g.anchors < 0 else g.anchors
-        anchors.append(rng.choice(kept, size=min(len(kept), wanted), replace=False))
+        anchors.append(pick_anchors(kept, alone_peak[kept], wanted, ev.anchor_choice, rng))
         log(f"{g.name}: the policy falls on {int(((alone < horizon) & (group == i)).sum())} of {g.seeds} seeds")
     chosen = np.concatenate([fell, *anchors]).astype(int)
     if not len(fell):
@@ -203,10 +256,13 @@ def evolve(ev: Evolution, log: Callable[[str], None] = print) -> tuple[np.ndarra
         if lanes.any()
     ]
     members, seeds = 2 * ev.pairs + 1, len(chosen)
-    check_lanes_fit(memory.tree_bytes(states[0].lanes), members * seeds, horizon)
+    check_lanes_fit(memory.tree_bytes(states[0].lanes) + 4 * int(theta.size), members * seeds, horizon)
     state = _stack([states[i] for i in chosen], members)
-    log(f"scoring {len(fell)} falls and {seeds - len(fell)} survivors, {members * seeds:,} lanes per generation")
-    theta = jnp.concatenate([w0.ravel(), b0.ravel()])
+    tilt = f" (largest leg tilt {alone_peak[chosen[len(fell) :]].mean():.3f} of a fall's)" if seeds > len(fell) else ""
+    log(
+        f"scoring {len(fell)} falls and {seeds - len(fell)} survivors{tilt}, {members * seeds:,} lanes per "
+        f"generation, {theta.size:,} weights perturbed"
+    )
     optimizer = optax.adam(ev.lr)
     opt_state = optimizer.init(theta)
     key = jax.random.PRNGKey(ev.rng_seed)
@@ -216,10 +272,10 @@ def evolve(ev: Evolution, log: Callable[[str], None] = print) -> tuple[np.ndarra
         key, k = jax.random.split(key)
         eps = jax.random.normal(k, (ev.pairs, theta.size))
         pop = jnp.concatenate([theta[None], theta + ev.sigma * eps, theta - ev.sigma * eps])  # [members, params]
-        w = jnp.repeat(pop[:, : w0.size].reshape(members, *w0.shape), seeds, axis=0)
-        b = jnp.repeat(pop[:, w0.size :], seeds, axis=0)
-        up = np.asarray(score(state, w, b)).reshape(members, seeds) / horizon
-        fitness = sum(weight * up[:, lanes].mean(1) for lanes, weight in parts) / sum(wt for _, wt in parts)
+        steps_up, peak = score(state, lanes_of(pop, seeds))
+        up = np.asarray(steps_up).reshape(members, seeds) / horizon
+        lane_score = up - ev.margin_weight * np.minimum(np.asarray(peak).reshape(members, seeds), 1.0)
+        fitness = sum(weight * lane_score[:, lanes].mean(1) for lanes, weight in parts) / sum(wt for _, wt in parts)
         ranks = np.argsort(np.argsort(fitness[1:])) / (2 * ev.pairs - 1) - 0.5  # centred, in [-0.5, 0.5]
         gradient = -((ranks[: ev.pairs] - ranks[ev.pairs :]) @ np.asarray(eps)) / (2 * ev.pairs * ev.sigma)
         updates, opt_state = optimizer.update(jnp.asarray(gradient, jnp.float32), opt_state, theta)
@@ -229,25 +285,39 @@ def evolve(ev: Evolution, log: Callable[[str], None] = print) -> tuple[np.ndarra
             "fitness": round(float(fitness[0]), 4),  # the policy before this generation's step
             "falls_saved": int((up[0, : len(fell)] >= 1).sum()),
             "survivors_kept": int((up[0, len(fell) :] >= 1).sum()),
+            "survivors_peak_tilt": round(float(np.asarray(peak).reshape(members, seeds)[0, len(fell) :].mean()), 4)
+            if seeds > len(fell)
+            else None,
             "seconds": round(time.perf_counter() - tick, 1),
         }
         rows.append(row)
         log(json.dumps(row))
+        if on_generation is not None:
+            on_generation(generation, _layers_of(theta, shapes), rows)
     log(f"{ev.generations} generations in {time.perf_counter() - start:.0f} s")
-    w_out = np.asarray(theta[: w0.size].reshape(w0.shape), np.float32)
-    return w_out, np.asarray(theta[w0.size :], np.float32), rows
+    return _layers_of(theta, shapes), rows
+
+
+def _layers_of(theta: jax.Array, shapes: list[tuple]) -> list[tuple[np.ndarray, np.ndarray]]:
+    arrays = [np.asarray(a, np.float32) for a in _unflatten(theta, shapes)]
+    return list(zip(arrays[::2], arrays[1::2], strict=True))
 
 
 def write_policy(
-    path: str | Path, ev: Evolution, kernel: np.ndarray, bias: np.ndarray, rows: list, command: str
+    path: str | Path, ev: Evolution, layers: list[tuple[np.ndarray, np.ndarray]], rows: list, command: str
 ) -> None:
-    """The source policy file with its output layer replaced, and its metadata saying how (the source's kept)."""
+    """The source policy file with its last layers replaced by `layers` [(kernel, bias), ...], and its metadata
+    saying how (the source's kept)."""
     source = Path(ev.policy)
     with np.load(source, allow_pickle=False) as npz:
         arrays = {k: npz[k] for k in npz.files}
-    last = max(int(k.split("_")[1]) for k in arrays if k.startswith("kernel_"))
-    if arrays[f"kernel_{last}"].shape != kernel.shape or arrays[f"bias_{last}"].shape != bias.shape:
-        raise EvalError(f"{source}: its output layer is not {kernel.shape} / {bias.shape}")
+    count = 1 + max(int(k.split("_")[1]) for k in arrays if k.startswith("kernel_"))
+    if len(layers) > count:
+        raise EvalError(f"{source}: has {count} layers, not {len(layers)}")
+    for i, (kernel, bias) in zip(range(count - len(layers), count), layers, strict=True):
+        if arrays[f"kernel_{i}"].shape != kernel.shape or arrays[f"bias_{i}"].shape != bias.shape:
+            raise EvalError(f"{source}: its layer {i} is {arrays[f'kernel_{i}'].shape}, not {kernel.shape}")
+        arrays.update({f"kernel_{i}": kernel, f"bias_{i}": bias})
     metadata = json.loads(str(arrays["metadata"]))
     metadata["source"] = {
         "policy": str(source),
@@ -256,8 +326,14 @@ def write_policy(
     }
     metadata["command"] = command
     metadata["evolution"] = {**asdict(ev), "last": rows[-1] if rows else None}
-    arrays.update({f"kernel_{last}": kernel, f"bias_{last}": bias, "metadata": np.asarray(json.dumps(metadata))})
+    arrays["metadata"] = np.asarray(json.dumps(metadata))
     np.savez(path, **arrays)
+
+
+def snapshot_path(out: str | Path, generation: int) -> Path:
+    """Where --snapshots writes the policy after `generation` (0-based): out.g{generation + 1}.npz."""
+    out = Path(out)
+    return out.with_name(f"{out.stem}.g{generation + 1}{out.suffix}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -270,17 +346,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--group", action="append", default=[], help="SCENARIO:FORCE_MIN:FORCE_MAX:FIRST_SEED:SEEDS[:ANCHORS]"
     )
+    p.add_argument(
+        "--snapshots", action="store_true", help="also write the policy after each generation: OUT.g1.npz, ..."
+    )
     for name, value in defaults.items():
         p.add_argument(f"--{name.replace('_', '-')}", type=type(value), default=value)
     args = vars(p.parse_args(argv))
-    out, groups = args.pop("out"), args.pop("group")
+    out, groups, snapshots = args.pop("out"), args.pop("group"), args.pop("snapshots")
     enable_compilation_cache()
     try:
         ev = Evolution(groups=tuple(Group.parse(g) for g in groups), **args)
         recovery.check_output(out, "--out", ".npz")
-        kernel, bias, rows = evolve(ev)
         command = "python -m hopper_mjx.training.evolution " + " ".join(sys.argv[1:] if argv is None else argv)
-        write_policy(out, ev, kernel, bias, rows, command)
+
+        def snapshot(generation: int, layers: list, rows: list) -> None:
+            write_policy(snapshot_path(out, generation), ev, layers, rows, command)
+
+        progress = partial(print, flush=True)  # shown as it comes, also when written to a file
+        layers, rows = evolve(ev, progress, snapshot if snapshots else None)
+        write_policy(out, ev, layers, rows, command)
     except (EvalError, ConfigError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

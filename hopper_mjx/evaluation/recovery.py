@@ -161,14 +161,15 @@ def pushes_of(search: Search) -> list[Disturbance]:
 
 
 def state_before_push(
-    base: Base, search: Search, seed: int | None = None, push: Disturbance | None = None
+    base: Base, search: Search, seed: int | None = None, push: Disturbance | None = None, lead_s: float = LEAD_S
 ) -> tuple[EnvState, float]:
-    """One lane of the scenario's seed, stepped by the base controller to LEAD_S before its push begins."""
+    """One lane of the scenario's seed, stepped by the base controller to `lead_s` before its push begins (its
+    start state when the push begins sooner)."""
     if push is None:
         push = pushes_of(dataclasses.replace(search, seeds=1))[0]
     seed = search.seed if seed is None else seed
     state = base.env.reset(jax.random.PRNGKey(seed), 1, schedule_for([push]))
-    steps = int(round((push.push_start - LEAD_S) / base.env.cfg.env.control_dt))
+    steps = max(0, int(round((push.push_start - lead_s) / base.env.cfg.env.control_dt)))
     state, fell = _advance(base, state, jnp.int32(steps))
     if bool(fell):
         raise EvalError(f"seed {seed} fell before its push at {push.push_start} s")

@@ -3,12 +3,14 @@ cloning of hopper_mjx.training.imitation).
 
 The late-flight pushes that the cloned beyond policy loses stand on an edge: a small change of the actor saves
 or loses them, and fitting the search's recordings further loses them (docs/learning.md). So this optimizes the
-outcome itself. From each training seed's state 0.1 s before its push (the policy's own lead, as the recovery
-search copies it), many lanes run the policy with antithetic Gaussian perturbations of its last `layers` layers
-(1: the output layer) for `after_s` seconds. Each lane scores the fraction of that time it stayed up, less
-`margin_weight` times its largest leg tilt over the fall's tilt (a survivor that nearly fell scores less, so the
-survivors steer the search before they are lost). Each perturbation's score averages its lanes over each group's
-falls and (weighted by `keep_weight`) its survivors; the centred ranks give the gradient (OpenAI's ES), and Adam
+outcome itself. From each training seed's state `lead_s` before its push (0.1 s, the recovery search's lead, as
+the source policy reached it; 0.8 s or more starts the pushes at 0.8 s from the seed's start state, so that the
+policy being evolved also steers into its push), many lanes run the policy with antithetic Gaussian perturbations
+of its last `layers` layers (1: the output layer) until `after_s` seconds after the push. Each lane scores the
+fraction of that time it stayed up, less `margin_weight` times its largest leg tilt over the fall's tilt (a
+survivor that nearly fell scores less, so the survivors steer the search before they are lost). Each
+perturbation's score averages its lanes over each group's falls and (weighted by `keep_weight`) its survivors;
+the centred ranks give the gradient (OpenAI's ES), and Adam
 takes the step. The seeds are the ones the policy falls on plus `anchors` survivors per group, so that what it
 keeps is scored too: drawn at random, or (`anchor_choice="riskiest"`) those the policy tilted furthest on, the few
 a small change loses among the many it keeps.
@@ -87,6 +89,7 @@ class Evolution:
     sigma: float = 0.02  # perturbation scale, in the output layer's weights
     lr: float = 0.003  # Adam's rate on the ES gradient
     after_s: float = 3.0  # s after each push that are scored
+    lead_s: float = recovery.LEAD_S  # s before each push the evolved policy takes over (from the start, if sooner)
     anchors: int = 40  # survivors per group scored beside the falls
     keep_weight: float = 1.0  # weight of the survivors' score against the falls' in each group
     layers: int = 1  # the last layers perturbed (1 = the output layer)
@@ -105,7 +108,8 @@ class Evolution:
                     f"--group {g.name}: seeds must be training seeds (from {FIRST_TRAINING_SEED:,}; the test and "
                     f"validation seeds lie below), at least one, got {g.seeds} from {g.first_seed:,}"
                 )
-        finite = all(np.isfinite(x) for x in (self.sigma, self.lr, self.after_s, self.keep_weight, self.margin_weight))
+        numbers = (self.sigma, self.lr, self.after_s, self.lead_s, self.keep_weight, self.margin_weight)
+        finite = all(np.isfinite(x) for x in numbers)
         counts = self.pairs >= 1 and self.generations >= 1 and self.layers >= 1 and self.anchors >= 0
         if not (counts and finite and self.keep_weight >= 0 and self.margin_weight >= 0):
             raise EvalError(
@@ -114,8 +118,8 @@ class Evolution:
             )
         if self.anchor_choice not in ("random", "riskiest"):
             raise EvalError(f"--anchor-choice must be 'random' or 'riskiest', got {self.anchor_choice!r}")
-        if not (self.sigma > 0 and self.lr > 0 and 0 < self.after_s <= 30):
-            raise EvalError(f"--sigma and --lr must be > 0 and --after-s in (0, 30] s, got {self}")
+        if not (self.sigma > 0 and self.lr > 0 and 0 < self.after_s <= 30 and 0 < self.lead_s <= 10):
+            raise EvalError(f"--sigma and --lr must be > 0, --after-s in (0, 30] s and --lead-s in (0, 10], got {self}")
 
 
 def _states(ev: Evolution) -> tuple[recovery.Base, list, np.ndarray]:
@@ -140,7 +144,7 @@ def _states(ev: Evolution) -> tuple[recovery.Base, list, np.ndarray]:
                 raise EvalError(f"--layers {ev.layers}: the policy has {len(base.params[0])} layers")
         pushes = recovery.pushes_of(search)
         for seed, push in zip(range(g.first_seed, g.first_seed + g.seeds), pushes, strict=True):
-            states.append(recovery.state_before_push(base, search, seed, push)[0])
+            states.append(recovery.state_before_push(base, search, seed, push, ev.lead_s)[0])
             group.append(i)
     return base, states, np.array(group)
 
@@ -224,7 +228,7 @@ def evolve(
     start = time.perf_counter()
     base, states, group = _states(ev)
     dt = base.env.cfg.env.control_dt
-    horizon = int(round((recovery.LEAD_S + ev.after_s) / dt))
+    horizon = int(round((ev.lead_s + ev.after_s) / dt))
     score = make_scorer(base, horizon, ev.layers)
     own = [a for layer in base.params[0][-ev.layers :] for a in layer]  # kernel, bias, kernel, bias, ...
     shapes = [tuple(a.shape) for a in own]

@@ -10,10 +10,10 @@ of its last `layers` layers (1: the output layer) until `after_s` seconds after 
 fraction of that time it stayed up, less `margin_weight` times its largest leg tilt over the fall's tilt (a
 survivor that nearly fell scores less, so the survivors steer the search before they are lost). Each
 perturbation's score averages its lanes over each group's falls and (weighted by `keep_weight`) its survivors;
-the centred ranks give the gradient (OpenAI's ES), and Adam
-takes the step. The seeds are the ones the policy falls on plus `anchors` survivors per group, so that what it
-keeps is scored too: drawn at random, or (`anchor_choice="riskiest"`) those the policy tilted furthest on, the few
-a small change loses among the many it keeps.
+the centred ranks give the gradient (OpenAI's ES), and Adam takes the step. The seeds are the ones the policy
+falls on plus `anchors` survivors per group, so that what it keeps is scored too: drawn at random, or
+(`anchor_choice="riskiest"`) those the policy tilted furthest on, the few a small change loses among the many it
+keeps.
 
     python -m hopper_mjx.training.evolution --policy policies/beyond.npz --out runs/es.npz \
         --group push32:36:40:3300000:300 --group push32_dirs:32:0:3600000:240 --group push_random:0:0:3500000:240
@@ -86,7 +86,7 @@ class Evolution:
     groups: tuple[Group, ...]
     pairs: int = 10  # antithetic pairs per generation (lanes: (2 * pairs + 1) x seeds scored)
     generations: int = 16
-    sigma: float = 0.02  # perturbation scale, in the output layer's weights
+    sigma: float = 0.02  # perturbation scale, in the perturbed layers' weights
     lr: float = 0.003  # Adam's rate on the ES gradient
     after_s: float = 3.0  # s after each push that are scored
     lead_s: float = recovery.LEAD_S  # s before each push the evolved policy takes over (from the start, if sooner)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -42,6 +43,8 @@ def test_groups_and_settings_are_checked():
         {"margin_weight": -0.5},
         {"margin_weight": float("inf")},
         {"anchor_choice": "best"},
+        {"lead_s": 0.0},
+        {"lead_s": 20.0},
     ):
         with pytest.raises(EvalError):
             evolution.Evolution(str(BEYOND), (group,), **bad)
@@ -97,9 +100,11 @@ def test_the_evolved_file_changes_only_the_last_layers_and_says_how(tmp_path):
 def test_the_scorer_runs_the_policy_as_the_recovery_search_does(tmp_path):
     """With the policy's own last layers in every lane (one or two of them), the scorer keeps each seed up exactly
     as long as the recovery search's trial with nothing added (which runs the policy through mlp_forward), and
-    gives a fall the full tilt charge and a survivor less; one generation of the command on those seeds writes a
+    gives a fall the full tilt charge and a survivor less; a lead as long as the push's start is the seed's start
+    state; one generation of the command on those seeds writes a
     policy whose first layer is the source's, and the same in its snapshot."""
     from hopper_mjx.evaluation import recovery
+    from hopper_mjx.evaluation.rollout import schedule_for
 
     search = recovery.Search(
         policy=str(BEYOND), phases="all", scenario="push32", push_force=40.0, seed=3_000_360, seeds=12, after_s=2.0
@@ -111,6 +116,10 @@ def test_the_scorer_runs_the_policy_as_the_recovery_search_does(tmp_path):
     stacked = evolution._stack(states)
     expected, _ = trial(stacked, jnp.zeros((len(states), knots, 2), jnp.float32))
     expected = np.asarray(expected)
+    from_start, _ = recovery.state_before_push(base, search, 3_000_360, pushes[0], lead_s=0.8)  # push at 0.8 s
+    fresh = base.env.reset(jax.random.PRNGKey(3_000_360), 1, schedule_for([pushes[0]]))
+    np.testing.assert_array_equal(np.asarray(from_start.lanes.obs), np.asarray(fresh.lanes.obs))
+    assert int(from_start.lanes.steps[0]) == 0
     assert (expected < horizon).any() and (expected == horizon).any()  # falls and survivors
     for layers in (1, 2):
         per_lane = [

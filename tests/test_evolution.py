@@ -122,15 +122,18 @@ def test_the_scorer_runs_the_policy_as_the_recovery_search_does(tmp_path):
     assert int(from_start.lanes.steps[0]) == 0
     assert (expected < horizon).any() and (expected == horizon).any()  # falls and survivors
     for layers in (1, 2):
-        per_lane = [
-            (jnp.repeat(w[None], len(states), 0), jnp.repeat(b[None], len(states), 0))
-            for w, b in base.params[0][-layers:]
-        ]
-        up, peak = evolution.make_scorer(base, horizon, layers)(stacked, per_lane)
+        own = [(w[None], b[None]) for w, b in base.params[0][-layers:]]  # one member for every lane
+        up, peak = evolution.make_scorer(base, horizon, layers)(stacked, own)
         np.testing.assert_array_equal(np.asarray(up), expected)
         peak = np.asarray(peak)
         assert np.all(peak[expected < horizon] == 1.0)
         assert np.all((peak[expected == horizon] > 0.0) & (peak[expected == horizon] < 1.0))
+    # Two members over two copies of the seeds, member-major: the first block is the policy's own, whatever the second.
+    w, b = base.params[0][-1]
+    two = [(jnp.stack([w, jnp.zeros_like(w)]), jnp.stack([b, jnp.zeros_like(b)]))]
+    up, _ = evolution.make_scorer(base, horizon, 1)(evolution._stack(states, 2), two)
+    np.testing.assert_array_equal(np.asarray(up)[: len(states)], expected)
+    assert not np.array_equal(np.asarray(up)[len(states) :], expected)  # a zero output layer keeps fewer up
     out = tmp_path / "evolved.npz"
     group = "push32:40:0:3000360:12"
     flags = ["--pairs", "1", "--generations", "1", "--after-s", "2", "--anchors", "1", "--layers", "2"]

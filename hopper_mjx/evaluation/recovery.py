@@ -176,6 +176,11 @@ def state_before_push(
     return state, push.push_start
 
 
+def stack_states(states: list[EnvState]) -> EnvState:
+    """One EnvState whose lanes are the lanes of `states`, in order."""
+    return states[0].replace(lanes=jax.tree.map(lambda *x: jnp.concatenate(x), *(s.lanes for s in states)))
+
+
 @partial(jax.jit, static_argnums=0)
 def _advance(base: Base, state: EnvState, steps: jax.Array) -> tuple[EnvState, jax.Array]:
     """`steps` control steps of the base controller; a traced count, so every seed reuses one compile."""
@@ -289,7 +294,7 @@ def record_demonstrations(
     pushes = pushes_of(search)
     seeds = list(range(search.seed, search.seed + search.seeds))
     states = [state_before_push(base, search, seed, push)[0] for seed, push in zip(seeds, pushes, strict=True)]
-    stacked = states[0].replace(lanes=jax.tree.map(lambda *x: jnp.concatenate(x), *(s.lanes for s in states)))
+    stacked = stack_states(states)
     alone, _ = trial(stacked, jnp.zeros((len(seeds), knots, ACTION_DIM), jnp.float32))
     fallen = [i for i, up in enumerate(np.asarray(alone)) if up < horizon]
     log(f"the base controller falls on {len(fallen)} of {len(seeds)} seeds; searching those")

@@ -151,9 +151,9 @@ def _states(ev: Evolution) -> tuple[recovery.Base, list, np.ndarray]:
 
 def _stack(states: list, copies: int = 1) -> object:
     """One EnvState whose lanes are `states`' lanes, the whole block repeated `copies` times."""
-    lanes = jax.tree.map(lambda *x: jnp.concatenate(x), *(s.lanes for s in states))
-    lanes = jax.tree.map(lambda x: jnp.tile(x, (copies,) + (1,) * (x.ndim - 1)), lanes)
-    return states[0].replace(lanes=lanes)
+    stacked = recovery.stack_states(states)
+    lanes = jax.tree.map(lambda x: jnp.tile(x, (copies,) + (1,) * (x.ndim - 1)), stacked.lanes)
+    return stacked.replace(lanes=lanes)
 
 
 def check_lanes_fit(one_lane_bytes: int, lanes: int, horizon: int) -> None:
@@ -174,30 +174,32 @@ def pick_anchors(kept: np.ndarray, peak: np.ndarray, wanted: int, choice: str, r
 
 
 def make_scorer(base: recovery.Base, horizon: int, layers: int = 1) -> Callable:
-    """score(state, per_lane) -> (control steps each lane stayed up, at most horizon; its largest leg tilt over
-    env.max_leg_tilt while up, 1 for a fall): the policy with each lane's own last `layers` layers, `per_lane` a
-    list of (kernel [lanes, in, out], bias [lanes, out]) from the first of them to the output layer."""
+    """score(state, members) -> (control steps each lane stayed up, at most horizon; its largest leg tilt over
+    env.max_leg_tilt while up, 1 for a fall): the policy with each member's own last `layers` layers, `members` a
+    list of (kernel [M, in, out], bias [M, out]) from the first of them to the output layer, the lanes split into
+    M equal blocks in order (member-major), so no weights are copied per lane."""
     weights, mean, var, clip = base.params
     fixed = weights[:-layers]
     ids, max_tilt = base.env.robot.ids, base.env.cfg.env.max_leg_tilt
 
-    def act(obs: jax.Array, per_lane: list) -> jax.Array:
+    def act(obs: jax.Array, members: list) -> jax.Array:
         x = jnp.clip((obs - mean) / jnp.sqrt(var + NORMALIZER_EPS), -clip, clip)
         for kernel, bias in fixed:
             x = jnp.maximum(x @ kernel + bias, 0.0)
-        for i, (kernel, bias) in enumerate(per_lane):
-            x = jnp.einsum("li,lio->lo", x, kernel) + bias
-            x = jnp.tanh(x) if i == len(per_lane) - 1 else jnp.maximum(x, 0.0)
-        return x
+        x = x.reshape(members[0][0].shape[0], -1, x.shape[-1])  # [M, lanes per member, in]
+        for i, (kernel, bias) in enumerate(members):
+            x = jnp.einsum("msi,mio->mso", x, kernel) + bias[:, None]
+            x = jnp.tanh(x) if i == len(members) - 1 else jnp.maximum(x, 0.0)
+        return x.reshape(obs.shape[0], -1)
 
     def tilt(data: object) -> jax.Array:
         return jnp.max(jnp.abs(read_signals(ids, data).leg_angles)) / max_tilt
 
     @jax.jit
-    def score(state: object, per_lane: list) -> tuple[jax.Array, jax.Array]:
+    def score(state: object, members: list) -> tuple[jax.Array, jax.Array]:
         def body(carry: tuple, _: None) -> tuple:
             s, up, peak = carry
-            s = base.env.step(s, act(s.obs, per_lane))
+            s = base.env.step(s, act(s.obs, members))
             up = up & ~s.lanes.terminated  # a lane that fell stays down (the env has reset it)
             peak = jnp.where(up, jnp.maximum(peak, jax.vmap(tilt)(s.lanes.data)), 1.0)
             return (s, up, peak), up
@@ -234,13 +236,12 @@ def evolve(
     shapes = [tuple(a.shape) for a in own]
     theta = jnp.concatenate([a.ravel() for a in own])
 
-    def lanes_of(pop: jax.Array, copies: int) -> list:
-        """Each member's layers, repeated for its `copies` lanes: [(kernel, bias), ...]."""
-        arrays = [jnp.repeat(a, copies, axis=0) for a in _unflatten(pop, shapes)]
+    def layers_of(pop: jax.Array) -> list:
+        """Each member's layers from its row of `pop` [M, weights]: [(kernel [M, ...], bias [M, ...]), ...]."""
+        arrays = _unflatten(pop, shapes)
         return list(zip(arrays[::2], arrays[1::2], strict=True))
 
-    n = len(states)
-    alone, alone_peak = (np.asarray(a) for a in score(_stack(states), lanes_of(theta[None], n)))
+    alone, alone_peak = (np.asarray(a) for a in score(_stack(states), layers_of(theta[None])))
     fell = np.flatnonzero(alone < horizon)
     rng = np.random.default_rng(ev.rng_seed)
     anchors = []
@@ -260,7 +261,7 @@ def evolve(
         if lanes.any()
     ]
     members, seeds = 2 * ev.pairs + 1, len(chosen)
-    check_lanes_fit(memory.tree_bytes(states[0].lanes) + 4 * int(theta.size), members * seeds, horizon)
+    check_lanes_fit(memory.tree_bytes(states[0].lanes), members * seeds, horizon)
     state = _stack([states[i] for i in chosen], members)
     tilt = f" (largest leg tilt {alone_peak[chosen[len(fell) :]].mean():.3f} of a fall's)" if seeds > len(fell) else ""
     log(
@@ -276,7 +277,7 @@ def evolve(
         key, k = jax.random.split(key)
         eps = jax.random.normal(k, (ev.pairs, theta.size))
         pop = jnp.concatenate([theta[None], theta + ev.sigma * eps, theta - ev.sigma * eps])  # [members, params]
-        steps_up, peak = score(state, lanes_of(pop, seeds))
+        steps_up, peak = score(state, layers_of(pop))
         up = np.asarray(steps_up).reshape(members, seeds) / horizon
         lane_score = up - ev.margin_weight * np.minimum(np.asarray(peak).reshape(members, seeds), 1.0)
         fitness = sum(weight * lane_score[:, lanes].mean(1) for lanes, weight in parts) / sum(wt for _, wt in parts)

@@ -97,12 +97,13 @@ def test_the_evolved_file_changes_only_the_last_layers_and_says_how(tmp_path):
 
 
 @pytest.mark.slow  # compiles the recovery search's trial and the scorer (~1-2 min on 2 cores)
-def test_the_scorer_runs_the_policy_as_the_recovery_search_does(tmp_path):
+def test_the_scorer_runs_the_policy_as_the_recovery_search_does(tmp_path, capsys):
     """With the policy's own last layers in every lane (one or two of them), the scorer keeps each seed up exactly
     as long as the recovery search's trial with nothing added (which runs the policy through mlp_forward), and
     gives a fall the full tilt charge and a survivor less; a lead as long as the push's start is the seed's start
-    state; one generation of the command on those seeds writes a
-    policy whose first layer is the source's, and the same in its snapshot."""
+    state; a later block of fresh seeds starts from those seeds' own states; two generations of the command on fresh
+    seeds write a policy whose first layer is the source's, the same in its last snapshot, each generation scoring
+    its own block."""
     from hopper_mjx.evaluation import recovery
     from hopper_mjx.evaluation.rollout import schedule_for
 
@@ -120,6 +121,9 @@ def test_the_scorer_runs_the_policy_as_the_recovery_search_does(tmp_path):
     fresh = base.env.reset(jax.random.PRNGKey(3_000_360), 1, schedule_for([pushes[0]]))
     np.testing.assert_array_equal(np.asarray(from_start.lanes.obs), np.asarray(fresh.lanes.obs))
     assert int(from_start.lanes.steps[0]) == 0
+    ev = evolution.Evolution(str(BEYOND), (evolution.Group("push32", 40.0, 0.0, 3_000_360, 6),), fresh_seeds=True)
+    _, block, _ = evolution._states(ev, 1, base)  # the second block: seeds 3,000,366-371, 0.1 s before their pushes
+    np.testing.assert_array_equal(np.asarray(block[0].lanes.obs), np.asarray(states[6].lanes.obs))
     assert (expected < horizon).any() and (expected == horizon).any()  # falls and survivors
     for layers in (1, 2):
         own = [(w[None], b[None]) for w, b in base.params[0][-layers:]]  # one member for every lane
@@ -135,14 +139,17 @@ def test_the_scorer_runs_the_policy_as_the_recovery_search_does(tmp_path):
     np.testing.assert_array_equal(np.asarray(up)[: len(states)], expected)
     assert not np.array_equal(np.asarray(up)[len(states) :], expected)  # a zero output layer keeps fewer up
     out = tmp_path / "evolved.npz"
-    group = "push32:40:0:3000360:12"
-    flags = ["--pairs", "1", "--generations", "1", "--after-s", "2", "--anchors", "1", "--layers", "2"]
-    flags += ["--margin-weight", "0.5", "--anchor-choice", "riskiest", "--snapshots"]
+    group = "push32:40:0:3000360:6"  # two blocks of fresh seeds: the 12 above
+    flags = ["--pairs", "1", "--generations", "2", "--after-s", "2", "--anchors", "1", "--layers", "2"]
+    flags += ["--margin-weight", "0.5", "--anchor-choice", "riskiest", "--snapshots", "--fresh-seeds"]
+    capsys.readouterr()
     assert evolution.main(["--policy", str(BEYOND), "--out", str(out), "--group", group, *flags]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
+    assert len(rows) == 2 and rows[0]["falls"] == int((expected[:6] < horizon).sum())  # the source's, block 0
     evolved, source = NumpyPolicy.load(out), NumpyPolicy.load(BEYOND)
     np.testing.assert_array_equal(evolved.kernels[0], source.kernels[0])
     assert not np.array_equal(evolved.kernels[-1], source.kernels[-1])
     assert not np.array_equal(evolved.kernels[-2], source.kernels[-2])
-    snapshot = NumpyPolicy.load(evolution.snapshot_path(out, 0))  # after the one generation: the same weights
+    snapshot = NumpyPolicy.load(evolution.snapshot_path(out, 1))  # after the last generation: the same weights
     for a, c in zip(snapshot.kernels + snapshot.biases, evolved.kernels + evolved.biases, strict=True):
         np.testing.assert_array_equal(a, c)

@@ -13,7 +13,9 @@ perturbation's score averages its lanes over each group's falls and (weighted by
 the centred ranks give the gradient (OpenAI's ES), and Adam takes the step. The seeds are the ones the policy
 falls on plus `anchors` survivors per group, so that what it keeps is scored too: drawn at random, or
 (`anchor_choice="riskiest"`) those the policy tilted furthest on, the few a small change loses among the many it
-keeps.
+keeps. With `fresh_seeds` each generation takes the next block of each group's seeds and finds the current
+policy's falls and anchors there, so the search cannot fit one fixed set of seeds, and each generation's fall count
+is the current policy's on seeds it has never been scored on.
 
     python -m hopper_mjx.training.evolution --policy policies/beyond.npz --out runs/es.npz \
         --group push32:36:40:3300000:300 --group push32_dirs:32:0:3600000:240 --group push_random:0:0:3500000:240
@@ -95,6 +97,7 @@ class Evolution:
     layers: int = 1  # the last layers perturbed (1 = the output layer)
     margin_weight: float = 0.0  # charge on a lane's largest leg tilt / env.max_leg_tilt (1 for a fall)
     anchor_choice: str = "random"  # the survivors scored: 'random', or 'riskiest' (the largest leg tilt first)
+    fresh_seeds: bool = False  # each generation scores the next block of each group's seeds, not the first again
     rng_seed: int = 0
 
     def __post_init__(self) -> None:
@@ -122,17 +125,19 @@ class Evolution:
             raise EvalError(f"--sigma and --lr must be > 0, --after-s in (0, 30] s and --lead-s in (0, 10], got {self}")
 
 
-def _states(ev: Evolution) -> tuple[recovery.Base, list, np.ndarray]:
-    """The base policy, every seed's state 0.1 s before its push, and each state's group index."""
-    base, states, group = None, [], []
+def _states(ev: Evolution, block: int = 0, base: recovery.Base | None = None) -> tuple[recovery.Base, list, np.ndarray]:
+    """The base policy (made here unless given), every seed's state `ev.lead_s` before its push, and each state's
+    group index; block b takes each group's seeds from first_seed + b * seeds."""
+    states, group = [], []
     for i, g in enumerate(ev.groups):
+        first = g.first_seed + block * g.seeds
         search = recovery.Search(
             scenario=g.scenario,
             push_force=g.force_min,
             force_max=g.force_max,
             policy=ev.policy,
             phases="all",
-            seed=g.first_seed,
+            seed=first,
             seeds=g.seeds,
             after_s=ev.after_s,
         )
@@ -143,7 +148,7 @@ def _states(ev: Evolution) -> tuple[recovery.Base, list, np.ndarray]:
             if ev.layers > len(base.params[0]):
                 raise EvalError(f"--layers {ev.layers}: the policy has {len(base.params[0])} layers")
         pushes = recovery.pushes_of(search)
-        for seed, push in zip(range(g.first_seed, g.first_seed + g.seeds), pushes, strict=True):
+        for seed, push in zip(range(first, first + g.seeds), pushes, strict=True):
             states.append(recovery.state_before_push(base, search, seed, push, ev.lead_s)[0])
             group.append(i)
     return base, states, np.array(group)
@@ -222,6 +227,9 @@ def _unflatten(theta: jax.Array, shapes: list[tuple]) -> list[jax.Array]:
     return out
 
 
+PAD_LANES = 16  # with fresh seeds each generation's seeds scored are padded to a multiple of this (fewer compiles)
+
+
 def evolve(
     ev: Evolution, log: Callable[[str], None] = print, on_generation: Callable[[int, list, list], None] | None = None
 ) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[dict]]:
@@ -235,51 +243,69 @@ def evolve(
     own = [a for layer in base.params[0][-ev.layers :] for a in layer]  # kernel, bias, kernel, bias, ...
     shapes = [tuple(a.shape) for a in own]
     theta = jnp.concatenate([a.ravel() for a in own])
+    members = 2 * ev.pairs + 1
+    rng = np.random.default_rng(ev.rng_seed)
 
     def layers_of(pop: jax.Array) -> list:
         """Each member's layers from its row of `pop` [M, weights]: [(kernel [M, ...], bias [M, ...]), ...]."""
         arrays = _unflatten(pop, shapes)
         return list(zip(arrays[::2], arrays[1::2], strict=True))
 
-    alone, alone_peak = (np.asarray(a) for a in score(_stack(states), layers_of(theta[None])))
-    fell = np.flatnonzero(alone < horizon)
-    rng = np.random.default_rng(ev.rng_seed)
-    anchors = []
-    for i, g in enumerate(ev.groups):
-        kept = np.flatnonzero((alone >= horizon) & (group == i))
-        wanted = ev.anchors if g.anchors < 0 else g.anchors
-        anchors.append(pick_anchors(kept, alone_peak[kept], wanted, ev.anchor_choice, rng))
-        log(f"{g.name}: the policy falls on {int(((alone < horizon) & (group == i)).sum())} of {g.seeds} seeds")
-    chosen = np.concatenate([fell, *anchors]).astype(int)
-    if not len(fell):
-        raise EvalError("the policy falls on none of these seeds: nothing to evolve against")
-    groups_of, is_fall = group[chosen], np.arange(len(chosen)) < len(fell)
-    parts = [  # (lanes, weight): each group's falls and its survivors
-        (lanes, weight)
-        for g in np.unique(groups_of)
-        for lanes, weight in (((groups_of == g) & is_fall, 1.0), ((groups_of == g) & ~is_fall, ev.keep_weight))
-        if lanes.any()
-    ]
-    members, seeds = 2 * ev.pairs + 1, len(chosen)
-    check_lanes_fit(memory.tree_bytes(states[0].lanes), members * seeds, horizon)
-    state = _stack([states[i] for i in chosen], members)
-    tilt = f" (largest leg tilt {alone_peak[chosen[len(fell) :]].mean():.3f} of a fall's)" if seeds > len(fell) else ""
-    log(
-        f"scoring {len(fell)} falls and {seeds - len(fell)} survivors{tilt}, {members * seeds:,} lanes per "
-        f"generation, {theta.size:,} weights perturbed"
-    )
+    def scored(states: list, group: np.ndarray, theta: jax.Array, first: bool = True) -> tuple:
+        """The lanes to score: the falls of the policy `theta` and each group's anchors (padded with fresh seeds to
+        a multiple of PAD_LANES, the padding scored by no part), stacked `members` times, and the parts'
+        (lanes, weight). A later block of fresh seeds may hold no falls (`first` False); the first must."""
+        alone, alone_peak = (np.asarray(a) for a in score(_stack(states), layers_of(theta[None])))
+        fell = np.flatnonzero(alone < horizon)
+        anchors = []
+        for i, g in enumerate(ev.groups):
+            kept = np.flatnonzero((alone >= horizon) & (group == i))
+            wanted = ev.anchors if g.anchors < 0 else g.anchors
+            anchors.append(pick_anchors(kept, alone_peak[kept], wanted, ev.anchor_choice, rng))
+            log(f"{g.name}: the policy falls on {int(((alone < horizon) & (group == i)).sum())} of {g.seeds} seeds")
+        if not len(fell) and (first or not any(len(a) for a in anchors)):
+            raise EvalError("the policy falls on none of these seeds: nothing to evolve against")
+        chosen = np.concatenate([fell, *anchors]).astype(int)
+        used = len(chosen)
+        if ev.fresh_seeds:
+            chosen = np.concatenate([chosen, np.full(-used % PAD_LANES, chosen[0])])
+        groups_of, index = group[chosen], np.arange(len(chosen))
+        parts = [  # (lanes, weight): each group's falls and its survivors
+            (lanes, weight)
+            for g in np.unique(groups_of)
+            for lanes, weight in (
+                ((groups_of == g) & (index < len(fell)), 1.0),
+                ((groups_of == g) & (index >= len(fell)) & (index < used), ev.keep_weight),
+            )
+            if lanes.any()
+        ]
+        check_lanes_fit(memory.tree_bytes(states[0].lanes), members * len(chosen), horizon)
+        tilt = alone_peak[chosen[len(fell) : used]].mean() if used > len(fell) else None
+        log(
+            f"scoring {len(fell)} falls and {used - len(fell)} survivors"
+            + (f" (largest leg tilt {tilt:.3f} of a fall's)" if tilt is not None else "")
+            + f", {members * len(chosen):,} lanes per generation, {theta.size:,} weights perturbed"
+        )
+        return _stack([states[i] for i in chosen], members), parts, len(fell), used
+
+    state, parts, falls, used = scored(states, group, theta)
     optimizer = optax.adam(ev.lr)
     opt_state = optimizer.init(theta)
     key = jax.random.PRNGKey(ev.rng_seed)
     rows = []
     for generation in range(ev.generations):
         tick = time.perf_counter()
+        if ev.fresh_seeds and generation:
+            _, states, group = _states(ev, generation, base)
+            state, parts, falls, used = scored(states, group, theta, first=False)
         key, k = jax.random.split(key)
         eps = jax.random.normal(k, (ev.pairs, theta.size))
         pop = jnp.concatenate([theta[None], theta + ev.sigma * eps, theta - ev.sigma * eps])  # [members, params]
         steps_up, peak = score(state, layers_of(pop))
+        seeds = state.lanes.obs.shape[0] // members
         up = np.asarray(steps_up).reshape(members, seeds) / horizon
-        lane_score = up - ev.margin_weight * np.minimum(np.asarray(peak).reshape(members, seeds), 1.0)
+        peak = np.asarray(peak).reshape(members, seeds)
+        lane_score = up - ev.margin_weight * np.minimum(peak, 1.0)
         fitness = sum(weight * lane_score[:, lanes].mean(1) for lanes, weight in parts) / sum(wt for _, wt in parts)
         ranks = np.argsort(np.argsort(fitness[1:])) / (2 * ev.pairs - 1) - 0.5  # centred, in [-0.5, 0.5]
         gradient = -((ranks[: ev.pairs] - ranks[ev.pairs :]) @ np.asarray(eps)) / (2 * ev.pairs * ev.sigma)
@@ -288,11 +314,10 @@ def evolve(
         row = {
             "generation": generation,
             "fitness": round(float(fitness[0]), 4),  # the policy before this generation's step
-            "falls_saved": int((up[0, : len(fell)] >= 1).sum()),
-            "survivors_kept": int((up[0, len(fell) :] >= 1).sum()),
-            "survivors_peak_tilt": round(float(np.asarray(peak).reshape(members, seeds)[0, len(fell) :].mean()), 4)
-            if seeds > len(fell)
-            else None,
+            "falls": falls,  # of the policy before this step, on this generation's seeds
+            "falls_saved": int((up[0, :falls] >= 1).sum()),
+            "survivors_kept": int((up[0, falls:used] >= 1).sum()),
+            "survivors_peak_tilt": round(float(peak[0, falls:used].mean()), 4) if used > falls else None,
             "seconds": round(time.perf_counter() - tick, 1),
         }
         rows.append(row)
@@ -355,7 +380,10 @@ def main(argv: list[str] | None = None) -> int:
         "--snapshots", action="store_true", help="also write the policy after each generation: OUT.g1.npz, ..."
     )
     for name, value in defaults.items():
-        p.add_argument(f"--{name.replace('_', '-')}", type=type(value), default=value)
+        if isinstance(value, bool):
+            p.add_argument(f"--{name.replace('_', '-')}", action="store_true")
+        else:
+            p.add_argument(f"--{name.replace('_', '-')}", type=type(value), default=value)
     args = vars(p.parse_args(argv))
     out, groups, snapshots = args.pop("out"), args.pop("group"), args.pop("snapshots")
     enable_compilation_cache()

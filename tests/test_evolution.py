@@ -102,8 +102,8 @@ def test_the_scorer_runs_the_policy_as_the_recovery_search_does(tmp_path, capsys
     as long as the recovery search's trial with nothing added (which runs the policy through mlp_forward), and
     gives a fall the full tilt charge and a survivor less; a lead as long as the push's start is the seed's start
     state; a later block of fresh seeds starts from those seeds' own states; two generations of the command on fresh
-    seeds write a policy whose first layer is the source's, the same in its last snapshot, each generation scoring
-    its own block."""
+    seeds write a policy whose first layer is the source's, the same in its last snapshot, and the second generation
+    scores the falls that the policy after the first step has on the second block."""
     from hopper_mjx.evaluation import recovery
     from hopper_mjx.evaluation.rollout import schedule_for
 
@@ -146,6 +146,10 @@ def test_the_scorer_runs_the_policy_as_the_recovery_search_does(tmp_path, capsys
     assert evolution.main(["--policy", str(BEYOND), "--out", str(out), "--group", group, *flags]) == 0
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
     assert len(rows) == 2 and rows[0]["falls"] == int((expected[:6] < horizon).sum())  # the source's, block 0
+    after_one = NumpyPolicy.load(evolution.snapshot_path(out, 0))  # the policy generation 1 selected its seeds with
+    own = [(k[None], b[None]) for k, b in zip(after_one.kernels[-2:], after_one.biases[-2:], strict=True)]
+    up, _ = evolution.make_scorer(base, horizon, 2)(evolution._stack(states[6:]), own)
+    assert rows[1]["falls"] == int((np.asarray(up) < horizon).sum())  # its falls on block 1
     evolved, source = NumpyPolicy.load(out), NumpyPolicy.load(BEYOND)
     np.testing.assert_array_equal(evolved.kernels[0], source.kernels[0])
     assert not np.array_equal(evolved.kernels[-1], source.kernels[-1])

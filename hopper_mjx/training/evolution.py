@@ -252,9 +252,10 @@ def evolve(
         return list(zip(arrays[::2], arrays[1::2], strict=True))
 
     def scored(states: list, group: np.ndarray, theta: jax.Array, first: bool = True) -> tuple:
-        """The lanes to score: the falls of the policy `theta` and each group's anchors (padded with fresh seeds to
-        a multiple of PAD_LANES, the padding scored by no part), stacked `members` times, and the parts'
-        (lanes, weight). A later block of fresh seeds may hold no falls (`first` False); the first must."""
+        """The lanes to score: the falls of the policy `theta` and each group's anchors (with fresh seeds padded
+        with copies of the first to a multiple of PAD_LANES, the padding scored by no part), stacked `members`
+        times; the parts' (lanes, weight); the falls' and the scored lanes' counts. A later block of fresh seeds may
+        hold no falls (`first` False); the first must."""
         alone, alone_peak = (np.asarray(a) for a in score(_stack(states), layers_of(theta[None])))
         fell = np.flatnonzero(alone < horizon)
         anchors = []

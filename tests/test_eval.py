@@ -394,9 +394,26 @@ def test_recovery_search_refuses_bad_settings():
         ({"push_force": 36.0, "force_max": 32.0}, "--force-max"),
         ({"seeds": 0}, "--seeds"),
         ({"keep": 0}, "--keep"),
+        ({"delay_steps": -1}, "--delay-steps"),
     ):
         with pytest.raises(ev.EvalError, match=message):
             Search(**bad)
+
+
+def test_recovery_additions_begin_after_the_lead_and_the_delay():
+    """Knots (lanes, K, 2) become per-step additions: none over the 0.1 s lead and the push's first `delay`
+    control steps (a policy cannot react in the step the push begins), each knot held `per` steps, none after."""
+    from hopper_mjx.evaluation.recovery import added_torques
+
+    knots = np.asarray([[[0.5, -0.25], [1.0, 0.75]]], np.float32)  # one lane, two knots
+    for delay in (0, 1, 3):
+        added = np.asarray(added_torques(knots, lead=10, per=5, delay=delay, horizon=40))
+        assert added.shape == (1, 40, 2)
+        start = 10 + delay
+        np.testing.assert_array_equal(added[0, :start], 0.0)
+        np.testing.assert_array_equal(added[0, start : start + 5], [[0.5, -0.25]] * 5)
+        np.testing.assert_array_equal(added[0, start + 5 : start + 10], [[1.0, 0.75]] * 5)
+        np.testing.assert_array_equal(added[0, start + 10 :], 0.0)
 
 
 def test_recovery_search_refuses_a_policy_it_cannot_add_to(tmp_path):

@@ -12,7 +12,9 @@ round samples around the sequences that stayed up longest in the round before.
 
 The sequences start when the push does (none acts before it), are piecewise constant over `--knot-s`, and are
 Gaussian with `--sigma` (action units, clipped to the torque limit). `--push-force` replaces the scenario's force
-(push32 at 36 N: 1.2x the classical controller's sweep threshold). Lane 0 adds nothing: the classical controller
+(push32 at 36 N: 1.2x the classical controller's sweep threshold). `--delay-steps 1` starts them one control
+step later: a policy's action in the push's first step comes from the observation taken before the push began, so
+only what is added after that step is within a policy's reach. Lane 0 adds nothing: the classical controller
 alone, which must fall for the question to mean anything. A survivor is a proof that a controller
 acting in those phases can survive the disturbance from that state; no survivor proves nothing.
 
@@ -82,6 +84,7 @@ class Search:
     policy: str = ""  # a policy.npz to add the torques to instead of the classical controller
     seeds: int = 1  # seeds from `seed` (record_demonstrations searches those the base controller falls on)
     keep: int = 4  # record_demonstrations: the least-effort survivors recorded per seed
+    delay_steps: int = 0  # control steps of the push before anything is added (1: what a policy can react to)
 
     def __post_init__(self) -> None:
         if self.phases not in ("flight", "all"):
@@ -97,6 +100,8 @@ class Search:
             )
         if self.seeds < 1 or self.keep < 1:
             raise EvalError(f"--seeds and --keep must be >= 1, got {self.seeds} and {self.keep}")
+        if self.delay_steps < 0:
+            raise EvalError(f"--delay-steps must be >= 0 control steps, got {self.delay_steps}")
 
 
 @dataclass(frozen=True, eq=False)  # hashed by identity: a static argument of the jitted advance
@@ -193,26 +198,35 @@ def _advance(base: Base, state: EnvState, steps: jax.Array) -> tuple[EnvState, j
     return jax.lax.fori_loop(0, steps, body, (state, jnp.bool_(False)))
 
 
+def added_torques(sequences: jax.Array, lead: int, per: int, delay: int, horizon: int) -> jax.Array:
+    """(lanes, horizon, 2) additions per control step from knots (lanes, K, 2): nothing over the lead and the
+    push's first `delay` steps, then each knot held `per` steps, then nothing."""
+    n, knots, width = sequences.shape
+    held = jnp.repeat(sequences, per, axis=1)
+    after = horizon - lead - delay - knots * per
+    return jnp.concatenate([jnp.zeros((n, lead + delay, width)), held, jnp.zeros((n, after, width))], axis=1)
+
+
 def make_trial(base: Base, search: Search) -> tuple[Callable, int, int]:
     """trial(state, knots (lanes, K, 2)) -> (control steps each lane stayed up, capped at the horizon; and over
-    the first lead + window steps, each step's observation, flight flag, action and applied arm torques)."""
+    the first lead + delay + window steps, each step's observation, flight flag, action and applied arm torques)."""
     cfg = base.env.cfg
     dt = cfg.env.control_dt
     lead, per = int(round(LEAD_S / dt)), int(round(search.knot_s / dt))
     knots = int(round(search.window_s / search.knot_s))
     horizon = lead + int(round(search.after_s / dt))
-    window = lead + knots * per
+    window = lead + search.delay_steps + knots * per
     if per < 1 or knots < 1 or window > horizon:
-        raise EvalError("need 0 < --knot-s <= --window-s <= --after-s, the knot a whole number of control steps")
+        raise EvalError(
+            "need 0 < --knot-s <= --window-s and --delay-steps + --window-s <= --after-s, the knot a whole number "
+            "of control steps"
+        )
     flight_only = search.phases == "flight"
 
     @jax.jit
     def trial(state: EnvState, sequences: jax.Array) -> tuple:
-        held = jnp.repeat(sequences, per, axis=1)
         n = sequences.shape[0]
-        added = jnp.concatenate(
-            [jnp.zeros((n, lead, ACTION_DIM)), held, jnp.zeros((n, horizon - window, ACTION_DIM))], axis=1
-        )
+        added = added_torques(sequences, lead, per, search.delay_steps, horizon)
 
         def body(carry: tuple, a: jax.Array) -> tuple:
             s, up = carry
@@ -283,7 +297,7 @@ def record_demonstrations(
 ) -> tuple[list[dict], dict[str, np.ndarray]]:
     """The search on every seed of `search.seeds` the base controller falls on, its least-effort survivors recorded.
 
-    Returns a record per searched seed, and the demonstrations: over the push's lead and window, each step's
+    Returns a record per searched seed, and the demonstrations: over the push's lead, delay and window, each step's
     observation `obs` (N, 24), `flight` flag, `seed`, and `target`, the action that gives what the survivor
     applied to an actor that sets the flight torques and the stance correction (env.stance_correction 1): in
     flight the arm torques (action units), in stance the addition to the stance PD. A seed whose

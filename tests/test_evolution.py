@@ -61,6 +61,17 @@ def test_the_riskiest_anchors_are_the_survivors_that_tilted_furthest():
     np.testing.assert_array_equal(np.sort(drawn), kept)
 
 
+def test_a_block_with_nothing_to_score_is_refused_with_what_to_do():
+    """The first block must hold falls; a later block of fresh seeds is scored on its anchors when it holds none,
+    and with neither the run stops saying which block and what to give."""
+    evolution.check_something_to_score(3, 0, 0)
+    evolution.check_something_to_score(0, 40, 2)  # a later block: its anchors alone
+    with pytest.raises(EvalError, match="falls on none of these seeds: nothing to evolve against$"):
+        evolution.check_something_to_score(0, 40, 0)
+    with pytest.raises(EvalError, match=r"block 2 of the seeds \(generation 3\) and no anchors.*--anchors above 0"):
+        evolution.check_something_to_score(0, 0, 2)
+
+
 def test_a_generation_too_large_for_memory_is_refused(monkeypatch):
     from hopper_mjx import memory
     from hopper_mjx.config import ConfigError

@@ -227,6 +227,15 @@ def _unflatten(theta: jax.Array, shapes: list[tuple]) -> list[jax.Array]:
     return out
 
 
+def check_something_to_score(falls: int, anchors: int, block: int) -> None:
+    """The first block of seeds must hold falls (there is nothing to evolve against otherwise); a later block of
+    fresh seeds needs falls or anchors (a generation with no lane to score cannot take a step)."""
+    if not falls and (block == 0 or not anchors):
+        where = "these seeds" if block == 0 else f"block {block} of the seeds (generation {block + 1}) and no anchors"
+        fix = "" if block == 0 else "; give --anchors above 0 (the generations done are in --snapshots)"
+        raise EvalError(f"the policy falls on none of {where}: nothing to evolve against{fix}")
+
+
 PAD_LANES = 16  # with fresh seeds each generation's seeds scored are padded to a multiple of this (fewer compiles)
 
 
@@ -251,11 +260,11 @@ def evolve(
         arrays = _unflatten(pop, shapes)
         return list(zip(arrays[::2], arrays[1::2], strict=True))
 
-    def scored(states: list, group: np.ndarray, theta: jax.Array, first: bool = True) -> tuple:
+    def scored(states: list, group: np.ndarray, theta: jax.Array, block: int = 0) -> tuple:
         """The lanes to score: the falls of the policy `theta` and each group's anchors (with fresh seeds padded
         with copies of the first to a multiple of PAD_LANES, the padding scored by no part), stacked `members`
         times; the parts' (lanes, weight); the falls' and the scored lanes' counts. A later block of fresh seeds may
-        hold no falls (`first` False); the first must."""
+        hold no falls (scored on its anchors); the first must."""
         alone, alone_peak = (np.asarray(a) for a in score(_stack(states), layers_of(theta[None])))
         fell = np.flatnonzero(alone < horizon)
         anchors = []
@@ -264,8 +273,7 @@ def evolve(
             wanted = ev.anchors if g.anchors < 0 else g.anchors
             anchors.append(pick_anchors(kept, alone_peak[kept], wanted, ev.anchor_choice, rng))
             log(f"{g.name}: the policy falls on {int(((alone < horizon) & (group == i)).sum())} of {g.seeds} seeds")
-        if not len(fell) and (first or not any(len(a) for a in anchors)):
-            raise EvalError("the policy falls on none of these seeds: nothing to evolve against")
+        check_something_to_score(len(fell), sum(len(a) for a in anchors), block)
         chosen = np.concatenate([fell, *anchors]).astype(int)
         used = len(chosen)
         if ev.fresh_seeds:
@@ -298,7 +306,7 @@ def evolve(
         tick = time.perf_counter()
         if ev.fresh_seeds and generation:
             _, states, group = _states(ev, generation, base)
-            state, parts, falls, used = scored(states, group, theta, first=False)
+            state, parts, falls, used = scored(states, group, theta, block=generation)
         key, k = jax.random.split(key)
         eps = jax.random.normal(k, (ev.pairs, theta.size))
         pop = jnp.concatenate([theta[None], theta + ev.sigma * eps, theta - ev.sigma * eps])  # [members, params]

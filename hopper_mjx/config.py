@@ -375,6 +375,10 @@ class EnvConfig:
     """Our extension: reward charged per control step that ends in stance for the stance correction, this much per
     arm at a full correction (linearly in |stance_correction x action| / the arm torque limit), so that the actor
     adds torque in stance only where it pays; 0 = not charged. Only with stance_correction > 0."""
+    thrust_correction: float = 0.0
+    """Our extension: a third action, times this many N*m, is added to the jump PD's T1 (Eq. 1-3) in every phase
+    (saturated at the four-link limit), so the actor can also change the leg's thrust and its swing after a push;
+    0 = the two actions (T2, T3) of the paper. Ignored when no policy acts; the reward does not charge it."""
     flight_controller: str = "policy"
     """Who sets T2, T3 in flight: 'policy' (the action, as in the paper), 'residual' (baseline + action),
     'baseline' (the classical PD alone), or 'none' (zero torque). Under 'residual' the reward's torque terms
@@ -424,6 +428,7 @@ class EnvConfig:
             "init_arm_deg": Bounds(0.0, 80.0),  # the stops are at 90
             "arm_travel_scale": Bounds(0.0, math.pi / 2, lo_open=True),  # rad
             "stance_correction_cost": Bounds(0.0, 10.0),  # per arm and step; the alive term is 1
+            "thrust_correction": NON_NEGATIVE,  # N*m; at most controller.fourlink_torque_limit (Config checks)
         }
         validate_numbers(self, "env", bounds)
         _check(
@@ -451,6 +456,11 @@ class EnvConfig:
             f"env.stance_correction must be a fraction in [0, 1], got {self.stance_correction}",
         )
         _check_range("env.drop_height_min/max", self.drop_height_min, self.drop_height_max)
+
+    @property
+    def action_dim(self) -> int:
+        """The actor's outputs: (T2, T3), and with thrust_correction a third, the addition to T1."""
+        return 3 if self.thrust_correction > 0 else 2
 
 
 @dataclass(frozen=True)
@@ -667,6 +677,16 @@ class Config:
     def __post_init__(self) -> None:
         self.n_substeps  # noqa: B018 -- refuses a control period that is not a multiple of the timestep
         uses_demos = self.train.clone_steps > 0 or self.ddpg.demo_weight > 0
+        _check(
+            self.env.thrust_correction <= self.controller.fourlink_torque_limit,
+            f"env.thrust_correction {self.env.thrust_correction:g} N*m exceeds controller.fourlink_torque_limit "
+            f"{self.controller.fourlink_torque_limit:g} N*m (T1 is saturated there)",
+        )
+        _check(
+            not (uses_demos and self.env.thrust_correction > 0),
+            "train.clone_steps and ddpg.demo_weight fit two arm torques: not built for env.thrust_correction's "
+            "third action (warm-start a thrust policy with python -m hopper_mjx.training.thrust instead)",
+        )
         _check(
             not self.train.clone_demos
             or (uses_demos and self.env.stance_correction > 0 and not self.env.policy_in_all_phases),

@@ -25,7 +25,7 @@ from hopper_mjx.sim.physics import apply_inputs, check_lanes, lane_is_finite, la
 from hopper_mjx.sim.robot import Robot, load_robot
 from hopper_mjx.sim.signals import OBS_DIM, Signals, observation, read_signals
 
-ACTION_DIM = 2  # (T2, T3), each in [-1, 1], times env.action_scale N*m
+ACTION_DIM = 2  # (T2, T3), each in [-1, 1], times env.action_scale N*m; env.thrust_correction adds a third (T1)
 IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
 
 
@@ -91,6 +91,13 @@ def corrects_stance(cfg: Config) -> bool:
     )
 
 
+def action_scale(cfg: Config) -> tuple[float, ...]:
+    """N*m per unit of each action, as the exported policy records it: (T2, T3) at env.action_scale capped by
+    the arm torque limit, and with env.thrust_correction the addition to T1."""
+    arms = min(cfg.env.action_scale, cfg.controller.arm_torque_limit)
+    return (arms, arms) + ((cfg.env.thrust_correction,) if cfg.env.action_dim == 3 else ())
+
+
 class HopperEnv:
     """Pure functions over `EnvState`; jit them (or the loop that calls them) once."""
 
@@ -105,7 +112,7 @@ class HopperEnv:
         self.n_substeps = self.cfg.n_substeps
         self.episode_steps = self.cfg.episode_steps
         self.obs_dim = OBS_DIM
-        self.action_dim = ACTION_DIM
+        self.action_dim = self.cfg.env.action_dim
         model = self.robot.mj_model
         self._check_torque_limits()
         self.body_weight = self.robot.total_mass * 9.81  # N
@@ -298,17 +305,19 @@ class HopperEnv:
         return jnp.where(phase == ctl.FLIGHT, flight, stance)
 
     def hybrid_torques(
-        self, s: Signals, phase: jax.Array, action: jax.Array
+        self, s: Signals, phase: jax.Array, action: jax.Array, thrust: jax.Array | float = 0.0
     ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
         """The hybrid controller of one physics substep: (new phase, touchdown, lift-off, torques (T1, T2, T3) N*m).
 
-        The phase detector, the jump PD (T1, Eq. 1-3) and the arm torques: the flight controller's in flight,
-        the stance PD's (Eq. 4-5) in contact."""
+        The phase detector, the jump PD (T1, Eq. 1-3) plus the learned `thrust` (N*m, env.thrust_correction) and
+        the arm torques (`action`, N*m): the flight controller's in flight, the stance PD's (Eq. 4-5) in contact."""
         ccfg = self.cfg.controller
         new_phase = ctl.detect_phase(phase, s.toe_force, s.spring_rate, ccfg)
         touchdown = (phase == ctl.FLIGHT) & (new_phase != ctl.FLIGHT)
         liftoff = (phase != ctl.FLIGHT) & (new_phase == ctl.FLIGHT)
         t1 = ctl.jump_torque(new_phase, s.alpha, s.alpha_rate, s.spring_d, s.spring_rate, ccfg)
+        if self._learned:
+            t1 = ctl.saturate(t1 + thrust, ccfg.fourlink_torque_limit)
         arms = self._arm_torques(s, self._in_obs_frame(s), action, new_phase)
         torques = jnp.concatenate([t1[None], arms]) * (0.0 if self.cfg.env.actuators_off else 1.0)
         return new_phase, touchdown, liftoff, torques
@@ -360,14 +369,18 @@ class HopperEnv:
         holds each reward term and `fell`. Nothing here looks at other lanes.
         """
         cfg, ids, model = self.cfg, self.robot.ids, self.robot.mjx_model
+        if action.shape != (self.action_dim,):  # else unit[2] below would read a clamped index, silently
+            raise ValueError(f"one lane's action must have shape ({self.action_dim},), got {tuple(action.shape)}")
         limit = cfg.controller.arm_torque_limit
-        action = jnp.clip(jnp.clip(action, -1.0, 1.0) * cfg.env.action_scale, -limit, limit)  # N*m
+        unit = jnp.clip(action, -1.0, 1.0)
+        thrust = unit[2] * cfg.env.thrust_correction if self.action_dim == 3 else 0.0  # N*m added to T1
+        action = jnp.clip(unit[:2] * cfg.env.action_scale, -limit, limit)  # (T2, T3) N*m
         start_time = lane.steps * cfg.env.control_dt
 
         def substep(carry: tuple, i: jax.Array) -> tuple:
             data, phase, hops, ground_pos, ground_quat, torques, toe_force_sum, schedule = carry
             s = read_signals(ids, data)
-            phase, touchdown, liftoff, torques = self.hybrid_torques(s, phase, action)
+            phase, touchdown, liftoff, torques = self.hybrid_torques(s, phase, action, thrust)
             hops = hops + touchdown.astype(jnp.int32)
             time = start_time + i * self.robot.cfg.timestep  # s
             schedule = dist.start_push_at_touchdown(schedule, touchdown, hops, time)
@@ -420,11 +433,12 @@ class HopperEnv:
         return stepped, info
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
-        """Advance every lane one control step with `action` (lanes, 2) in [-1, 1]; reset the lanes that end."""
+        """Advance every lane one control step with `action` (lanes, action_dim) in [-1, 1]; reset the lanes that end."""
         lanes = state.lanes.obs.shape[0]
-        if action.shape != (lanes, ACTION_DIM):
+        if action.shape != (lanes, self.action_dim):
+            names = "T2, T3, T1 added" if self.action_dim == 3 else "T2, T3"
             raise ValueError(
-                f"action must have shape ({lanes}, {ACTION_DIM}) = (lanes, [T2, T3]), got {tuple(action.shape)}"
+                f"action must have shape ({lanes}, {self.action_dim}) = (lanes, [{names}]), got {tuple(action.shape)}"
             )
         stepped, info = jax.vmap(self.step_lane)(state.lanes, action)
         done = stepped.terminated | stepped.truncated

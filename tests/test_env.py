@@ -455,3 +455,30 @@ def test_stance_correction_cost_charges_the_correction_in_stance_only(baseline_e
     assert reward(uncorrected, stance) == reward(free, stance)
     with pytest.raises(ConfigError, match="stance_correction_cost"):
         replace(cfg, env={"stance_correction_cost": -0.1})
+
+
+def test_thrust_correction_adds_the_third_action_to_the_jump_pd_in_every_phase(baseline_env):
+    """env.thrust_correction: T1 = saturate(Eq. 1-3 + thrust) in flight and stance, the arms as without it; the
+    action is three wide, and a two-wide one is refused (a lane would read a clamped index)."""
+    cfg = replace(baseline_env.cfg, env={"flight_controller": "policy"})
+    plain = HopperEnv(cfg, baseline_env.robot)
+    thrust = HopperEnv(replace(cfg, env={"thrust_correction": 36.0}), baseline_env.robot)
+    assert (plain.action_dim, thrust.action_dim) == (2, 3)
+    lane = jax.tree.map(lambda x: x[0], baseline_env.reset(jax.random.PRNGKey(3), ENV_LANES).lanes)
+    s = read_signals(plain.robot.ids, lane.data)
+    arms = jnp.array([0.5, -0.25])  # N*m
+    limit = cfg.controller.fourlink_torque_limit
+    for phase in (FLIGHT, FLIGHT + 1, FLIGHT + 2):
+        _, _, _, alone = plain.hybrid_torques(s, jnp.int32(phase), arms)
+        for added in (9.0, -80.0):  # N*m; -80 saturates T1 at the four-link limit
+            _, _, _, both = thrust.hybrid_torques(s, jnp.int32(phase), arms, jnp.float32(added))
+            np.testing.assert_allclose(both[0], np.clip(alone[0] + added, -limit, limit), rtol=1e-6)
+            np.testing.assert_array_equal(both[1:], alone[1:])
+    state = thrust.reset(jax.random.PRNGKey(3), 2)
+    with pytest.raises(ValueError, match=r"\(2, 3\)"):
+        thrust.step(state, jnp.zeros((2, 2)))
+    with pytest.raises(ValueError, match=r"shape \(3,\)"):
+        thrust.step_lane(jax.tree.map(lambda x: x[0], state.lanes), jnp.zeros(2))
+    for bad in (-1.0, 73.0, float("nan")):  # 73 N*m: above the four-link limit (72)
+        with pytest.raises(ConfigError, match="thrust_correction"):
+            replace(cfg, env={"thrust_correction": bad})

@@ -45,12 +45,28 @@ def test_groups_and_settings_are_checked():
         {"anchor_choice": "best"},
         {"lead_s": 0.0},
         {"lead_s": 20.0},
+        {"perturb": "arms"},
     ):
         with pytest.raises(EvalError):
             evolution.Evolution(str(BEYOND), (group,), **bad)
     assert evolution.main(["--policy", str(BEYOND), "--out", "x.json", "--group", "push32:36:0:3000000:8"]) == 2
     robust = str(REPO / "policies" / "robust.npz")  # flight only: no stance correction to evolve with
     assert evolution.main(["--policy", robust, "--out", "x.npz", "--group", "push32:36:0:3000000:8"]) == 2
+    thrustless = ["--policy", str(BEYOND), "--out", "x.npz", "--group", "push32:36:0:3000000:8", "--perturb", "thrust"]
+    assert evolution.main(thrustless) == 2  # beyond has no thrust output to perturb
+
+
+def test_perturbing_the_thrust_alone_masks_every_other_weight():
+    """--perturb thrust: of the output layer (kernel [64, 3], bias [3]) and a layer before it, only the kernel's
+    third column and the third bias are perturbed (the mask is 1 there, 0 elsewhere, in the flat order)."""
+    shapes = [(24, 64), (64,), (64, 3), (3,)]
+    mask = np.asarray(evolution.perturbed(shapes, "thrust"))
+    kernel = mask[24 * 64 + 64 : -3].reshape(64, 3)
+    assert mask.shape == (24 * 64 + 64 + 64 * 3 + 3,) and mask.sum() == 65
+    np.testing.assert_array_equal(kernel, np.tile([0.0, 0.0, 1.0], (64, 1)))
+    np.testing.assert_array_equal(mask[-3:], [0.0, 0.0, 1.0])
+    assert not mask[: 24 * 64 + 64].any()
+    assert np.all(np.asarray(evolution.perturbed(shapes, "all")) == 1.0)
 
 
 def test_the_riskiest_anchors_are_the_survivors_that_tilted_furthest():

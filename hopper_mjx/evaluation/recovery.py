@@ -44,7 +44,7 @@ import numpy as np
 
 from hopper_mjx import control as ctl
 from hopper_mjx.config import Config, ConfigError, replace
-from hopper_mjx.env import ACTION_DIM, EnvState, HopperEnv, corrects_stance
+from hopper_mjx.env import EnvState, HopperEnv, corrects_stance
 from hopper_mjx.evaluation.rollout import schedule_for
 from hopper_mjx.evaluation.scenarios import SCENARIOS, Disturbance
 from hopper_mjx.evaluation.setup import (
@@ -192,7 +192,7 @@ def _advance(base: Base, state: EnvState, steps: jax.Array) -> tuple[EnvState, j
 
     def body(_: jax.Array, carry: tuple) -> tuple:
         s, fell = carry
-        s = base.env.step(s, _actions(base, s, jnp.zeros((1, ACTION_DIM)), False)[0])
+        s = base.env.step(s, _actions(base, s, jnp.zeros((1, base.env.action_dim)), False)[0])
         return s, fell | s.lanes.terminated[0]
 
     return jax.lax.fori_loop(0, steps, body, (state, jnp.bool_(False)))
@@ -245,21 +245,22 @@ def make_trial(base: Base, search: Search) -> tuple[Callable, int, int]:
 def _cross_entropy(
     trial: Callable,
     one: EnvState,
-    shape: tuple[int, int, float],
+    shape: tuple[int, int, int, float],
     search: Search,
     rng: np.random.Generator,
     log: Callable[[str], None],
 ) -> tuple[list[dict], np.ndarray, np.ndarray, tuple]:
     """The rounds of the search from a one-lane state: (a record per round, the last round's sequences, the
-    control steps each stayed up, and what trial recorded of them). shape: (knots, horizon steps, control dt s)."""
-    knots, horizon, dt = shape
+    control steps each stayed up, and what trial recorded of them). shape: (knots, the action's channels, horizon
+    steps, control dt s)."""
+    knots, channels, horizon, dt = shape
     state = one.replace(lanes=jax.tree.map(lambda x: jnp.repeat(x, search.samples, axis=0), one.lanes))
-    mean, std = np.zeros((knots, ACTION_DIM)), np.full((knots, ACTION_DIM), search.sigma)
+    mean, std = np.zeros((knots, channels)), np.full((knots, channels), search.sigma)
     elites = max(2, search.samples // 16)
     rounds = []
     for it in range(search.iterations):
         start = time.perf_counter()
-        sequences = np.clip(mean + std * rng.standard_normal((search.samples, knots, ACTION_DIM)), -1.0, 1.0)
+        sequences = np.clip(mean + std * rng.standard_normal((search.samples, knots, channels)), -1.0, 1.0)
         sequences[0] = 0.0  # the base controller alone
         up, seen = trial(state, jnp.asarray(sequences, jnp.float32))
         up = np.asarray(up)
@@ -287,7 +288,7 @@ def search_recovery(search: Search, log: Callable[[str], None] = print) -> dict:
     base = make_base(search)
     one, push_start = state_before_push(base, search)
     trial, knots, horizon = make_trial(base, search)
-    shape = (knots, horizon, base.env.cfg.env.control_dt)
+    shape = (knots, base.env.action_dim, horizon, base.env.cfg.env.control_dt)
     rounds, *_ = _cross_entropy(trial, one, shape, search, np.random.default_rng(search.rng_seed), log)
     return {"search": asdict(search), "push_start_s": push_start, "rounds": rounds}
 
@@ -304,12 +305,12 @@ def record_demonstrations(
     survivors are several is recorded `search.keep` times at most, the least mean squared additions first."""
     base = make_base(search)
     trial, knots, horizon = make_trial(base, search)
-    shape = (knots, horizon, base.env.cfg.env.control_dt)
+    shape = (knots, base.env.action_dim, horizon, base.env.cfg.env.control_dt)
     pushes = pushes_of(search)
     seeds = list(range(search.seed, search.seed + search.seeds))
     states = [state_before_push(base, search, seed, push)[0] for seed, push in zip(seeds, pushes, strict=True)]
     stacked = stack_states(states)
-    alone, _ = trial(stacked, jnp.zeros((len(seeds), knots, ACTION_DIM), jnp.float32))
+    alone, _ = trial(stacked, jnp.zeros((len(seeds), knots, base.env.action_dim), jnp.float32))
     fallen = [i for i, up in enumerate(np.asarray(alone)) if up < horizon]
     log(f"the base controller falls on {len(fallen)} of {len(seeds)} seeds; searching those")
     rows, parts = [], {"obs": [], "flight": [], "target": [], "seed": []}
@@ -341,7 +342,7 @@ def record_demonstrations(
         }
         rows.append(row)
         log(json.dumps(row))
-    empty = {"obs": (0, OBS_DIM), "flight": (0,), "target": (0, ACTION_DIM), "seed": (0,)}
+    empty = {"obs": (0, OBS_DIM), "flight": (0,), "target": (0, base.env.action_dim), "seed": (0,)}
     demos = {k: np.concatenate(v) if v else np.zeros(empty[k]) for k, v in parts.items()}
     return rows, demos
 

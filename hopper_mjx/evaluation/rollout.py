@@ -19,7 +19,7 @@ import numpy as np
 from hopper_mjx import control as ctl
 from hopper_mjx.config import Config, ConfigError
 from hopper_mjx.control import disturbances as dist
-from hopper_mjx.env import ACTION_DIM, HopperEnv
+from hopper_mjx.env import HopperEnv
 from hopper_mjx.evaluation.scenarios import Disturbance
 from hopper_mjx.evaluation.setup import EvalError
 from hopper_mjx.memory import HEADROOM, available_bytes, check_fits, tree_bytes
@@ -74,7 +74,7 @@ def get_rollout(cfg: Config, lanes: int, record: int = RECORD_LANES) -> Rollout:
 
     def act(params: tuple | None, obs: jax.Array) -> jax.Array:
         if params is None:  # 'none' / 'baseline': the env ignores the action
-            return jnp.zeros((lanes, ACTION_DIM))
+            return jnp.zeros((lanes, env.action_dim))
         layers, mean, var, clip = params
         return mlp_forward(layers, mean, var, clip, obs, jnp)
 

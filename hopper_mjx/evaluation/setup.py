@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hopper_mjx.config import MODEL_PATH, Config, ConfigError, DisturbanceConfig, EnvConfig, config_from_dict, replace
-from hopper_mjx.env import ACTION_DIM
+from hopper_mjx.env import ACTION_DIM, action_scale
 from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError
 from hopper_mjx.sim.robot import model_sha256
 from hopper_mjx.sim.signals import OBS_DIM, OBS_NAMES
@@ -29,6 +29,7 @@ ENV_FIELDS_FROM_POLICY = (
     "toe_height",
     "policy_in_all_phases",
     "stance_correction",
+    "thrust_correction",
     "max_leg_tilt",
     "min_torso_height",
 )
@@ -89,11 +90,12 @@ def check_seeds(first_seed: int, seeds: int) -> None:
 
 
 def check_policy(policy: NumpyPolicy, source: str) -> NumpyPolicy:
-    """The actor must read this env's 24 observations in Table 1's order and output (T2, T3)."""
-    if policy.obs_dim != OBS_DIM or policy.action_dim != ACTION_DIM:
+    """The actor must read this env's 24 observations in Table 1's order and output (T2, T3), or (T2, T3) and
+    the addition to T1 (env.thrust_correction; config_from_policy checks its config says so)."""
+    if policy.obs_dim != OBS_DIM or policy.action_dim not in (ACTION_DIM, ACTION_DIM + 1):
         raise EvalError(
             f"{source}: the policy maps {policy.obs_dim} observations to {policy.action_dim} actions; "
-            f"this env needs {OBS_DIM} -> {ACTION_DIM}"
+            f"this env needs {OBS_DIM} -> {ACTION_DIM} (or {ACTION_DIM + 1} with env.thrust_correction)"
         )
     if tuple(policy.obs_names) != OBS_NAMES:
         raise EvalError(
@@ -116,6 +118,15 @@ def config_from_policy(policy: NumpyPolicy, log: Callable[[str], None] = print) 
 
     Evaluating a policy on other physics or gains than it learned on would mislead, so use its own where given.
     """
+    cfg = _trained_config(policy, log)
+    check_action_width(policy, cfg)
+    scale = np.asarray(policy.action_scale, np.float64)
+    if not np.allclose(scale, action_scale(cfg)):
+        log(f"note: policy action_scale {scale.tolist()} N*m differs from its config's {list(action_scale(cfg))}")
+    return cfg
+
+
+def _trained_config(policy: NumpyPolicy, log: Callable[[str], None]) -> Config:
     stored = policy.metadata.get("config") if isinstance(policy.metadata, dict) else None
     if not isinstance(stored, dict):
         log("note: the policy file carries no training config; evaluating with the default config")
@@ -141,13 +152,17 @@ def config_from_policy(policy: NumpyPolicy, log: Callable[[str], None] = print) 
     if trained.env.flight_controller in LEARNED:
         env["flight_controller"] = trained.env.flight_controller
     robot = dataclasses.replace(trained.robot, xml_path=xml)
-    cfg = replace(dataclasses.replace(default, robot=robot, controller=trained.controller), env=env)
-    scale = np.asarray(policy.action_scale, np.float64)
-    if not np.allclose(scale, cfg.controller.arm_torque_limit):
-        log(
-            f"note: policy action_scale {scale.tolist()} N*m differs from arm_torque_limit {cfg.controller.arm_torque_limit}"
+    return replace(dataclasses.replace(default, robot=robot, controller=trained.controller), env=env)
+
+
+def check_action_width(policy: NumpyPolicy, cfg: Config) -> None:
+    """A policy's outputs must be the actions its config's env takes: two, or three with env.thrust_correction."""
+    if policy.action_dim != cfg.env.action_dim:
+        raise EvalError(
+            f"the policy outputs {policy.action_dim} actions, but its config (env.thrust_correction "
+            f"{cfg.env.thrust_correction:g} N*m) takes {cfg.env.action_dim}: a policy with a thrust output needs its "
+            "training config in its metadata"
         )
-    return cfg
 
 
 def learned_controller(cfg: Config) -> str:

@@ -37,7 +37,7 @@ except ModuleNotFoundError as err:  # brax is an optional peer, not a dependency
 
 from hopper_mjx.config import Config
 from hopper_mjx.control import disturbances as dist
-from hopper_mjx.env import ACTION_DIM, HopperEnv
+from hopper_mjx.env import HopperEnv
 from hopper_mjx.sim.robot import Robot
 from hopper_mjx.sim.signals import OBS_DIM
 
@@ -99,7 +99,7 @@ class BraxHopperEnv(Env):
 
     @property
     def action_size(self) -> int:
-        return ACTION_DIM
+        return self.env.action_dim
 
     @property
     def backend(self) -> str:
@@ -120,7 +120,8 @@ class BraxHopperEnv(Env):
         )
 
     def step(self, state: State, action: jax.Array) -> State:
-        """One control step (10 ms) with `action` (2,) in [-1, 1] (arm torques T2, T3 over action_scale N*m)."""
+        """One control step (10 ms) with `action` (action_size,) in [-1, 1] (arm torques T2, T3 over action_scale N*m;
+        with env.thrust_correction a third, the addition to T1)."""
         lane = state.pipeline_state
         stepped, info = self.env.step_lane(lane, action)
         metrics = {

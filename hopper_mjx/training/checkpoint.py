@@ -17,6 +17,7 @@ from hopper_mjx.config import Config, ConfigError, config_to_dict, load_run_conf
 from hopper_mjx.ddpg.learner import deployed_actor
 from hopper_mjx.ddpg.networks import actor_layers
 from hopper_mjx.ddpg.normalizer import OBS_CLIP, NormalizerState
+from hopper_mjx.env import action_scale
 from hopper_mjx.numpy_policy import NumpyPolicy
 from hopper_mjx.sim.robot import model_sha256
 from hopper_mjx.sim.signals import OBS_NAMES
@@ -178,11 +179,7 @@ def export_policy(
         obs_mean=np.asarray(normalizer.mean, np.float32),
         obs_var=np.asarray(normalizer.var, np.float32),
         obs_clip=np.float32(OBS_CLIP),
-        action_scale=np.full(
-            arrays[f"kernel_{len(layers) - 1}"].shape[1],
-            min(cfg.env.action_scale, cfg.controller.arm_torque_limit),
-            np.float32,
-        ),
+        action_scale=np.asarray(action_scale(cfg), np.float32),
         obs_names=np.asarray(OBS_NAMES),
         metadata=np.asarray(json.dumps(metadata)),
     )

@@ -98,6 +98,7 @@ class Evolution:
     margin_weight: float = 0.0  # charge on a lane's largest leg tilt / env.max_leg_tilt (1 for a fall)
     anchor_choice: str = "random"  # the survivors scored: 'random', or 'riskiest' (the largest leg tilt first)
     fresh_seeds: bool = False  # each generation scores the next block of each group's seeds, not the first again
+    perturb: str = "all"  # the weights perturbed: 'all' of the last layers, or 'thrust' (the thrust output's alone)
     rng_seed: int = 0
 
     def __post_init__(self) -> None:
@@ -121,6 +122,8 @@ class Evolution:
             )
         if self.anchor_choice not in ("random", "riskiest"):
             raise EvalError(f"--anchor-choice must be 'random' or 'riskiest', got {self.anchor_choice!r}")
+        if self.perturb not in ("all", "thrust"):
+            raise EvalError(f"--perturb must be 'all' or 'thrust', got {self.perturb!r}")
         if not (self.sigma > 0 and self.lr > 0 and 0 < self.after_s <= 30 and 0 < self.lead_s <= 10):
             raise EvalError(f"--sigma and --lr must be > 0, --after-s in (0, 30] s and --lead-s in (0, 10], got {self}")
 
@@ -147,6 +150,10 @@ def _states(ev: Evolution, block: int = 0, base: recovery.Base | None = None) ->
                 raise EvalError(f"--policy {ev.policy}: needs a policy that also corrects the stance PD (beyond)")
             if ev.layers > len(base.params[0]):
                 raise EvalError(f"--layers {ev.layers}: the policy has {len(base.params[0])} layers")
+            if ev.perturb == "thrust" and base.env.action_dim != 3:
+                raise EvalError(
+                    f"--perturb thrust: {ev.policy} has no thrust output (add one: python -m hopper_mjx.training.thrust)"
+                )
         pushes = recovery.pushes_of(search)
         for seed, push in zip(range(first, first + g.seeds), pushes, strict=True):
             states.append(recovery.state_before_push(base, search, seed, push, ev.lead_s)[0])
@@ -227,6 +234,17 @@ def _unflatten(theta: jax.Array, shapes: list[tuple]) -> list[jax.Array]:
     return out
 
 
+def perturbed(shapes: list[tuple], which: str) -> jax.Array:
+    """1 for each weight of the flat vector (the last layers' kernels and biases, in `shapes`' order) that the
+    search perturbs, else 0: every one, or ('thrust') the output kernel's third column and the third bias only."""
+    if which == "all":
+        return jnp.ones(sum(int(np.prod(s)) for s in shapes))
+    parts = [np.zeros(s) for s in shapes]
+    parts[-2][:, 2] = 1.0  # the output layer's kernel [hidden, 3]: the thrust output's weights
+    parts[-1][2] = 1.0  # and its bias
+    return jnp.asarray(np.concatenate([p.ravel() for p in parts]), jnp.float32)
+
+
 def check_something_to_score(falls: int, anchors: int, block: int) -> None:
     """The first block of seeds must hold falls (there is nothing to evolve against otherwise); a later block of
     fresh seeds needs falls or anchors (a generation with no lane to score cannot take a step)."""
@@ -252,6 +270,7 @@ def evolve(
     own = [a for layer in base.params[0][-ev.layers :] for a in layer]  # kernel, bias, kernel, bias, ...
     shapes = [tuple(a.shape) for a in own]
     theta = jnp.concatenate([a.ravel() for a in own])
+    mask = perturbed(shapes, ev.perturb)
     members = 2 * ev.pairs + 1
     rng = np.random.default_rng(ev.rng_seed)
 
@@ -293,7 +312,7 @@ def evolve(
         log(
             f"scoring {len(fell)} falls and {used - len(fell)} survivors"
             + (f" (largest leg tilt {tilt:.3f} of a fall's)" if tilt is not None else "")
-            + f", {members * len(chosen):,} lanes per generation, {theta.size:,} weights perturbed"
+            + f", {members * len(chosen):,} lanes per generation, {int(mask.sum()):,} weights perturbed"
         )
         return _stack([states[i] for i in chosen], members), parts, len(fell), used
 
@@ -308,7 +327,7 @@ def evolve(
             _, states, group = _states(ev, generation, base)
             state, parts, falls, used = scored(states, group, theta, block=generation)
         key, k = jax.random.split(key)
-        eps = jax.random.normal(k, (ev.pairs, theta.size))
+        eps = jax.random.normal(k, (ev.pairs, theta.size)) * mask  # the weights not perturbed never move
         pop = jnp.concatenate([theta[None], theta + ev.sigma * eps, theta - ev.sigma * eps])  # [members, params]
         steps_up, peak = score(state, layers_of(pop))
         seeds = state.lanes.obs.shape[0] // members
@@ -362,6 +381,7 @@ def write_policy(
         "policy": str(source),
         "sha256": hashlib.sha256(source.read_bytes()).hexdigest(),
         "command": metadata.get("command"),
+        "source": metadata.get("source"),  # the source's own, where it was made from another (training.thrust)
     }
     metadata["command"] = command
     metadata["evolution"] = {**asdict(ev), "last": rows[-1] if rows else None}

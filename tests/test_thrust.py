@@ -11,7 +11,7 @@ import pytest
 
 from hopper_mjx import evaluation
 from hopper_mjx.evaluation.setup import EvalError
-from hopper_mjx.numpy_policy import NumpyPolicy
+from hopper_mjx.numpy_policy import NumpyPolicy, mlp_forward
 from hopper_mjx.sim.signals import OBS_DIM
 from hopper_mjx.training import thrust
 
@@ -52,3 +52,44 @@ def test_a_three_output_policy_whose_config_takes_two_actions_is_refused(tmp_pat
     policy = evaluation.load_policy(tmp_path / "mislabelled.npz")  # the shape alone is one this env can take
     with pytest.raises(EvalError, match="outputs 3 actions"):
         evaluation.config_from_policy(policy, log=lambda _: None)
+
+
+def test_a_thrust_head_beside_the_source_units_leaves_the_arms_and_adds_its_own_output():
+    """merged_layers: one wider MLP (block-diagonal) whose first two outputs are the source's and whose third is
+    the head's, each computed from its own units only."""
+    source = NumpyPolicy.load(BEYOND)
+    rng = np.random.default_rng(1)
+    head = [
+        (rng.normal(size=(OBS_DIM, 8)).astype(np.float32), rng.normal(size=8).astype(np.float32)),
+        (rng.normal(size=(8, 8)).astype(np.float32), rng.normal(size=8).astype(np.float32)),
+        (rng.normal(size=(8, 1)).astype(np.float32) * 0.3, np.float32([0.1])),
+    ]
+    merged = thrust.merged_layers(list(source.layers), head)
+    assert [k.shape for k, _ in merged] == [(OBS_DIM, 72), (72, 72), (72, 3)]
+    obs = source.obs_mean + np.sqrt(source.obs_var) * rng.normal(size=(256, OBS_DIM)).astype(np.float32)
+    norm = (source.obs_mean, source.obs_var, source.obs_clip)
+    both = mlp_forward(tuple(merged), *norm, obs, np)
+    np.testing.assert_allclose(both[:, :2], source(obs), atol=1e-6)
+    np.testing.assert_allclose(both[:, 2], mlp_forward(tuple(head), *norm, obs, np)[:, 0], atol=1e-6)
+    with pytest.raises(EvalError, match="3 layers and one output"):
+        thrust.merged_layers(list(source.layers), head[1:])
+
+
+def test_the_head_fits_its_demonstrations_and_adds_nothing_on_the_anchors():
+    """fit_head on a known target (a thrust that follows one observation) with anchor states elsewhere: the fit
+    comes within 5% of the demonstrations' mean square (0.1) and stays near zero on the anchors."""
+    source = NumpyPolicy.load(BEYOND)
+    rng = np.random.default_rng(2)
+    sd = np.sqrt(source.obs_var)
+    demo_obs = (source.obs_mean + sd * rng.normal(size=(2000, OBS_DIM))).astype(np.float32)
+    demo_obs[:, 0] = source.obs_mean[0] + sd[0] * (2.0 + rng.random(2000))  # the pushed states: 2-3 sd out
+    target = (0.5 * np.tanh((demo_obs[:, 1] - source.obs_mean[1]) / sd[1])).astype(np.float32)
+    anchors = (source.obs_mean + sd * rng.normal(size=(4000, OBS_DIM))).astype(np.float32)
+    anchors[:, 0] = source.obs_mean[0] - np.abs(anchors[:, 0] - source.obs_mean[0])  # the unpushed: at or below
+    fit = thrust.HeadFit(hidden=32, steps=1500, batch=512, lr=3e-3)
+    head, record = thrust.fit_head(source, (demo_obs, target), anchors, fit, lambda _: None)
+    assert record["demo_thrust_ms"] > 0.03 and record["demo_mse"] < 0.05 * record["demo_thrust_ms"]
+    norm = (source.obs_mean, source.obs_var, source.obs_clip)
+    assert record["anchor_ms"] < 0.005 and np.abs(mlp_forward(tuple(head), *norm, anchors, np)).max() < 0.3
+    with pytest.raises(EvalError, match="--hidden"):
+        thrust.HeadFit(hidden=0)

@@ -19,7 +19,8 @@ alone, which must fall for the question to mean anything. A survivor is a proof 
 acting in those phases can survive the disturbance from that state; no survivor proves nothing.
 
 `--policy` adds the torques to a learned policy's instead (its flight torques, and its stance correction if it
-has one). With `--demos-out` the search runs on every seed of `--seeds` the base controller falls on and records
+has one; with a thrust output, env.thrust_correction, its thrust too, or with `--channels thrust` its thrust alone,
+the arms left to the policy). With `--demos-out` the search runs on every seed of `--seeds` the base controller falls on and records
 the least-effort survivors as demonstrations (observation -> action), which `train.clone_demos` fits an actor to:
 
     python -m hopper_mjx.evaluation.recovery --policy policies/robust.npz --phases all --scenario push32 \
@@ -85,6 +86,7 @@ class Search:
     seeds: int = 1  # seeds from `seed` (record_demonstrations searches those the base controller falls on)
     keep: int = 4  # record_demonstrations: the least-effort survivors recorded per seed
     delay_steps: int = 0  # control steps of the push before anything is added (1: what a policy can react to)
+    channels: str = "all"  # the actions added to: 'all', or 'thrust' (env.thrust_correction's alone; arms the base's)
 
     def __post_init__(self) -> None:
         if self.phases not in ("flight", "all"):
@@ -102,6 +104,8 @@ class Search:
             raise EvalError(f"--seeds and --keep must be >= 1, got {self.seeds} and {self.keep}")
         if self.delay_steps < 0:
             raise EvalError(f"--delay-steps must be >= 0 control steps, got {self.delay_steps}")
+        if self.channels not in ("all", "thrust"):
+            raise EvalError(f"--channels must be 'all' or 'thrust', got {self.channels!r}")
 
 
 @dataclass(frozen=True, eq=False)  # hashed by identity: a static argument of the jitted advance
@@ -222,6 +226,10 @@ def make_trial(base: Base, search: Search) -> tuple[Callable, int, int]:
             "of control steps"
         )
     flight_only = search.phases == "flight"
+    if search.channels == "thrust" and base.env.action_dim != 3:
+        raise EvalError(
+            "--channels thrust needs a --policy with a thrust output (python -m hopper_mjx.training.thrust)"
+        )
 
     @jax.jit
     def trial(state: EnvState, sequences: jax.Array) -> tuple:
@@ -262,6 +270,8 @@ def _cross_entropy(
         start = time.perf_counter()
         sequences = np.clip(mean + std * rng.standard_normal((search.samples, knots, channels)), -1.0, 1.0)
         sequences[0] = 0.0  # the base controller alone
+        if search.channels == "thrust":
+            sequences[..., :2] = 0.0  # the arms are the base's own
         up, seen = trial(state, jnp.asarray(sequences, jnp.float32))
         up = np.asarray(up)
         best = sequences[np.argsort(-up, kind="stable")[:elites]]

@@ -395,6 +395,7 @@ def test_recovery_search_refuses_bad_settings():
         ({"seeds": 0}, "--seeds"),
         ({"keep": 0}, "--keep"),
         ({"delay_steps": -1}, "--delay-steps"),
+        ({"channels": "arms"}, "--channels"),
     ):
         with pytest.raises(ev.EvalError, match=message):
             Search(**bad)
@@ -418,8 +419,12 @@ def test_recovery_additions_begin_after_the_lead_and_the_delay():
 
 def test_recovery_search_refuses_a_policy_it_cannot_add_to(tmp_path):
     """--policy: a missing file, and a policy acting in every phase (no stance PD to add to), are refused
-    before anything compiles, the file named."""
-    from hopper_mjx.evaluation.recovery import Search, make_base
+    before anything compiles, the file named; so is --channels thrust on a policy without a thrust output."""
+    from hopper_mjx.evaluation.recovery import Search, make_base, make_trial
+
+    beyond = Search(policy=str(REPO / "policies" / "beyond.npz"), phases="all", channels="thrust")
+    with pytest.raises(ev.EvalError, match="--channels thrust needs a --policy with a thrust output"):
+        make_trial(make_base(beyond), beyond)
 
     missing = tmp_path / "missing.npz"
     with pytest.raises(ev.EvalError, match="no policy file"):

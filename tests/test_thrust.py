@@ -93,3 +93,24 @@ def test_the_head_fits_its_demonstrations_and_adds_nothing_on_the_anchors():
     assert record["anchor_ms"] < 0.005 and np.abs(mlp_forward(tuple(head), *norm, anchors, np)).max() < 0.3
     with pytest.raises(EvalError, match="--hidden"):
         thrust.HeadFit(hidden=0)
+
+
+@pytest.mark.slow  # compiles a short rollout of the source policy for the anchor states (~40 s on 2 cores)
+def test_the_command_fits_a_head_and_writes_a_policy_that_keeps_the_arms(tmp_path):
+    source = NumpyPolicy.load(BEYOND)
+    rng = np.random.default_rng(3)
+    obs = (source.obs_mean + np.sqrt(source.obs_var) * rng.normal(size=(300, OBS_DIM))).astype(np.float32)
+    target = np.zeros((300, 3), np.float32)
+    target[:, 2] = 0.4  # a steady push on T1 in these states
+    np.savez(tmp_path / "demos.npz", obs=obs, flight=np.ones(300, bool), target=target, seed=np.zeros(300, int))
+    out = tmp_path / "head.npz"
+    argv = ["--policy", str(BEYOND), "--thrust-nm", "36", "--demos", str(tmp_path / "demos.npz"), "--out", str(out)]
+    assert thrust.main([*argv, "--anchor-lanes", "8", "--anchor-s", "0.5", "--fit-steps", "300", "--hidden", "16"]) == 0
+    fitted = NumpyPolicy.load(out)
+    np.testing.assert_allclose(fitted(obs)[:, :2], source(obs), atol=1e-6)
+    assert abs(float(fitted(obs)[:, 2].mean()) - 0.4) < 0.1
+    record = fitted.metadata["thrust_head"]
+    assert record["hidden"] == 16 and record["anchor_lanes"] == 8 and str(tmp_path / "demos.npz") in record["demos"]
+    assert evaluation.config_from_policy(fitted, log=lambda _: None).env.thrust_correction == 36.0
+    np.savez(tmp_path / "two.npz", obs=obs, target=target[:, :2])  # a two-action recording: no thrust in it
+    assert thrust.main([*argv[:5], str(tmp_path / "two.npz"), "--out", str(tmp_path / "x.npz")]) == 2

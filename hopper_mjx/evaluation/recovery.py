@@ -203,7 +203,7 @@ def _advance(base: Base, state: EnvState, steps: jax.Array) -> tuple[EnvState, j
 
 
 def added_torques(sequences: jax.Array, lead: int, per: int, delay: int, horizon: int) -> jax.Array:
-    """(lanes, horizon, 2) additions per control step from knots (lanes, K, 2): nothing over the lead and the
+    """(lanes, horizon, C) additions per control step from knots (lanes, K, C): nothing over the lead and the
     push's first `delay` steps, then each knot held `per` steps, then nothing."""
     n, knots, width = sequences.shape
     held = jnp.repeat(sequences, per, axis=1)
@@ -212,7 +212,7 @@ def added_torques(sequences: jax.Array, lead: int, per: int, delay: int, horizon
 
 
 def make_trial(base: Base, search: Search) -> tuple[Callable, int, int]:
-    """trial(state, knots (lanes, K, 2)) -> (control steps each lane stayed up, capped at the horizon; and over
+    """trial(state, knots (lanes, K, the action's channels)) -> (control steps each lane stayed up, capped at the horizon; and over
     the first lead + delay + window steps, each step's observation, flight flag, action and applied arm torques)."""
     cfg = base.env.cfg
     dt = cfg.env.control_dt

@@ -160,8 +160,8 @@ def check_action_width(policy: NumpyPolicy, cfg: Config) -> None:
     if policy.action_dim != cfg.env.action_dim:
         raise EvalError(
             f"the policy outputs {policy.action_dim} actions, but its config (env.thrust_correction "
-            f"{cfg.env.thrust_correction:g} N*m) takes {cfg.env.action_dim}: a policy with a thrust output needs its "
-            "training config in its metadata"
+            f"{cfg.env.thrust_correction:g} N*m) takes {cfg.env.action_dim}: the outputs and the config in its "
+            "metadata must agree (a thrust output needs env.thrust_correction > 0 there)"
         )
 
 

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from hopper_mjx.config import Config, ConfigError, config_from_dict, config_to_dict, replace
+from hopper_mjx.config import MODEL_PATH, Config, ConfigError, config_from_dict, config_to_dict, replace
 from hopper_mjx.env import ACTION_DIM, HopperEnv, action_scale
 from hopper_mjx.evaluation.setup import EvalError, load_policy
 from hopper_mjx.numpy_policy import NumpyPolicy, mlp_forward
@@ -78,6 +78,8 @@ def thrust_config(source: NumpyPolicy, thrust_nm: float, path: str | Path) -> Co
         raise EvalError(f"--thrust-nm {thrust_nm}: {error}") from None
     if cfg.env.action_dim != ACTION_DIM + 1:
         raise EvalError(f"--thrust-nm must be above 0 N*m, got {thrust_nm}")
+    if not Path(cfg.robot.xml_path).is_file():  # trained in another checkout: this one's model (eval does the same)
+        cfg = replace(cfg, robot={"xml_path": str(MODEL_PATH)})
     return cfg
 
 

@@ -236,6 +236,7 @@ def with_thrust_output(
 
 def main(argv: list[str] | None = None) -> int:
     from hopper_mjx.cli import OneLineParser
+    from hopper_mjx.evaluation.recovery import check_output
     from hopper_mjx.evaluation.setup import enable_compilation_cache
 
     p = OneLineParser(prog="python -m hopper_mjx.training.thrust", description=__doc__.splitlines()[0])
@@ -252,12 +253,10 @@ def main(argv: list[str] | None = None) -> int:
     args = vars(p.parse_args(argv))
     policy, thrust_nm, out, demos = (args.pop(k) for k in ("policy", "thrust_nm", "out", "demos"))
     args["steps"] = args.pop("fit_steps")
-    if not out.endswith(".npz"):
-        print(f"error: --out must name a .npz file, got {out!r}", file=sys.stderr)
-        return 2
     enable_compilation_cache()
     command = "python -m hopper_mjx.training.thrust " + " ".join(sys.argv[1:] if argv is None else argv)
     try:
+        check_output(out, "--out", ".npz")  # before the fit's minutes
         fit = HeadFit(**args)
         written = with_thrust_output(policy, thrust_nm, out, command, demos, fit, partial(print, flush=True))
     except EvalError as error:

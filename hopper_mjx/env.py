@@ -316,7 +316,7 @@ class HopperEnv:
         touchdown = (phase == ctl.FLIGHT) & (new_phase != ctl.FLIGHT)
         liftoff = (phase != ctl.FLIGHT) & (new_phase == ctl.FLIGHT)
         t1 = ctl.jump_torque(new_phase, s.alpha, s.alpha_rate, s.spring_d, s.spring_rate, ccfg)
-        if self._learned:
+        if self._learned and self.action_dim == 3:  # with two actions the step compiles as it did before
             t1 = ctl.saturate(t1 + thrust, ccfg.fourlink_torque_limit)
         arms = self._arm_torques(s, self._in_obs_frame(s), action, new_phase)
         torques = jnp.concatenate([t1[None], arms]) * (0.0 if self.cfg.env.actuators_off else 1.0)

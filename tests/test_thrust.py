@@ -30,6 +30,7 @@ def test_a_zero_thrust_output_keeps_the_source_actor_and_says_so(tmp_path):
     assert env["thrust_correction"] == 36.0 and env["stance_correction"] == 1.0
     assert widened.metadata["source"]["sha256"] and widened.metadata["command"] == "the command"
     assert widened.metadata["source"]["config"] == source.metadata["config"]
+    assert widened.metadata["source"]["command"] == source.metadata["command"]
     notes = []
     cfg = evaluation.config_from_policy(widened, log=notes.append)
     assert cfg.env.action_dim == 3 and cfg.env.thrust_correction == 36.0 and not notes
@@ -114,3 +115,13 @@ def test_the_command_fits_a_head_and_writes_a_policy_that_keeps_the_arms(tmp_pat
     assert evaluation.config_from_policy(fitted, log=lambda _: None).env.thrust_correction == 36.0
     np.savez(tmp_path / "two.npz", obs=obs, target=target[:, :2])  # a two-action recording: no thrust in it
     assert thrust.main([*argv[:5], str(tmp_path / "two.npz"), "--out", str(tmp_path / "x.npz")]) == 2
+
+
+def test_anchor_states_too_large_for_memory_are_refused(monkeypatch):
+    from hopper_mjx import memory
+    from hopper_mjx.config import ConfigError
+
+    monkeypatch.setattr(memory, "available_bytes", lambda: 4 * memory.GIB)
+    thrust.check_anchors_fit(1_024, 2_000)  # ~0.6 GB
+    with pytest.raises(ConfigError, match="100,000 anchor lanes x 2,000 steps .* lower --anchor-lanes"):
+        thrust.check_anchors_fit(100_000, 2_000)  # ~58 GB

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
@@ -151,6 +152,19 @@ def _git_commit() -> str:
         return out.stdout.strip() or "unknown"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+
+
+def source_record(path: str | Path, metadata: dict) -> dict:
+    """What a policy made from the policy file at `path` (its metadata `metadata`) records of it: the file, its
+    sha256, the command and config that made it, and its own source, where it was made from another."""
+    path = Path(path)
+    return {
+        "policy": str(path),
+        "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+        "command": metadata.get("command"),
+        "config": metadata.get("config"),
+        "source": metadata.get("source"),
+    }
 
 
 def export_policy(

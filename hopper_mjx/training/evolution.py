@@ -27,7 +27,6 @@ A group is SCENARIO:FORCE_MIN:FORCE_MAX:FIRST_SEED:SEEDS[:ANCHORS] (the recovery
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import sys
 import time
@@ -47,6 +46,7 @@ from hopper_mjx.evaluation import recovery
 from hopper_mjx.evaluation.setup import EvalError, enable_compilation_cache
 from hopper_mjx.numpy_policy import NORMALIZER_EPS
 from hopper_mjx.sim.signals import read_signals
+from hopper_mjx.training.checkpoint import source_record
 
 FIRST_TRAINING_SEED = 3_000_000  # above the test (1,000,000 up) and validation (2,000,000 up) seeds
 
@@ -377,12 +377,7 @@ def write_policy(
             raise EvalError(f"{source}: its layer {i} is {arrays[f'kernel_{i}'].shape}, not {kernel.shape}")
         arrays.update({f"kernel_{i}": kernel, f"bias_{i}": bias})
     metadata = json.loads(str(arrays["metadata"]))
-    metadata["source"] = {
-        "policy": str(source),
-        "sha256": hashlib.sha256(source.read_bytes()).hexdigest(),
-        "command": metadata.get("command"),
-        "source": metadata.get("source"),  # the source's own, where it was made from another (training.thrust)
-    }
+    metadata["source"] = source_record(source, metadata)
     metadata["command"] = command
     metadata["evolution"] = {**asdict(ev), "last": rows[-1] if rows else None}
     arrays["metadata"] = np.asarray(json.dumps(metadata))

@@ -31,11 +31,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from hopper_mjx import memory
 from hopper_mjx.config import MODEL_PATH, Config, ConfigError, config_from_dict, config_to_dict, replace
 from hopper_mjx.env import ACTION_DIM, HopperEnv, action_scale
 from hopper_mjx.evaluation.setup import EvalError, load_policy
 from hopper_mjx.numpy_policy import NumpyPolicy, mlp_forward
 from hopper_mjx.sim.signals import OBS_DIM
+from hopper_mjx.training.checkpoint import source_record
 
 Layers = list[tuple[np.ndarray, np.ndarray]]
 
@@ -104,13 +106,24 @@ def merged_layers(arms: Layers, head: Layers | None) -> Layers:
     return merged
 
 
+def check_anchors_fit(lanes: int, steps: int) -> None:
+    """Refuse, in one line, anchor states (float32 observations, kept on the device and copied to the host, and
+    the fit's copy) that would not fit in memory."""
+    memory.check_fits(
+        3 * lanes * steps * OBS_DIM * 4,
+        f"{lanes:,} anchor lanes x {steps:,} steps",
+        "lower --anchor-lanes or --anchor-s",
+    )
+
+
 def anchor_states(source: NumpyPolicy, cfg: Config, fit: HeadFit) -> np.ndarray:
     """Every observation of the source policy's own rollout (no thrust) on `fit.anchor_lanes` lanes for
     `fit.anchor_s` s under its training config's disturbances: the states on which the head must add nothing."""
+    steps = max(1, round(fit.anchor_s / cfg.env.control_dt))
+    check_anchors_fit(fit.anchor_lanes, steps)
     env = HopperEnv(cfg)
     layers = [(jnp.asarray(k), jnp.asarray(b)) for k, b in merged_layers(list(source.layers), None)]
     mean, var, clip = jnp.asarray(source.obs_mean), jnp.asarray(source.obs_var), float(source.obs_clip)
-    steps = max(1, round(fit.anchor_s / cfg.env.control_dt))
 
     @jax.jit
     def rollout(key: jax.Array) -> jax.Array:
@@ -218,12 +231,7 @@ def with_thrust_output(
     for i, (kernel, bias) in enumerate(merged_layers(list(source.layers), head)):
         arrays.update({f"kernel_{i}": kernel, f"bias_{i}": bias})
     arrays["action_scale"] = np.asarray(action_scale(cfg), np.float32)
-    metadata["source"] = {
-        "policy": str(path),
-        "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
-        "command": metadata.get("command"),
-        "config": metadata["config"],
-    }
+    metadata["source"] = source_record(path, metadata)
     metadata["config"] = config_to_dict(cfg)
     metadata["command"] = command
     arrays["metadata"] = np.asarray(json.dumps(metadata))
@@ -259,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
         check_output(out, "--out", ".npz")  # before the fit's minutes
         fit = HeadFit(**args)
         written = with_thrust_output(policy, thrust_nm, out, command, demos, fit, partial(print, flush=True))
-    except EvalError as error:
+    except (EvalError, ConfigError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     print(f"wrote {written}")

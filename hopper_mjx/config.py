@@ -85,6 +85,7 @@ C_BRIDGES = ("auto", "ffi", "callback")
 REWARDS = ("paper", "paper_fixed", "balance", "steady")
 # No time factor, every term but alive <= 0; the others are Eq. 6's 60 t [terms] Ts.
 STATIONARY_REWARDS = ("balance", "steady")
+TRAIN_OUTPUTS = ("all", "thrust")  # ddpg.train_outputs: which of the actor's outputs learn
 OBS_FRAMES = ("world", "heading")
 TOE_HEIGHTS = ("world", "ground")
 MAX_EPISODE_STEPS = 2**31 - 1  # control steps: the env counts them in int32
@@ -543,6 +544,11 @@ class DDPGConfig:
     update), and the critic's term is divided by its mean |Q| (as in TD3+BC) so that the weight does not depend on
     the returns' scale. 0 = off (plain DDPG)."""
 
+    train_outputs: str = "all"
+    """Which of the actor's outputs learn: 'all', or 'thrust' (env.thrust_correction's third output alone, from a
+    warm start: the weights that reach the arm torques are frozen, and the exploration noise is on the thrust
+    alone), so a policy's arms stay as they were while DDPG learns its correction to the jump PD's T1."""
+
     def __post_init__(self) -> None:
         bounds = {
             "actor_hidden": AT_LEAST_ONE,
@@ -586,6 +592,10 @@ class DDPGConfig:
             f"with noise_sigma {self.noise_sigma}",
         )
         _check(bool(self.actor_hidden) and bool(self.critic_hidden), "ddpg hidden sizes: at least one layer each")
+        _check(
+            self.train_outputs in TRAIN_OUTPUTS,
+            f"ddpg.train_outputs must be one of {TRAIN_OUTPUTS}, got {self.train_outputs!r}",
+        )
 
 
 @dataclass(frozen=True)
@@ -639,6 +649,10 @@ class TrainConfig:
     """Start the learner (networks, targets, optimizers, normalizer) from this run directory's newest
     checkpoint, from RUN_DIR@STEP, or from RUN_DIR@best (the checkpoint it validated best) instead of fresh
     weights: a curriculum (e.g. robust from paper)."""
+    init_policy: str = ""
+    """Start the actor and the observation normalizer from this exported policy (.npz; its layers must have
+    ddpg.actor_hidden's widths), the critics fresh: DDPG on top of a policy that did not come from a run of this
+    config (e.g. one from python -m hopper_mjx.training.thrust)."""
 
     def __post_init__(self) -> None:
         at_least_one = (
@@ -697,9 +711,26 @@ class Config:
             self.ddpg.demo_weight == 0 or bool(self.train.clone_demos),
             "ddpg.demo_weight needs train.clone_demos (the recordings it keeps in the actor's loss)",
         )
+        warm = bool(self.train.init_from) or bool(self.train.init_policy)
         _check(
-            not self.ddpg.freeze_normalizer or bool(self.train.init_from) or self.train.clone_steps > 0,
-            "ddpg.freeze_normalizer needs train.init_from or train.clone_steps (else it would freeze an empty normalizer)",
+            not self.ddpg.freeze_normalizer or warm or self.train.clone_steps > 0,
+            "ddpg.freeze_normalizer needs train.init_from, train.init_policy or train.clone_steps (else it would "
+            "freeze an empty normalizer)",
+        )
+        _check(
+            not (self.train.init_from and self.train.init_policy),
+            "train.init_from and train.init_policy both start the learner: give one",
+        )
+        _check(
+            not self.train.init_policy or self.train.clone_steps == 0,
+            "train.init_policy starts from a fitted policy: train.clone_steps would overwrite it",
+        )
+        _check(
+            self.ddpg.train_outputs == "all"
+            or (self.env.thrust_correction > 0 and warm and self.ddpg.freeze_normalizer),
+            "ddpg.train_outputs='thrust' trains the thrust output of a policy whose arms stay as they are: it needs "
+            "env.thrust_correction > 0, a warm start (train.init_from or train.init_policy) and "
+            "ddpg.freeze_normalizer true (the frozen arms read the normalized observation)",
         )
         _check(
             self.ddpg.n_step <= self.train.env_steps_per_iter,

@@ -4,18 +4,25 @@ addition to T1, and acts as its source until that output is trained; eval reads 
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
 from hopper_mjx import evaluation
+from hopper_mjx.config import PRESETS, Config, ConfigError, replace
+from hopper_mjx.ddpg import make_ddpg
 from hopper_mjx.evaluation.setup import EvalError
 from hopper_mjx.numpy_policy import NumpyPolicy, mlp_forward
 from hopper_mjx.sim.signals import OBS_DIM
 from hopper_mjx.training import thrust
+from hopper_mjx.training.run import _learner_from_policy
 
-BEYOND = Path(__file__).resolve().parent.parent / "policies" / "beyond.npz"
+REPO = Path(__file__).resolve().parent.parent
+BEYOND = REPO / "policies" / "beyond.npz"
 
 
 def test_a_zero_thrust_output_keeps_the_source_actor_and_says_so(tmp_path):
@@ -125,3 +132,89 @@ def test_anchor_states_too_large_for_memory_are_refused(monkeypatch):
     thrust.check_anchors_fit(1_024, 2_000)  # ~0.6 GB
     with pytest.raises(ConfigError, match="100,000 anchor lanes x 2,000 steps .* lower --anchor-lanes"):
         thrust.check_anchors_fit(100_000, 2_000)  # ~58 GB
+
+
+def _thrust_run_config(policy: Path, **ddpg: object) -> Config:
+    """The robust preset as beyond was trained, with a thrust output that DDPG trains alone from `policy`."""
+    ddpg = {"actor_hidden": (64, 64), "train_outputs": "thrust", "freeze_normalizer": True} | ddpg
+    env = {"stance_correction": 1.0, "thrust_correction": 36.0}
+    return replace(PRESETS["robust"], env=env, ddpg=ddpg, train={"init_policy": str(policy)})
+
+
+def test_a_run_starts_its_actor_and_normalizer_from_a_policy_file(tmp_path):
+    """train.init_policy: the learner's actor computes the file's actions (and its target and average are it);
+    the critics stay fresh. Widths, scales or phases that differ from the config's are refused by name."""
+    path = thrust.with_thrust_output(BEYOND, 36.0, tmp_path / "t.npz")
+    policy, cfg = NumpyPolicy.load(path), _thrust_run_config(path)
+    ddpg = make_ddpg(OBS_DIM, 3, cfg.ddpg)
+    fresh = ddpg.init(jax.random.key(0))
+    learner = _learner_from_policy(cfg, str(path), fresh)
+    obs = (policy.obs_mean + np.sqrt(policy.obs_var) * np.random.default_rng(2).normal(size=(128, OBS_DIM))).astype(
+        np.float32
+    )
+    np.testing.assert_allclose(np.asarray(ddpg.act(learner, obs)), policy(obs), atol=1e-6)
+    for copy in (learner.target_actor_params, learner.average_actor_params):
+        assert all(jax.tree.leaves(jax.tree.map(np.array_equal, copy, learner.actor_params)))
+    same = jax.tree.map(np.array_equal, learner.critic_params, fresh.critic_params)
+    assert all(jax.tree.leaves(same))
+    for changes, message in (
+        ({"ddpg": {"actor_hidden": (32, 32)}}, "hidden widths \\[64, 64\\]"),
+        ({"env": {"thrust_correction": 20.0}}, "action_scale"),
+        ({"env": {"stance_correction": 0.5}}, "was trained with env.stance_correction 1.0"),
+        ({"train": {"init_policy": str(tmp_path / "none.npz")}}, "no policy file"),
+    ):
+        other = replace(cfg, **changes)
+        fresh = make_ddpg(OBS_DIM, 3, other.ddpg).init(jax.random.key(0))
+        with pytest.raises(ConfigError, match=message):
+            _learner_from_policy(other, other.train.init_policy, fresh)
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"env": {"thrust_correction": 0.0}}, "train_outputs='thrust' .* needs"),
+        ({"ddpg": {"freeze_normalizer": False}}, "train_outputs='thrust' .* needs"),
+        ({"train": {"init_from": "runs/x"}}, "both start the learner"),
+        ({"train": {"clone_steps": 10}}, "clone_steps"),
+    ],
+)
+def test_a_thrust_only_run_is_refused_without_what_it_needs(changes: dict, message: str):
+    with pytest.raises(ConfigError, match=message):
+        replace(_thrust_run_config(BEYOND), **changes)
+
+
+@pytest.mark.slow
+def test_train_py_learns_the_thrust_output_and_leaves_the_arms(tmp_path):
+    """python train.py --train.init-policy P --ddpg.train-outputs thrust, end to end on 16 lanes: the exported
+    policy's arm outputs are the source's to float precision, its thrust output has moved, its scale is [1, 1, 36]."""
+    path = thrust.with_thrust_output(BEYOND, 36.0, tmp_path / "t.npz")
+    tiny = ["--train.lanes", "16", "--train.iterations", "4", "--train.warmup-iters", "1", "--ddpg.batch-size", "64"]
+    tiny += ["--train.updates-per-iter", "10", "--train.eval-every", "0", "--train.log-every", "1", "--devices", "1"]
+    result = subprocess.run(
+        [
+            sys.executable,
+            str(REPO / "train.py"),
+            "--preset",
+            "robust",
+            "--run-dir",
+            str(tmp_path / "run"),
+            "--no-progress",
+        ]
+        + ["--env.stance-correction", "1.0", "--env.thrust-correction", "36", "--ddpg.actor-hidden", "64,64"]
+        + ["--train.init-policy", str(path), "--ddpg.train-outputs", "thrust", "--ddpg.freeze-normalizer", "true"]
+        + tiny,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        cwd=REPO,
+    )
+    assert result.returncode == 0, result.stderr
+    source, trained = NumpyPolicy.load(BEYOND), NumpyPolicy.load(tmp_path / "run" / "policy.npz")
+    obs = (source.obs_mean + np.sqrt(source.obs_var) * np.random.default_rng(4).normal(size=(256, OBS_DIM))).astype(
+        np.float32
+    )
+    np.testing.assert_allclose(trained(obs)[:, :2], source(obs), atol=1e-6)
+    assert float(np.abs(trained(obs)[:, 2]).max()) > 1e-4
+    np.testing.assert_array_equal(trained.action_scale, [1.0, 1.0, 36.0])
+    np.testing.assert_array_equal(trained.obs_mean, source.obs_mean)
+    assert trained.metadata["source"]["policy"] == str(path) and trained.metadata["source"]["source"]["sha256"]

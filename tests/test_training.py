@@ -160,7 +160,7 @@ def test_bad_command_lines_fail_in_one_line(tmp_path):
         (["--controller.landing-kp=-inf"], "controller.landing_kp must be a finite number"),
         (["--train.lanes", "100000000"], "GiB free"),
         (["--ddpg.critic-atoms", "100000"], "100000 critic atoms would need"),
-        (["--ddpg.freeze-normalizer", "true"], "ddpg.freeze_normalizer needs train.init_from or train.clone_steps"),
+        (["--ddpg.freeze-normalizer", "true"], "ddpg.freeze_normalizer needs train.init_from, train.init_policy or"),
         (["--ddpg.n-step", "30"], "ddpg.n_step 30 must be <= train.env_steps_per_iter 20"),
     ):
         run_dir = tmp_path / "run"

@@ -20,7 +20,7 @@ import optax
 from flax import struct
 
 from hopper_mjx.config import DDPGConfig
-from hopper_mjx.ddpg.networks import Actor, Critic
+from hopper_mjx.ddpg.networks import ARM_OUTPUTS, Actor, Critic, arm_free_mask
 from hopper_mjx.ddpg.normalizer import NormalizerState, normalize, normalizer_init
 
 Params = Any  # a flax parameter pytree
@@ -239,6 +239,9 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
         # of them, and the actor loss's pass through the critic is about a quarter of an update's time on a CPU.
         def move_actor_and_targets() -> tuple:
             (actor_loss, demo_error), actor_grads = jax.value_and_grad(actor_loss_fn, has_aux=True)(state.actor_params)
+            if cfg.train_outputs == "thrust":  # static: the arms' weights get no gradient (Adam then leaves them)
+                free = arm_free_mask(state.actor_params, ARM_OUTPUTS)
+                actor_grads = jax.tree.map(jnp.multiply, actor_grads, free)
             actor_updates, actor_opt_state = actor_opt.update(actor_grads, state.actor_opt_state, state.actor_params)
             actor_params = optax.apply_updates(state.actor_params, actor_updates)
             moved = (

@@ -40,6 +40,7 @@ from hopper_mjx.ddpg import (
     replay_insert,
     replay_sample,
 )
+from hopper_mjx.ddpg.networks import ARM_OUTPUTS
 from hopper_mjx.env import EnvState, HopperEnv
 from hopper_mjx.memory import check_fits, tree_bytes
 from hopper_mjx.training import parallel
@@ -125,6 +126,8 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
         env_state, noise, key, learner = carry
         key, k_noise = jax.random.split(key)
         noise, eps = noise_sample(noise, k_noise, dcfg)
+        if dcfg.train_outputs == "thrust":  # static: explore only what learns, the arms act as the actor says
+            eps = eps.at[:, :ARM_OUTPUTS].set(0.0)
         action = jnp.clip(ddpg.act(learner, env_state.obs) + eps, -1.0, 1.0)
         next_state = env.step(env_state, action)
         transition = Transition(

@@ -9,12 +9,14 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
 from hopper_mjx.config import Config, ConfigError
 from hopper_mjx.ddpg import deployed_actor
-from hopper_mjx.env import corrects_stance
+from hopper_mjx.ddpg.normalizer import OBS_CLIP
+from hopper_mjx.env import action_scale, corrects_stance
 from hopper_mjx.numpy_policy import NumpyPolicy
 from hopper_mjx.training import TrainState, checkpoint, make_train, parallel
 
@@ -142,6 +144,11 @@ def train(
             state = state.replace(ddpg=_learner_from(cfg, cfg.train.init_from, state.ddpg, _learner_shardings(trainer)))
             if is_writer:
                 print(f"learner initialized from {cfg.train.init_from}")
+        if cfg.train.init_policy:
+            learner = _learner_from_policy(cfg, cfg.train.init_policy, state.ddpg)
+            state = state.replace(ddpg=parallel.place(learner, _learner_shardings(trainer)))
+            if is_writer:
+                print(f"actor and observation normalizer from {cfg.train.init_policy}; critics fresh")
         if cfg.train.clone_steps:
             from hopper_mjx.training import imitation
 
@@ -168,8 +175,10 @@ def train(
     progress = _progress(show_progress and is_writer)
     stop = None  # (iteration, survival) of the validation that reached train.stop_at_survival
 
+    origin = _origin(cfg)
+
     def export(path: Path, extra: dict) -> Path:
-        counters = {"iterations": int(state.iteration), "env_steps": int(state.env_steps)}
+        counters = {"iterations": int(state.iteration), "env_steps": int(state.env_steps)} | origin
         args = (deployed_actor(state.ddpg, cfg.ddpg), state.ddpg.normalizer, cfg, path, command)
         return checkpoint.export_policy(*args, counters | extra)
 
@@ -285,6 +294,61 @@ def _learner_from(cfg: Config, source: str, fresh: Any, shardings: Any | None) -
     return parallel.place(learner, shardings)
 
 
+POLICY_ENV_FIELDS = ("obs_frame", "toe_height", "flight_controller", "policy_in_all_phases", "stance_correction")
+"""What a policy's env must share with the run that goes on from it: what it observes and where its actions act."""
+
+
+def _learner_from_policy(cfg: Config, path: str, fresh: Any) -> Any:
+    """`fresh` with the actor (and its target and average) and the observation normalizer of an exported policy.
+
+    The policy must have this config's actor widths and action scale and act in the same phases; its normalizer
+    count is set large, so that an unfrozen normalizer moves as slowly as the policy's own had come to."""
+    from hopper_mjx.evaluation.setup import EvalError, check_policy, config_from_policy
+    from hopper_mjx.numpy_policy import PolicyFileError
+
+    try:
+        policy = check_policy(NumpyPolicy.load(path), f"train.init_policy {path!r}")
+        config_from_policy(policy, log=lambda _: None)  # refuses outputs its own config does not take
+    except (PolicyFileError, EvalError) as error:
+        raise ConfigError(f"train.init_policy: {error}") from None
+    widths = [int(k.shape[1]) for k in policy.kernels[:-1]]
+    if widths != list(cfg.ddpg.actor_hidden) or policy.action_dim != cfg.env.action_dim:
+        raise ConfigError(
+            f"train.init_policy {path!r}: its actor has hidden widths {widths} and {policy.action_dim} outputs; this "
+            f"config has ddpg.actor_hidden {list(cfg.ddpg.actor_hidden)} and {cfg.env.action_dim} "
+            "(env.thrust_correction > 0 gives 3)"
+        )
+    if not np.allclose(policy.action_scale, action_scale(cfg)) or policy.obs_clip != OBS_CLIP:
+        raise ConfigError(
+            f"train.init_policy {path!r}: action_scale {policy.action_scale.tolist()} and obs_clip {policy.obs_clip:g}; "
+            f"this config has {list(action_scale(cfg))} and {OBS_CLIP:g}"
+        )
+    stored = policy.metadata.get("config", {}).get("env", {}) if isinstance(policy.metadata, dict) else {}
+    differ = [
+        f"env.{k} {stored[k]!r} (this config: {getattr(cfg.env, k)!r})"
+        for k in POLICY_ENV_FIELDS
+        if k in stored and stored[k] != getattr(cfg.env, k)
+    ]
+    if differ:
+        raise ConfigError(f"train.init_policy {path!r} was trained with " + ", ".join(differ))
+    layers = {
+        f"Dense_{i}": {"kernel": jnp.asarray(k), "bias": jnp.asarray(b)}
+        for i, (k, b) in enumerate(zip(policy.kernels, policy.biases, strict=True))
+    }
+    actor = {"params": layers}
+    if jax.tree.structure(actor) != jax.tree.structure(fresh.actor_params):
+        raise ConfigError(f"train.init_policy {path!r}: its layers do not match the actor's")
+    normalizer = fresh.normalizer.replace(
+        mean=jnp.asarray(policy.obs_mean, jnp.float32),
+        var=jnp.asarray(policy.obs_var, jnp.float32),
+        count=jnp.float32(policy.metadata.get("env_steps", 0) or 1e6),
+    )
+    copy = lambda tree: jax.tree.map(jnp.array, tree)  # noqa: E731 -- fresh buffers: the state is donated
+    return fresh.replace(
+        actor_params=actor, target_actor_params=copy(actor), average_actor_params=copy(actor), normalizer=normalizer
+    )
+
+
 def export_from_checkpoint(run_dir: str | Path, out: str | Path | None, command: str) -> Path:
     """`train.py --export RUN_DIR`: write the newest checkpoint's policy to policy.npz."""
     cfg, state, step = checkpoint.restore_run(run_dir)
@@ -295,8 +359,19 @@ def export_from_checkpoint(run_dir: str | Path, out: str | Path | None, command:
         cfg,
         out,
         command,
-        {"iterations": step, "env_steps": int(state.env_steps)},
+        {"iterations": step, "env_steps": int(state.env_steps)} | _origin(cfg),
     )
+
+
+def _origin(cfg: Config) -> dict:
+    """What an export records of the policy file the run started from (train.init_policy), if it started from one:
+    the file's sha256, command and config (checkpoint.source_record); the path alone if it is gone since."""
+    path = Path(cfg.train.init_policy)
+    if not cfg.train.init_policy:
+        return {}
+    if not path.is_file():
+        return {"source": {"policy": str(path)}}
+    return {"source": checkpoint.source_record(path, NumpyPolicy.load(path).metadata)}
 
 
 def _stats(row: dict[str, float]) -> str:

@@ -167,6 +167,17 @@ def source_record(path: str | Path, metadata: dict) -> dict:
     }
 
 
+def origin_record(cfg: Config) -> dict:
+    """What an export records of the policy file its run started from (train.init_policy), if it started from one:
+    {"source": source_record(...)}, or the path alone if the file is gone since; {} for a run from fresh weights."""
+    if not cfg.train.init_policy:
+        return {}
+    path = Path(cfg.train.init_policy)
+    if not path.is_file():
+        return {"source": {"policy": str(path)}}
+    return {"source": source_record(path, NumpyPolicy.load(path).metadata)}
+
+
 def export_policy(
     actor_params: Any,
     normalizer: NormalizerState,

@@ -175,7 +175,7 @@ def train(
     progress = _progress(show_progress and is_writer)
     stop = None  # (iteration, survival) of the validation that reached train.stop_at_survival
 
-    origin = _origin(cfg)
+    origin = checkpoint.origin_record(cfg)
 
     def export(path: Path, extra: dict) -> Path:
         counters = {"iterations": int(state.iteration), "env_steps": int(state.env_steps)} | origin
@@ -323,7 +323,8 @@ def _learner_from_policy(cfg: Config, path: str, fresh: Any) -> Any:
             f"train.init_policy {path!r}: action_scale {policy.action_scale.tolist()} and obs_clip {policy.obs_clip:g}; "
             f"this config has {list(action_scale(cfg))} and {OBS_CLIP:g}"
         )
-    stored = policy.metadata.get("config", {}).get("env", {}) if isinstance(policy.metadata, dict) else {}
+    metadata = policy.metadata if isinstance(policy.metadata, dict) else {}
+    stored = (metadata.get("config") or {}).get("env") or {}
     differ = [
         f"env.{k} {stored[k]!r} (this config: {getattr(cfg.env, k)!r})"
         for k in POLICY_ENV_FIELDS
@@ -341,7 +342,7 @@ def _learner_from_policy(cfg: Config, path: str, fresh: Any) -> Any:
     normalizer = fresh.normalizer.replace(
         mean=jnp.asarray(policy.obs_mean, jnp.float32),
         var=jnp.asarray(policy.obs_var, jnp.float32),
-        count=jnp.float32(policy.metadata.get("env_steps", 0) or 1e6),
+        count=jnp.float32(metadata.get("env_steps") or 1e6),
     )
     copy = lambda tree: jax.tree.map(jnp.array, tree)  # noqa: E731 -- fresh buffers: the state is donated
     return fresh.replace(
@@ -359,19 +360,8 @@ def export_from_checkpoint(run_dir: str | Path, out: str | Path | None, command:
         cfg,
         out,
         command,
-        {"iterations": step, "env_steps": int(state.env_steps)} | _origin(cfg),
+        {"iterations": step, "env_steps": int(state.env_steps)} | checkpoint.origin_record(cfg),
     )
-
-
-def _origin(cfg: Config) -> dict:
-    """What an export records of the policy file the run started from (train.init_policy), if it started from one:
-    the file's sha256, command and config (checkpoint.source_record); the path alone if it is gone since."""
-    path = Path(cfg.train.init_policy)
-    if not cfg.train.init_policy:
-        return {}
-    if not path.is_file():
-        return {"source": {"policy": str(path)}}
-    return {"source": checkpoint.source_record(path, NumpyPolicy.load(path).metadata)}
 
 
 def _stats(row: dict[str, float]) -> str:

@@ -137,7 +137,8 @@ def main(argv: list[str] | None = None) -> int:
                 cfg,
                 args.export,
                 " ".join(["python -m hopper_mjx.training.selection", *(argv if argv is not None else sys.argv[1:])]),
-                {"iterations": step, "selection": selection, "training_command": trained_by},
+                {"iterations": step, "selection": selection, "training_command": trained_by}
+                | checkpoint.origin_record(cfg),
             )
             print(f"exported checkpoint {step} -> {path}")
     except (ConfigError, checkpoint.CheckpointError, OSError) as error:

@@ -422,7 +422,7 @@ def test_recovery_search_refuses_a_policy_it_cannot_add_to(tmp_path):
     before anything compiles, the file named; so is --channels thrust on a policy without a thrust output."""
     from hopper_mjx.evaluation.recovery import Search, make_base, make_trial
 
-    beyond = Search(policy=str(REPO / "policies" / "beyond.npz"), phases="all", channels="thrust")
+    beyond = Search(policy=str(REPO / "policies" / "beyond_cloned.npz"), phases="all", channels="thrust")
     with pytest.raises(ev.EvalError, match="--channels thrust needs a --policy with a thrust output"):
         make_trial(make_base(beyond), beyond)
 

@@ -16,7 +16,7 @@ from hopper_mjx.numpy_policy import NumpyPolicy
 from hopper_mjx.training import evolution
 
 REPO = Path(__file__).resolve().parents[1]
-BEYOND = REPO / "policies" / "beyond.npz"
+BEYOND = REPO / "policies" / "beyond_cloned.npz"  # two actions: the beyond policy before its thrust output
 enable_compilation_cache(REPO / ".jax_cache")
 
 

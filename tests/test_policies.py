@@ -4,6 +4,7 @@ residual on a hand-written flight controller. And they load with NumPy alone and
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -15,8 +16,19 @@ from hopper_mjx.sim.robot import model_sha256
 from hopper_mjx.sim.signals import OBS_DIM, OBS_NAMES
 
 POLICIES = Path(__file__).resolve().parent.parent / "policies"
-ALL_PHASES = {"paper.npz": False, "robust.npz": False, "beyond.npz": False}
-STANCE_CORRECTION = {"paper.npz": 0.0, "robust.npz": 0.0, "beyond.npz": 1.0}  # share of the action added in stance
+ALL_PHASES = {"paper.npz": False, "robust.npz": False, "beyond.npz": False, "beyond_cloned.npz": False}
+STANCE_CORRECTION = {
+    "paper.npz": 0.0,
+    "robust.npz": 0.0,
+    "beyond.npz": 1.0,
+    "beyond_cloned.npz": 1.0,
+}  # share in stance
+THRUST = {
+    "paper.npz": 0.0,
+    "robust.npz": 0.0,
+    "beyond.npz": 36.0,
+    "beyond_cloned.npz": 0.0,
+}  # N*m, env.thrust_correction
 
 
 @pytest.mark.parametrize("name", sorted(ALL_PHASES))
@@ -26,7 +38,9 @@ def test_committed_policy_is_pure_ddpg_on_this_model(name):
     assert env["flight_controller"] == "policy", "a committed policy sets the flight torques itself"
     assert env["policy_in_all_phases"] is ALL_PHASES[name]
     assert env["stance_correction"] == STANCE_CORRECTION[name]
-    assert policy.obs_dim == OBS_DIM and tuple(policy.obs_names) == OBS_NAMES and policy.action_dim == 2
+    assert env.get("thrust_correction", 0.0) == THRUST[name]  # written before the field existed: none
+    outputs = 3 if THRUST[name] else 2  # the arm torques, and the addition to T1 where there is one
+    assert policy.obs_dim == OBS_DIM and tuple(policy.obs_names) == OBS_NAMES and policy.action_dim == outputs
     assert policy.metadata["model_sha256"] == model_sha256(MODEL_PATH), "trained on another MJCF than the committed one"
     # chosen on validation seeds: by training's own validation, or afterwards among the checkpoints (selection)
     chosen = policy.metadata.get("selection") or policy.metadata["validation"]
@@ -35,4 +49,15 @@ def test_committed_policy_is_pure_ddpg_on_this_model(name):
         dist = policy.metadata["config"]["disturbances"]
         assert dist["push_prob"] == dist["drop_prob"] == dist["tilt_prob"] == 0.0
     action = policy(np.zeros((3, OBS_DIM), np.float32))
-    assert action.shape == (3, 2) and np.all(np.abs(action) <= 1.0)
+    assert action.shape == (3, outputs) and np.all(np.abs(action) <= 1.0)
+
+
+def test_the_beyond_policy_is_its_cloned_actor_with_a_thrust_output_trained_alone():
+    """beyond.npz's arm outputs are beyond_cloned.npz's, exactly; its thrust output was trained by DDPG with the arm
+    outputs frozen, from a policy whose own source is beyond_cloned.npz (its sha256 recorded)."""
+    beyond, cloned = NumpyPolicy.load(POLICIES / "beyond.npz"), NumpyPolicy.load(POLICIES / "beyond_cloned.npz")
+    obs = cloned.obs_mean + np.sqrt(cloned.obs_var) * np.random.default_rng(0).normal(size=(256, OBS_DIM))
+    np.testing.assert_array_equal(beyond(obs.astype(np.float32))[:, :2], cloned(obs.astype(np.float32)))
+    assert beyond.metadata["config"]["ddpg"]["train_outputs"] == "thrust"
+    cloned_sha = hashlib.sha256((POLICIES / "beyond_cloned.npz").read_bytes()).hexdigest()
+    assert beyond.metadata["source"]["source"]["sha256"] == cloned_sha

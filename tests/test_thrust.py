@@ -22,7 +22,7 @@ from hopper_mjx.training import thrust
 from hopper_mjx.training.run import _learner_from_policy
 
 REPO = Path(__file__).resolve().parent.parent
-BEYOND = REPO / "policies" / "beyond.npz"
+BEYOND = REPO / "policies" / "beyond_cloned.npz"  # two actions: the beyond policy before its thrust output
 
 
 def test_a_zero_thrust_output_keeps_the_source_actor_and_says_so(tmp_path):

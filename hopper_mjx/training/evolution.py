@@ -17,7 +17,7 @@ keeps. With `fresh_seeds` each generation takes the next block of each group's s
 policy's falls and anchors there, so the search cannot fit one fixed set of seeds, and each generation's fall count
 is the current policy's on seeds it has never been scored on.
 
-    python -m hopper_mjx.training.evolution --policy policies/beyond.npz --out runs/es.npz \
+    python -m hopper_mjx.training.evolution --policy policies/beyond_cloned.npz --out runs/es.npz \
         --group push32:36:40:3300000:300 --group push32_dirs:32:0:3600000:240 --group push_random:0:0:3500000:240
 
 A group is SCENARIO:FORCE_MIN:FORCE_MAX:FIRST_SEED:SEEDS[:ANCHORS] (the recovery search's --scenario,

@@ -10,8 +10,8 @@ wider MLP (block-diagonal: no weight joins the two), so the file is a plain poli
 computed as before. One step late after a push the arms alone leave narrow basins; authority over the leg's
 thrust widens them (docs/learning.md).
 
-    python -m hopper_mjx.training.thrust --policy policies/beyond.npz --thrust-nm 36 --out runs/beyond_t36.npz
-    python -m hopper_mjx.training.thrust --policy policies/beyond.npz --thrust-nm 36 --demos runs/tA.npz \
+    python -m hopper_mjx.training.thrust --policy policies/beyond_cloned.npz --thrust-nm 36 --out runs/beyond_t36.npz
+    python -m hopper_mjx.training.thrust --policy policies/beyond_cloned.npz --thrust-nm 36 --demos runs/tA.npz \
         --out runs/beyond_thrust.npz
 """
 

@@ -135,7 +135,7 @@ def test_anchor_states_too_large_for_memory_are_refused(monkeypatch):
 
 
 def _thrust_run_config(policy: Path, **ddpg: object) -> Config:
-    """The robust preset as beyond was trained, with a thrust output that DDPG trains alone from `policy`."""
+    """The robust preset as beyond_cloned was trained, with a thrust output that DDPG trains alone from `policy`."""
     ddpg = {"actor_hidden": (64, 64), "train_outputs": "thrust", "freeze_normalizer": True} | ddpg
     env = {"stance_correction": 1.0, "thrust_correction": 36.0}
     return replace(PRESETS["robust"], env=env, ddpg=ddpg, train={"init_policy": str(policy)})

@@ -117,7 +117,7 @@ def soft_update(target: Params, online: Params, tau: float) -> Params:
     return jax.tree.map(lambda t, o: t + tau * (o - t), target, online)
 
 
-def _copy(tree: Params) -> Params:
+def copy_tree(tree: Params) -> Params:
     """Fresh buffers, not aliases, so a state can be donated to a jitted function without sharing arrays."""
     return jax.tree.map(jnp.array, tree)
 
@@ -138,9 +138,9 @@ def ddpg_init(key: jax.Array, obs_dim: int, action_dim: int, cfg: DDPGConfig) ->
     return DDPGState(
         actor_params=actor_params,
         critic_params=critic_params,
-        target_actor_params=_copy(actor_params),
-        target_critic_params=_copy(critic_params),
-        average_actor_params=_copy(actor_params),
+        target_actor_params=copy_tree(actor_params),
+        target_critic_params=copy_tree(critic_params),
+        average_actor_params=copy_tree(actor_params),
         actor_opt_state=actor_opt.init(actor_params),
         critic_opt_state=critic_opt.init(critic_params),
         normalizer=normalizer_init(obs_dim),

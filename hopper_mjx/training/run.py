@@ -14,7 +14,7 @@ import numpy as np
 from jax.sharding import Mesh
 
 from hopper_mjx.config import Config, ConfigError
-from hopper_mjx.ddpg import deployed_actor
+from hopper_mjx.ddpg import copy_tree, deployed_actor
 from hopper_mjx.ddpg.normalizer import OBS_CLIP
 from hopper_mjx.env import action_scale, corrects_stance
 from hopper_mjx.numpy_policy import NumpyPolicy
@@ -336,17 +336,17 @@ def _learner_from_policy(cfg: Config, path: str, fresh: Any) -> Any:
         f"Dense_{i}": {"kernel": jnp.asarray(k), "bias": jnp.asarray(b)}
         for i, (k, b) in enumerate(zip(policy.kernels, policy.biases, strict=True))
     }
-    actor = {"params": layers}
-    if jax.tree.structure(actor) != jax.tree.structure(fresh.actor_params):
-        raise ConfigError(f"train.init_policy {path!r}: its layers do not match the actor's")
+    actor = {"params": layers}  # the widths checked above: the structure of fresh.actor_params
     normalizer = fresh.normalizer.replace(
         mean=jnp.asarray(policy.obs_mean, jnp.float32),
         var=jnp.asarray(policy.obs_var, jnp.float32),
         count=jnp.float32(metadata.get("env_steps") or 1e6),
     )
-    copy = lambda tree: jax.tree.map(jnp.array, tree)  # noqa: E731 -- fresh buffers: the state is donated
     return fresh.replace(
-        actor_params=actor, target_actor_params=copy(actor), average_actor_params=copy(actor), normalizer=normalizer
+        actor_params=actor,
+        target_actor_params=copy_tree(actor),
+        average_actor_params=copy_tree(actor),
+        normalizer=normalizer,
     )
 
 

@@ -27,9 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = cli.OneLineParser(
         prog="train.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument(
-        "--preset", default="quick", choices=list(PRESETS), help="starting configuration [default: quick]"
-    )
+    parser.add_argument("--preset", default=None, choices=list(PRESETS), help="starting configuration [default: quick]")
     parser.add_argument(
         "--run-dir", default=None, help="where checkpoints, logs and policy.npz go [default: runs/<preset>]"
     )
@@ -61,35 +59,30 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-RESUMABLE = {"iterations", "checkpoint_every", "keep_checkpoints", "log_every"}  # train fields --resume may change
+RESUMABLE = frozenset({"iterations", "checkpoint_every", "keep_checkpoints", "log_every"})  # --resume may change these
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     from hopper_mjx import cli
-    from hopper_mjx.config import ConfigError, load_run_config, replace
+    from hopper_mjx.config import ConfigError, load_run_config
 
     parser = build_parser()
     args = parser.parse_args(argv)
     command = "python train.py " + shlex.join(argv)
     if args.devices is not None and args.devices < 1:
         cli.fail(parser.prog, f"--devices must be >= 1, got {args.devices}")
-    run_dir = Path(args.run_dir or f"runs/{args.preset}")
+    run_dir = Path(args.run_dir or f"runs/{args.preset or 'quick'}")
     try:  # the config first, with nothing but the config module: the CPU device count must be set before JAX starts
+        changes = cli.overrides(args)
+        if args.seed is not None:
+            changes.setdefault("train", {})["seed"] = args.seed
         if args.export:
             cfg = None
-        elif args.resume:
-            changes = cli.overrides(args)
-            if set(changes) - {"train"} or set(changes.get("train", {})) - RESUMABLE:
-                flags = ", ".join("--train." + name.replace("_", "-") for name in sorted(RESUMABLE))
-                cli.fail(parser.prog, f"--resume continues the stored config; only {flags} may change")
-            cfg = load_run_config(run_dir)
-            cfg = replace(cfg, **changes) if changes else cfg
+        elif args.resume:  # the run's own flags may be repeated (a job script's habit), a different value not
+            cfg = cli.resume_config(load_run_config(run_dir), args.preset, changes, RESUMABLE)
         else:
-            changes = cli.overrides(args)
-            if args.seed is not None:
-                changes.setdefault("train", {})["seed"] = args.seed
-            cfg = cli.build_config(args.preset, changes)
+            cfg = cli.build_config(args.preset or "quick", changes)
             if (run_dir / "checkpoints").exists():
                 cli.fail(
                     parser.prog,
@@ -120,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         mesh = parallel.lane_mesh(devices) if devices > 1 else None
         where = f" on {devices} {jax.devices()[0].platform.upper()} devices" if mesh is not None else ""
         if parallel.is_main_process():
-            what = "resuming" if args.resume else f"preset {args.preset}:"
+            what = "resuming" if args.resume else f"preset {args.preset or 'quick'}:"
             print(f"{what} {cfg.train.lanes} lanes x {cfg.train.iterations} iterations{where} -> {run_dir}")
         run.train(cfg, run_dir, command, resume=args.resume, show_progress=not args.no_progress, mesh=mesh)
     except (ConfigError, checkpoint.CheckpointError) as error:

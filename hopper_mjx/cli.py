@@ -108,6 +108,43 @@ def build_config(preset: str, changes: dict[str, dict[str, Any]]) -> Config:
     return config_module.replace(PRESETS[preset], **changes)
 
 
+def _flag(section: str, name: str) -> str:
+    return f"--{section}.{name.replace('_', '-')}"
+
+
+def resume_config(
+    stored: Config, preset: str | None, changes: dict[str, dict[str, Any]], resumable: frozenset[str]
+) -> Config:
+    """The config a `--resume` continues: the stored one, with only the `resumable` train fields changed.
+
+    A job script re-runs its own command with --resume added, so the run's own flags (and its --preset) may be
+    repeated when they give the stored values; a flag that would change the run is refused by name."""
+    fixed = {s: {k: v for k, v in f.items() if not (s == "train" and k in resumable)} for s, f in changes.items()}
+    for section, fields in fixed.items():
+        for name, value in fields.items():
+            if getattr(getattr(stored, section), name) != value:
+                raise ConfigError(
+                    f"--resume continues the stored config: {_flag(section, name)} {value!r} differs from the "
+                    f"run's {getattr(getattr(stored, section), name)!r} (only "
+                    f"{', '.join(_flag('train', n) for n in sorted(resumable))} may change)"
+                )
+    if preset is not None:
+        asked = build_config(preset, fixed)
+        for section in dataclasses.fields(Config):
+            mine, theirs = getattr(asked, section.name), getattr(stored, section.name)
+            for f in dataclasses.fields(mine):
+                if section.name == "train" and f.name in resumable:
+                    continue
+                if getattr(mine, f.name) != getattr(theirs, f.name):
+                    raise ConfigError(
+                        f"--resume continues the stored config: --preset {preset} gives "
+                        f"{_flag(section.name, f.name)} {getattr(mine, f.name)!r}, the run has "
+                        f"{getattr(theirs, f.name)!r}"
+                    )
+    kept = {k: v for k, v in changes.get("train", {}).items() if k in resumable}
+    return config_module.replace(stored, train=kept) if kept else stored
+
+
 def fail(prog: str, message: str) -> NoReturn:
     """Exit 2 with a one-line message (for errors found after parsing, e.g. a bad config value)."""
     sys.stderr.write(f"{prog}: error: {message}\n")

@@ -46,3 +46,25 @@ def test_devices_asked_for_win_and_an_accelerator_ignores_the_cpu_split(cores):
     assert cli.training_devices(None, 2, "gpu", 1) == 1  # the host's CPU devices are not the GPU's
     assert cli.training_devices(None, None, "gpu", 4) == 4
     assert cli.training_devices(3, 2, "cpu", 2) == 3
+
+
+RESUMABLE = frozenset({"iterations", "log_every"})
+
+
+def test_resume_accepts_the_runs_own_flags_and_names_one_that_differs():
+    """A job script re-runs its command with --resume: the run's own flags and preset pass, a change is refused."""
+    from hopper_mjx.config import PRESETS, ConfigError
+
+    stored = cli.build_config("paper", {"ddpg": {"actor_lr": 3e-4}, "train": {"seed": 2}})
+    same = {"ddpg": {"actor_lr": 3e-4}, "train": {"seed": 2, "iterations": 1600}}
+    resumed = cli.resume_config(stored, "paper", same, RESUMABLE)
+    assert resumed == replace(stored, train={"iterations": 1600})  # only the resumable field moved
+    assert cli.resume_config(stored, None, {}, RESUMABLE) == stored
+    for preset, changes, named in (
+        (None, {"ddpg": {"actor_lr": 1e-4}}, "--ddpg.actor-lr 0.0001 differs from the run's 0.0003"),
+        (None, {"train": {"seed": 3}}, "--train.seed 3 differs from the run's 2"),
+        ("robust", {"ddpg": {"actor_lr": 3e-4}, "train": {"seed": 2}}, "--preset robust gives --"),
+    ):
+        with pytest.raises(ConfigError, match=named):
+            cli.resume_config(stored, preset, changes, RESUMABLE)
+    assert PRESETS["robust"] != PRESETS["paper"]

@@ -104,8 +104,9 @@ def test_resume_in_a_fresh_process_continues_exactly(straight_run, tmp_path):
     resumed = tmp_path / "resumed"
     shutil.copytree(straight_run, resumed)
     shutil.rmtree(resumed / "checkpoints" / "3")
-    # --devices is not saved with a run (how to run, not what to learn): ask for one device again, as TINY did
-    second = train_cli("--run-dir", str(resumed), "--resume", "--train.iterations", "3", "--devices", "1")
+    # The run's own command again with --resume added (a job script's habit): its flags repeat their stored
+    # values, TINY's --devices 1 included (how to run, not what to learn: not saved with a run)
+    second = train_cli("--run-dir", str(resumed), "--train.iterations", "3", *TINY, "--resume")
     assert second.returncode == 0, second.stderr[-3000:]
     a, _ = restored(straight_run, 3)
     b, _ = restored(resumed, 3)

@@ -105,6 +105,39 @@ def test_lanes_split_across_groups_and_random_pushes_follow_the_seed():
     assert all(d.push_start <= 2.0 + 1e-9 for d in short)  # a second left after the push
 
 
+def test_any_moment_pushes_meet_each_seed_at_the_same_moment_at_every_force():
+    """push_any30, push_any36 and every force of sweep_any push seed S at S's own moment (1-8 s) and heading."""
+    seeds = list(range(SEED, SEED + 64))
+    plans = {name: sc.SCENARIOS[name].lane_plan(seeds, 40.0)[0] for name in ("push_any30", "push_any36")}
+    sweep = sc.SCENARIOS["sweep_any"]
+    for force in (5.0, 30.0, 36.0, 42.5):
+        plans[force] = sweep.lane_plan(seeds, 40.0, [force])[0]
+        assert all(d.push_force == force for d in plans[force])
+    moments = {key: [(d.push_start, d.push_direction_deg) for d in plan] for key, plan in plans.items()}
+    assert all(m == moments["push_any30"] for m in moments.values())
+    starts = np.array([start for start, _ in moments["push_any30"]])
+    assert starts.min() >= 1.0 and starts.max() <= 8.0 and starts.max() - starts.min() > 5.0  # many hops
+    assert np.allclose(starts / 0.01, np.round(starts / 0.01))  # on the control period
+    assert {d.push_force for d in plans["push_any36"]} == {36.0}
+    with pytest.raises(sc.ScenarioError, match="not a random_sweep"):
+        sc.SCENARIOS["push_sweep"].at_force(30.0)
+
+
+def test_any_moment_sweep_climbs_to_the_first_force_most_seeds_fall_to(baseline):
+    result, _ = baseline.run(sc.SCENARIOS["sweep_any"], SEED)
+    curve = result["groups"]
+    forces = [g["force_n"] for g in curve]
+    assert forces == sorted(forces) and forces[0] == 5.0
+    best, failing = result["max_survivable_force_n"], result["first_failing_force_n"]
+    assert best is not None and failing is not None and best < failing  # the classical controller falls by 60 N
+    assert all(g["survival_rate"] >= 0.95 for g in curve if g["force_n"] <= best)
+    assert next(g for g in curve if g["force_n"] == failing)["survival_rate"] < 0.95
+    assert failing - best == pytest.approx(0.5)  # refined to a tenth of the 5 N step
+    assert max(forces) - failing < 5.0 + 1e-9  # the climb stops at the first coarse failure
+    assert result["survival_rate"] >= 0.95 and result["force_n"] == best  # the entry is the threshold force's
+    assert result["params"]["sweep_survival"] == 0.95 and "by_push_timing" in result
+
+
 # ----- the CLI -----
 
 

@@ -17,7 +17,7 @@ from hopper_mjx.evaluation.reports import fmt
 def _cell(r: dict) -> str:
     """One controller on one scenario: survival, and what the paper reports beside it (hops, apex, fall time,
     the worst heading, the sweep's threshold)."""
-    if r["params"]["kind"] == "sweep":
+    if r["params"]["kind"] in ("sweep", "random_sweep"):
         return f"{fmt(r.get('max_survivable_force_n'), '.1f')} N"
     text = f"{r['survival_rate']:.0%}"
     if r["scenario"] == "flat":
@@ -28,6 +28,10 @@ def _cell(r: dict) -> str:
     if r["fall_time_mean_s"] is not None and r["survival_rate"] < 1.0:
         text += f", falls at {r['fall_time_mean_s']:.1f} s"
     return text
+
+
+# rows read from another scenario's entry: the torso's horizontal path over flat ground's 40 s (hopping in place)
+DERIVED_ROWS = {"flat": ("flat drift", lambda r: f"{r['distance_m']:.2f} m")}
 
 
 def comparison_table(runs: dict[str, list[dict]]) -> str:
@@ -41,6 +45,10 @@ def comparison_table(runs: dict[str, list[dict]]) -> str:
     for scenario in scenarios:
         cells = [_cell(by_run[name][scenario]) if scenario in by_run[name] else "-" for name in runs]
         lines.append("| " + " | ".join([scenario, paper[scenario], *cells]) + " |")
+        if scenario in DERIVED_ROWS:
+            label, cell = DERIVED_ROWS[scenario]
+            cells = [cell(by_run[name][scenario]) if scenario in by_run[name] else "-" for name in runs]
+            lines.append("| " + " | ".join([label, "-", *cells]) + " |")
     return "\n".join(lines)
 
 

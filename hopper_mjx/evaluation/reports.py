@@ -49,16 +49,19 @@ def format_table(results: list[dict]) -> str:
             f"{r['hops_mean']:>7.1f}{fmt(r['fall_time_mean_s'], '.2f'):>9}{r['distance_m']:>8.2f}{apex:>13}"
             f"{r['torque_rms_t1_nm']:>8.2f}{r['torque_rms_t2_nm']:>8.2f}{r['torque_rms_t3_nm']:>8.2f}{sat:>11}"
         )
-        if r.get("max_survivable_force_n") is not None or r["scenario"] == "push_sweep":
+        if r["params"]["kind"] in ("sweep", "random_sweep"):
+            share = r["params"].get("sweep_survival", 1.0)
+            who = "every seed" if share == 1.0 else f"{share:.0%} of the seeds"
             lines.append(
-                f"{'':<{w}}largest push every seed survived: {fmt(r.get('max_survivable_force_n'), '.1f')} N; "
+                f"{'':<{w}}largest push {who} survived: {fmt(r.get('max_survivable_force_n'), '.1f')} N; "
                 f"first failing: {fmt(r.get('first_failing_force_n'), '.1f')} N"
             )
         for g in r.get("groups", []) if r["params"]["kind"] == "directions" else []:
             lines.append(f"{'':<{w}}direction {g['direction_deg']:>5.0f} deg: survival {g['survival_rate']:.0%}")
         # where in the hop the pushes began: at a random time, and at 0.8 s, which finds each lane at its own
         # point in the hop, so a heading's rate depends on how many of its seeds were pushed late in flight
-        for b in r.get("by_push_timing", []) if r["params"]["kind"] in ("random_push", "directions") else []:
+        timed = r["params"]["kind"] in ("random_push", "random_sweep", "directions")
+        for b in r.get("by_push_timing", []) if timed else []:
             lo, hi = b["since_touchdown_s"]
             lines.append(
                 f"{'':<{w}}pushed {lo:.1f}-{hi:.1f} s after a touchdown ({b['in_flight']:.0%} in flight): "

@@ -158,12 +158,46 @@ class Evaluator:
     def run(self, scenario: Scenario, first_seed: int) -> tuple[dict, Trace]:
         """The result entry of one scenario (results.json) and the trace of its recorded lanes."""
         start = time.perf_counter()
-        out = self.run_plan(scenario, first_seed)
-        result = self.summarize(scenario, out)
-        trace = out["trace"]
-        if scenario.kind == "sweep":
-            result, trace = self._refine_sweep(scenario, first_seed, out, result)
+        if scenario.kind == "random_sweep":
+            result, trace = self._any_moment_sweep(scenario, first_seed)
+        else:
+            out = self.run_plan(scenario, first_seed)
+            result = self.summarize(scenario, out)
+            trace = out["trace"]
+            if scenario.kind == "sweep":
+                result, trace = self._refine_sweep(scenario, first_seed, out, result)
         result["wall_s"] = round(time.perf_counter() - start, 2)
+        return result, trace
+
+    def _any_moment_sweep(self, scenario: Scenario, first_seed: int) -> tuple[dict, Trace]:
+        """Every seed at one force after another, each pushed at its own moment and heading (the same at every
+        force), up the grid until a force fails `sweep_survival`, then up a grid ten times finer from the last one
+        that held: the largest force that held with every force below it. The entry's measures and trace are
+        that force's (the first force's when none held)."""
+        runs: dict[float, tuple[dict, Trace]] = {}
+
+        def holds(force: float) -> bool:
+            out = self.run_plan(scenario.at_force(force), first_seed)
+            runs[force] = (self.summarize(scenario, out), out["trace"])
+            rate = runs[force][0]["survival_rate"]
+            if self.progress:
+                print(f"  {scenario.name}: {force:.1f} N, survival {rate:.0%}", flush=True)
+            return rate >= scenario.sweep_survival - 1e-9
+
+        def climb(forces: Sequence[float]) -> float | None:
+            return next((float(f) for f in forces if not holds(float(f))), None)
+
+        grid = np.linspace(*scenario.sweep_forces, scenario.sweep_points)
+        failing = climb(grid)
+        held = [f for f in runs if f < (failing if failing is not None else np.inf)]
+        if held and failing is not None:
+            failing = climb(np.linspace(max(held), failing, SWEEP_REFINE + 1)[1:-1]) or failing
+        best = max((f for f in runs if f < failing), default=None) if failing is not None else max(runs)
+        result, trace = runs[best if best is not None else min(runs)]
+        result = {**result, "force_n": best if best is not None else min(runs)}
+        result["groups"] = [{"force_n": f, **_brief(r)} for f, (r, _) in sorted(runs.items())]
+        result["max_survivable_force_n"] = best
+        result["first_failing_force_n"] = failing
         return result, trace
 
     def _refine_sweep(self, scenario: Scenario, first_seed: int, first: dict, result: dict) -> tuple[dict, Trace]:
@@ -228,6 +262,14 @@ class Evaluator:
             "push_since_touchdown_s": np.where(pushed, np.round(acc["push_since_td"] * dt, 4), np.nan).tolist(),
         }
         return result
+
+
+SWEEP_REFINE = 10  # an any-moment sweep's fine grid: this many steps between the last force held and the first failed
+
+
+def _brief(result: dict) -> dict:
+    """The measures a sweep's curve keeps of one force's entry."""
+    return {k: result[k] for k in ("seeds", "survival_rate", "hops_mean", "fall_time_mean_s")}
 
 
 PHASE_NAMES = {ctl.FLIGHT: "flight", ctl.LANDING: "landing", ctl.TAKEOFF: "takeoff"}

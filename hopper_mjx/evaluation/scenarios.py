@@ -25,7 +25,7 @@ from hopper_mjx.config import (
 )
 
 SURVIVES, FALLS, NOT_IN_PAPER = "survives", "falls", "-"
-KINDS = ("fixed", "directions", "random_push", "sweep")
+KINDS = ("fixed", "directions", "random_push", "sweep", "random_sweep")
 RANDOM_TIME_STEP = 0.01  # s: random push starts are rounded to the control period (a multiple of the physics step)
 
 
@@ -93,7 +93,10 @@ class Scenario:
 
     kind: 'fixed' (the same `disturbance` on every lane), 'directions' (the push of `disturbance` turned to
     `directions` evenly spaced headings), 'random_push' (the push at a per-seed random start time and heading),
-    'sweep' (the push of `disturbance` at `sweep_points` forces over `sweep_forces`, to find the largest survivable).
+    'sweep' (the push of `disturbance` at `sweep_points` forces over `sweep_forces`, lanes split across them, to
+    find the largest that every seed survives), 'random_sweep' (every seed at each force of that grid, pushed at
+    its own random moment and heading, the same at every force: the largest force that `sweep_survival` of the
+    seeds survive, whenever in the hop the push comes).
     """
 
     name: str
@@ -105,6 +108,7 @@ class Scenario:
     random_time_s: tuple[float, float] = (0.5, 10.0)  # s, start-time range for 'random_push'
     sweep_forces: tuple[float, float] = (0.0, 60.0)  # N, force range for 'sweep'
     sweep_points: int = 16  # forces on the first sweep grid (fewer when there are fewer lanes)
+    sweep_survival: float = 1.0  # share of the seeds that must survive a force for 'random_sweep' to count it
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -112,16 +116,20 @@ class Scenario:
         if self.paper_outcome not in (SURVIVES, FALLS, NOT_IN_PAPER):
             raise ScenarioError(f"scenario {self.name!r}: paper_outcome {self.paper_outcome!r}")
         try:
-            validate_numbers(self, f"scenario {self.name!r}", {"directions": Bounds(1), "sweep_points": Bounds(2)})
+            validate_numbers(
+                self,
+                f"scenario {self.name!r}",
+                {"directions": Bounds(1), "sweep_points": Bounds(2), "sweep_survival": Bounds(0.0, 1.0)},
+            )
         except ConfigError as error:
             raise ScenarioError(str(error)) from None
-        if self.kind == "sweep" and not (0 <= self.sweep_forces[0] < self.sweep_forces[1]):
+        if self.kind in ("sweep", "random_sweep") and not (0 <= self.sweep_forces[0] < self.sweep_forces[1]):
             raise ScenarioError(f"scenario {self.name!r}: sweep_forces must be 0 <= min < max, got {self.sweep_forces}")
 
     @property
     def group_key(self) -> str | None:
         """What the lane groups differ in, for the report ('direction_deg', 'force_n'), or None."""
-        return {"directions": "direction_deg", "sweep": "force_n"}.get(self.kind)
+        return {"directions": "direction_deg", "sweep": "force_n", "random_sweep": "force_n"}.get(self.kind)
 
     def params(self) -> dict:
         """JSON-ready description of what this scenario does."""
@@ -129,14 +137,28 @@ class Scenario:
         if self.kind == "directions":
             out["directions"] = self.directions
             out.pop("push_direction_deg", None)
-        elif self.kind == "random_push":
+        if self.kind in ("random_push", "random_sweep"):
             out["push_start_range_s"] = list(self.random_time_s)
             for key in ("push_start_s", "push_direction_deg"):
                 out.pop(key, None)
-        elif self.kind == "sweep":
+        if self.kind in ("sweep", "random_sweep"):
             out["sweep_forces_n"] = list(self.sweep_forces)
             out.pop("push_force_n", None)
+        if self.kind == "random_sweep":
+            out["sweep_survival"] = self.sweep_survival
         return out
+
+    def at_force(self, force: float) -> Scenario:
+        """One force of a 'random_sweep': a 'random_push' of `force` N, each seed pushed at its own moment and
+        heading, which depend on the seed alone and so are the same at every force."""
+        if self.kind != "random_sweep":
+            raise ScenarioError(f"scenario {self.name!r} is not a random_sweep")
+        return dataclasses.replace(
+            self,
+            name=f"{self.name}_{force:g}N",
+            kind="random_push",
+            disturbance=dataclasses.replace(self.disturbance, push_force=float(force)),
+        )
 
     def sweep_grid(self, lanes: int) -> np.ndarray:
         """The first sweep grid of forces, N: `sweep_points` of them, or one per lane when lanes are fewer."""
@@ -165,6 +187,8 @@ class Scenario:
             plan = [dataclasses.replace(base, push_direction_deg=values[g]) for g in groups]
         elif self.kind == "sweep":
             plan = [dataclasses.replace(base, push_force=values[g]) for g in groups]
+        elif self.kind == "random_sweep":  # one force at a time (`forces`, else the disturbance's own)
+            return self.at_force(forces[0] if forces else base.push_force).lane_plan(seeds, duration_s)
         elif self.kind == "random_push":
             lo, hi = self.random_time_s
             hi = max(lo, min(hi, duration_s - 1.0))  # leave a second after the push to see its effect
@@ -246,6 +270,7 @@ def tilt(deg: float = 3.0, axis_deg: float = 0.0, at_hop: int = 3) -> Scenario:
 
 
 PAPER_PUSH_TIME = 0.8  # s, the impact in the paper's Fig. 16
+ANY_MOMENT_S = (1.0, 8.0)  # s: the any-moment pushes' start range, many hops of ~0.5 s after the first landings
 ABOUT_Y = 90.0  # deg: the paper tilts the ground "around the y-axis"
 
 
@@ -290,6 +315,16 @@ OUR_SCENARIOS: tuple[Scenario, ...] = (
         disturbance=Disturbance(push_force=25.0, push_duration=0.1),
         kind="random_push",
     ),
+    *(
+        Scenario(
+            f"push_any{force}",
+            f"{force} N for 0.1 s at a random moment of the hop (1-8 s) and a random heading per seed",
+            disturbance=Disturbance(push_force=float(force), push_duration=0.1),
+            kind="random_push",
+            random_time_s=ANY_MOMENT_S,
+        )
+        for force in (30, 36)
+    ),
     Scenario("step_up", "ground 2 cm higher at hop 3", disturbance=Disturbance(drop=-0.02, drop_hop=3)),
     Scenario(
         "mixed",
@@ -310,6 +345,17 @@ OUR_SCENARIOS: tuple[Scenario, ...] = (
         "largest survivable 0.1 s push along +x at 0.8 s: a force grid across lanes, refined once",
         disturbance=_paper_push(0.0),
         kind="sweep",
+    ),
+    Scenario(
+        "sweep_any",
+        "largest 0.1 s push that 95% of the seeds survive, each pushed at its own random moment (1-8 s) and heading, "
+        "the same at every force: 5 N steps up to the first failing force, then 0.5 N steps below it",
+        disturbance=Disturbance(push_duration=0.1),
+        kind="random_sweep",
+        random_time_s=ANY_MOMENT_S,
+        sweep_forces=(5.0, 60.0),
+        sweep_points=12,
+        sweep_survival=0.95,
     ),
 )
 

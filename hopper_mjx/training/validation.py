@@ -64,8 +64,9 @@ class Validator:
         self.cfg, self.ddpg = eval_cfg, cfg.ddpg
         self.seeds = tcfg.eval_seeds
         self.scenario = SCENARIOS.get(tcfg.eval_scenario)
-        if self.scenario is None or self.scenario.kind == "sweep":
-            choices = ", ".join(name for name, sc in SCENARIOS.items() if sc.kind != "sweep")
+        sweeps = ("sweep", "random_sweep")  # many rollouts and a force, not one survival rate
+        if self.scenario is None or self.scenario.kind in sweeps:
+            choices = ", ".join(name for name, sc in SCENARIOS.items() if sc.kind not in sweeps)
             raise ConfigError(f"train.eval_scenario must be one of {choices}, got {tcfg.eval_scenario!r}")
 
     def __call__(self, learner: DDPGState, iteration: int) -> Validation:

@@ -1,0 +1,201 @@
+"""One command per committed policy: every stage from an empty run directory, resumable, recorded in the policy.
+
+    python -m hopper_mjx.recipes --list                  # the recipes, their stages and commands
+    python -m hopper_mjx.recipes paper                   # -> runs/recipes/paper/policy.npz, then its test seeds
+    python -m hopper_mjx.recipes robust --run-dir runs/r # rerun after an interruption: done stages are skipped
+
+A stage is one of the project's own commands (train.py, training.selection, eval.py) run in a subprocess from the
+repository's root, with its own progress bar; it is done once the file it writes last exists, so a rerun skips it,
+and an interrupted training stage resumes from its newest checkpoint. The policy the recipe exports records the
+recipe (its command, every stage's command, and the sha256 of each repository file it read), so
+`policies/NAME.npz` names the one command that regenerates it on a clone of this repository.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+MODEL = "models/hopper.xml"
+
+
+class RecipeError(RuntimeError):
+    """A recipe cannot run here, or one of its stages failed; the message says which and what to do."""
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One command of a recipe: `python ARGS...` with `{run}` standing for the recipe's run directory."""
+
+    name: str
+    args: tuple[str, ...]
+    done: str  # the file (under {run}) the stage writes last: once it exists the stage is done
+    resume: tuple[str, ...] = ()  # added to `args` when the stage was interrupted (its `started` exists)
+    started: str = ""  # a path (under {run}) that exists once the stage has begun
+
+    def argv(self, run: Path, interrupted: bool) -> list[str]:
+        """The command line, with the run directory filled in (and `resume` when it was interrupted)."""
+        args = self.args + (self.resume if interrupted else ())
+        return [sys.executable, *(a.replace("{run}", str(run)) for a in args)]
+
+    def shown(self, run: Path) -> str:
+        """As a user would type it."""
+        return " ".join(["python", *(a.replace("{run}", str(run)) for a in self.args)])
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """A committed policy's every stage, the stage output that is the policy, and the repository files it reads."""
+
+    name: str
+    description: str
+    stages: tuple[Stage, ...]
+    policy: str = "policy.npz"  # under {run}
+    inputs: tuple[str, ...] = (MODEL,)  # repository files the stages read (the package's code aside)
+
+    @property
+    def command(self) -> str:
+        return f"python -m hopper_mjx.recipes {self.name}"
+
+
+def _train(preset: str, *flags: str) -> Stage:
+    return Stage(
+        "train",
+        ("train.py", "--preset", preset, "--run-dir", "{run}/train", *flags),
+        done="train/policy_last.npz",  # written once the last iteration is done (the run validates)
+        resume=("--resume",),  # the same command with --resume: train.py accepts the run's own flags again
+        started="train/checkpoints",
+    )
+
+
+def _select(scenarios: str, *flags: str) -> Stage:
+    args = ("-m", "hopper_mjx.training.selection", "{run}/train", "--scenario", scenarios, "--seeds", "100", *flags)
+    return Stage("select", (*args, "--export", "{run}/policy.npz"), done="policy.npz")
+
+
+EVALUATE = Stage(
+    "evaluate",  # the README's table: every scenario on the 100 test seeds
+    ("eval.py", "--policy", "{run}/policy.npz", "--scenario", "all", "--seeds", "100", "--out", "{run}/eval"),
+    done="eval/results.json",
+)
+
+RECIPES: dict[str, Recipe] = {
+    r.name: r
+    for r in (
+        Recipe(
+            "paper",
+            "the paper's split of work, pure DDPG, no disturbances in training; the checkpoint held most "
+            "push_random validation seeds",
+            (_train("paper"), _select("push_random"), EVALUATE),
+        ),
+        Recipe(
+            "robust",
+            "pure DDPG in the paper's split with pushes, drops and tilts randomized per lane; the checkpoint held "
+            "most push_random and push32_dirs validation seeds",
+            (_train("robust"), _select("push_random,push32_dirs", "--steps", "200,225,250,275,300"), EVALUATE),
+        ),
+    )
+}
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def record(recipe: Recipe, run: Path) -> dict:
+    """What a recipe's policy records of it: the command that regenerates it, its stages, the inputs it read."""
+    return {
+        "name": recipe.name,
+        "command": recipe.command,
+        "stages": {s.name: s.shown(run) for s in recipe.stages},
+        "inputs": {path: sha256(REPO / path) for path in recipe.inputs},
+    }
+
+
+def stamp(policy: Path, fields: dict) -> None:
+    """Add `fields` to a policy file's metadata (the rest of the file unchanged), written atomically."""
+    with np.load(policy, allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    metadata = json.loads(str(arrays["metadata"])) | fields
+    arrays["metadata"] = np.asarray(json.dumps(metadata))
+    tmp = policy.with_name(policy.name + ".tmp.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(policy)
+
+
+def run(recipe: Recipe, run_dir: Path, log: Callable[[str], None] = print) -> dict[str, float]:
+    """Run the recipe's stages that are not done yet, in order; the seconds each took (0 for those skipped)."""
+    missing = [p for p in ("train.py", "eval.py", *recipe.inputs) if not (REPO / p).is_file()]
+    if missing:
+        raise RecipeError(f"recipes run from a clone of the repository; {', '.join(missing)} not found in {REPO}")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    times: dict[str, float] = {}
+    for n, stage in enumerate(recipe.stages, 1):
+        head = f"[{n}/{len(recipe.stages)}] {recipe.name}: {stage.name}"
+        if (run_dir / stage.done).exists():
+            log(f"{head}: done already ({run_dir / stage.done}), skipped")
+            times[stage.name] = 0.0
+            continue
+        interrupted = bool(stage.started) and (run_dir / stage.started).exists()
+        log(f"{head}{' (resuming)' if interrupted else ''}: {stage.shown(run_dir)}")
+        start = time.perf_counter()
+        code = subprocess.run(stage.argv(run_dir, interrupted), cwd=REPO).returncode
+        times[stage.name] = time.perf_counter() - start
+        if code != 0 or not (run_dir / stage.done).exists():
+            raise RecipeError(
+                f"stage {stage.name!r} of recipe {recipe.name!r} failed (exit {code}); fix what it printed and run "
+                f"`{recipe.command} --run-dir {run_dir}` again: the stages done are kept"
+            )
+        log(f"{head}: done in {times[stage.name] / 60:.1f} min")
+        if stage.done == recipe.policy:
+            stamp(run_dir / recipe.policy, {"recipe": record(recipe, run_dir)})
+    return times
+
+
+def main(argv: list[str] | None = None) -> int:
+    from hopper_mjx.cli import OneLineParser
+
+    parser = OneLineParser(prog="python -m hopper_mjx.recipes", description=__doc__,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    parser.add_argument("recipe", nargs="?", choices=list(RECIPES), help="the committed policy to regenerate")
+    parser.add_argument("--run-dir", type=Path, help="where every stage writes [default: runs/recipes/RECIPE]")
+    parser.add_argument("--list", action="store_true", help="print the recipes, their stages and commands")
+    args = parser.parse_args(argv)
+    if args.list or args.recipe is None:
+        for recipe in RECIPES.values():
+            run_dir = Path("runs/recipes") / recipe.name
+            print(f"{recipe.name}: {recipe.description}\n  {recipe.command}  (in {run_dir})")
+            for stage in recipe.stages:
+                print(f"    {stage.name}: {stage.shown(run_dir)}")
+        return 0
+    recipe = RECIPES[args.recipe]
+    run_dir = args.run_dir or Path("runs/recipes") / recipe.name
+    start = time.perf_counter()
+    try:
+        times = run(recipe, run_dir)
+    except RecipeError as error:
+        print(f"{parser.prog}: error: {error}", file=sys.stderr)
+        return 1
+    total = time.perf_counter() - start
+    (run_dir / "recipe.json").write_text(
+        json.dumps({**record(recipe, run_dir), "stage_seconds": times, "seconds": total}, indent=1) + "\n"
+    )
+    print(
+        f"{recipe.name}: every stage done ({total / 60:.1f} min this time) -> {run_dir / recipe.policy}, its test seeds "
+        f"in {run_dir / EVALUATE.done}; to commit it: cp {run_dir / recipe.policy} policies/{recipe.name}.npz"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,94 @@
+"""The recipes: one command per committed policy, its stages skipped once done and resumed when interrupted, and
+the policy stamped with the command that regenerates it (no JAX: the stages here are tiny Python commands)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hopper_mjx import recipes
+from hopper_mjx.numpy_policy import NumpyPolicy
+from tests.test_eval import write_policy
+
+REPO = recipes.REPO
+
+
+def _writes(path: str, also: str = "") -> tuple[str, ...]:
+    """A stage's args: python -c that appends its argv to {run}/calls.txt and creates `path` (and `also`)."""
+    code = (
+        "import sys, pathlib; run = pathlib.Path(sys.argv[1]); "
+        "open(run / 'calls.txt', 'a').write(' '.join(sys.argv[2:]) + '\\n'); "
+        "[(run / p).parent.mkdir(parents=True, exist_ok=True) or (run / p).touch() for p in sys.argv[2:] if '/' in p]"
+    )
+    return ("-c", code, "{run}", path, *((also,) if also else ()))
+
+
+def test_a_recipe_skips_done_stages_resumes_an_interrupted_one_and_stamps_its_policy(tmp_path):
+    run_dir = tmp_path / "run"
+    policy_stage = recipes.Stage(
+        "select", ("-c", "import shutil, sys; shutil.copy(sys.argv[1], sys.argv[2])", "{run}/src.npz", "{run}/policy.npz"),
+        done="policy.npz",
+    )  # fmt: skip
+    recipe = recipes.Recipe(
+        "toy",
+        "a toy",
+        (
+            recipes.Stage("train", _writes("t/done"), done="t/done", resume=("--resume",), started="t/started"),
+            policy_stage,
+            recipes.Stage("evaluate", _writes("e/results.json"), done="e/results.json"),
+        ),
+    )
+    (run_dir / "t").mkdir(parents=True)
+    (run_dir / "t" / "started").touch()  # an interrupted first stage: it is resumed
+    write_policy(run_dir / "src.npz")
+    lines: list[str] = []
+    times = recipes.run(recipe, run_dir, lines.append)
+    assert set(times) == {"train", "select", "evaluate"}
+    assert (run_dir / "calls.txt").read_text().splitlines() == ["t/done --resume", "e/results.json"]
+    assert "(resuming)" in lines[0] and "[1/3] toy: train" in lines[0]
+    meta = NumpyPolicy.load(run_dir / "policy.npz").metadata
+    assert meta["note"] == "test"  # what the file held is kept
+    assert meta["recipe"]["command"] == "python -m hopper_mjx.recipes toy"
+    assert meta["recipe"]["inputs"] == {recipes.MODEL: recipes.sha256(REPO / recipes.MODEL)}
+    assert set(meta["recipe"]["stages"]) == {"train", "select", "evaluate"}
+    kept = NumpyPolicy.load(run_dir / "src.npz")
+    np.testing.assert_array_equal(NumpyPolicy.load(run_dir / "policy.npz").kernels[0], kept.kernels[0])
+
+    again = recipes.run(recipe, run_dir, lines.append)  # everything done: nothing runs again
+    assert again == {"train": 0.0, "select": 0.0, "evaluate": 0.0}
+    assert len((run_dir / "calls.txt").read_text().splitlines()) == 2
+
+
+def test_a_failing_stage_stops_the_recipe_and_says_how_to_go_on(tmp_path):
+    failing = recipes.Recipe("toy", "a toy", (recipes.Stage("train", ("-c", "raise SystemExit(3)"), done="x"),))
+    with pytest.raises(recipes.RecipeError, match=r"stage 'train' of recipe 'toy' failed \(exit 3\).*run `python -m"):
+        recipes.run(failing, tmp_path, lambda line: None)
+    silent = recipes.Recipe("toy", "a toy", (recipes.Stage("train", ("-c", "pass"), done="x"),))
+    with pytest.raises(recipes.RecipeError, match="failed"):  # exit 0 but nothing written: not done
+        recipes.run(silent, tmp_path, lambda line: None)
+
+
+def test_the_committed_recipes_chain_their_stages_through_the_run_directory():
+    """Each recipe trains, selects on validation seeds into {run}/policy.npz, and evaluates that file."""
+    for recipe in recipes.RECIPES.values():
+        names = [s.name for s in recipe.stages]
+        assert names == ["train", "select", "evaluate"], recipe.name
+        train, select, evaluate = recipe.stages
+        assert select.done == recipe.policy and "{run}/train" in select.args and "{run}/policy.npz" in evaluate.args
+        assert "hopper_mjx.training.selection" in select.args and "eval.py" in evaluate.args
+        assert train.args[:3] == ("train.py", "--preset", recipe.name) and train.resume == ("--resume",)
+        assert all((REPO / path).is_file() for path in recipe.inputs)
+
+
+def test_the_list_names_every_recipe_and_an_unknown_one_is_refused():
+    listed = subprocess.run([sys.executable, "-m", "hopper_mjx.recipes", "--list"], capture_output=True, text=True)
+    assert listed.returncode == 0
+    for name in recipes.RECIPES:
+        assert f"python -m hopper_mjx.recipes {name}" in listed.stdout
+    bad = subprocess.run([sys.executable, "-m", "hopper_mjx.recipes", "nope"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "invalid choice: 'nope'" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    assert json.loads(json.dumps(recipes.record(recipes.RECIPES["paper"], REPO / "runs")))["name"] == "paper"

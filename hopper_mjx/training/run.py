@@ -241,6 +241,7 @@ VALIDATION_COLUMNS = {
     "val/survival": math.nan,
     "val/time_up_s": math.nan,
     "val/hops": math.nan,
+    "val/drift_m": math.nan,
     "val/seconds": math.nan,
 }
 
@@ -371,6 +372,7 @@ def _stats(row: dict[str, float]) -> str:
         f"return {fmt(row['mean_return'], '.1f')} | hops/episode {fmt(row['hops_per_episode'], '.1f')} | "
         f"episode {fmt(row['mean_episode_s'], '.2f')} s"
         + (f" | validation {row['val/survival']:.0%}" if np.isfinite(row.get("val/survival", np.nan)) else "")
+        + (f", drift {row['val/drift_m']:.2f} m" if np.isfinite(row.get("val/drift_m", np.nan)) else "")
     )
 
 

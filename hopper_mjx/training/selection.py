@@ -68,11 +68,12 @@ def validate_checkpoints(
                 "survival": result.survival,
                 "time_up_s": result.time_up_s,
                 "hops": result.hops,
+                "drift_m": result.drift_m,
                 "seconds": result.seconds,
             }
             log(
                 f"checkpoint {step:>6}: {result.survival:6.1%} of {seeds} seeds survive {name} "
-                f"(mean time up {result.time_up_s:.1f} s, {result.seconds:.0f} s)"
+                f"(mean time up {result.time_up_s:.1f} s, drift {result.drift_m:.2f} m, {result.seconds:.0f} s)"
             )
         row = {"iteration": step, **{k: sum(r[k] for r in results.values()) / len(names) for k in AVERAGED}}
         row["seconds"] = sum(r["seconds"] for r in results.values())

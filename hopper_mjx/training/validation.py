@@ -34,12 +34,14 @@ class Validation:
     time_up_s: float  # mean over the seeds of the time to the first fall (the duration for a survivor)
     hops: float  # mean touchdowns
     seconds: float  # wall-clock of this validation
+    drift_m: float = float("nan")  # mean horizontal path of the torso until the end or the fall, m (eval's distance_m)
 
     def row(self) -> dict[str, float]:
         return {
             "val/survival": self.survival,
             "val/time_up_s": self.time_up_s,
             "val/hops": self.hops,
+            "val/drift_m": self.drift_m,
             "val/seconds": self.seconds,
         }
 
@@ -85,4 +87,5 @@ class Validator:
             time_up_s=float(end.mean()),
             hops=float(acc["hops"].mean()),
             seconds=time.perf_counter() - start,
+            drift_m=float(acc["path"].mean()),
         )

@@ -408,6 +408,9 @@ class EnvConfig:
     arm_travel_scale: float = 0.6
     """The arms' joint angle at which the 'steady' reward's arm-travel charge reaches its full weight, rad (the stops
     are at 1.57): past it the charge stops growing, so a larger scale keeps charging the last of the range."""
+    speed_scale: float = 0.5
+    """The horizontal body speed at which the 'steady' reward's speed charge reaches its full weight, m/s: smaller
+    charges a slow drift more (hopping in place; the policy sees velocities, not where it is)."""
     reset_chunk: int = 32
     """When at most this many lanes end in a step, only they are reset; more, and every lane is reset in one pass
     and kept where it ended (0: always every lane). A reset costs MJX kinematics per lane it touches: one pass
@@ -428,6 +431,7 @@ class EnvConfig:
             "init_yaw_deg": Bounds(0.0, 180.0),
             "init_arm_deg": Bounds(0.0, 80.0),  # the stops are at 90
             "arm_travel_scale": Bounds(0.0, math.pi / 2, lo_open=True),  # rad
+            "speed_scale": Bounds(0.0, 10.0, lo_open=True),  # m/s
             "stance_correction_cost": Bounds(0.0, 10.0),  # per arm and step; the alive term is 1
             "thrust_correction": NON_NEGATIVE,  # N*m; at most controller.fourlink_torque_limit (Config checks)
         }

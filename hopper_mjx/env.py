@@ -347,6 +347,7 @@ class HopperEnv:
             ecfg.max_leg_tilt,
             self.cfg.controller.arm_torque_limit,
             ecfg.arm_travel_scale,
+            ecfg.speed_scale,
         )
         reward = step_reward(terms, ecfg.reward, steps * ecfg.control_dt, ecfg.control_dt)
         if self._corrects_stance and ecfg.stance_correction_cost > 0.0:

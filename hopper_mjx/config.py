@@ -636,6 +636,9 @@ class TrainConfig:
     stop_at_survival: float = 0.0
     """Stop training (a checkpoint at that iteration, the policy exported) once a validation (train.eval_every)
     reaches this survival fraction: train.iterations is then the most it runs; 0 = off, or no validations."""
+    stop_at_drift: float = 0.0
+    """With train.stop_at_survival: stop only once that validation's drift (the torso's mean horizontal path over
+    it, m; eval's distance_m) is also at most this, so the policy exported hops in place; 0 = no drift condition."""
     clone_steps: int = 0
     """Behaviour cloning of the classical controller (jump PD, baseline flight, stance arm PD) before DDPG, Adam steps
     on its arm torques in every phase: a warm start from demonstrations for env.policy_in_all_phases (our
@@ -670,7 +673,7 @@ class TrainConfig:
         bounds = {name: AT_LEAST_ONE for name in at_least_one}
         bounds |= {"updates_per_iter": NON_NEGATIVE, "warmup_iters": NON_NEGATIVE, "seed": Bounds(0, 2**32 - 1)}
         bounds |= {"eval_every": NON_NEGATIVE, "eval_seeds": AT_LEAST_ONE, "eval_duration_s": POSITIVE}
-        bounds |= {"stop_at_survival": Bounds(0.0, 1.0)}
+        bounds |= {"stop_at_survival": Bounds(0.0, 1.0), "stop_at_drift": NON_NEGATIVE}
         bounds |= {"clone_steps": NON_NEGATIVE, "clone_demo_s": Bounds(0.0, 600.0, lo_open=True)}
         bounds |= {"clone_demo_share": Bounds(0.0, 1.0, hi_open=True)}
         validate_numbers(self, "train", bounds)

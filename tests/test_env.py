@@ -482,3 +482,75 @@ def test_thrust_correction_adds_the_third_action_to_the_jump_pd_in_every_phase(b
     for bad in (-1.0, 73.0, float("nan")):  # 73 N*m: above the four-link limit (72)
         with pytest.raises(ConfigError, match="thrust_correction"):
             replace(cfg, env={"thrust_correction": bad})
+
+
+def _axis_quat(axis: str, angle: float) -> np.ndarray:
+    """(w, x, y, z) of a turn by `angle` rad about world x or y."""
+    unit = {"x": [1.0, 0.0, 0.0], "y": [0.0, 1.0, 0.0]}[axis]
+    return np.array([np.cos(angle / 2), *(np.sin(angle / 2) * np.asarray(unit))])
+
+
+def test_falls_end_the_episode_at_the_limits_over_any_ground(baseline_env, baseline_step, fresh_data):
+    """A leg tilted just past env.max_leg_tilt (about x or y), or a torso just below env.min_torso_height above its
+    lane's ground (a lowered one, a steep tilted one, where world z says otherwise), terminates that lane after one
+    step and counts as a fall; just inside either limit (by 0.01 rad, 5 mm), nothing ends."""
+    model, ids, ecfg = baseline_env.robot.mj_model, baseline_env.robot.ids, baseline_env.cfg.env
+    limit, low = ecfg.max_leg_tilt, ecfg.min_torso_height
+    flat = (np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
+
+    def steep(axis: str, tilt: float, torso: np.ndarray, height: float) -> tuple:
+        """A ground turned 95 deg from the leg (only the toe collides: it stays in the air), placed so the torso is
+        `height` above it along its normal, and so far along it that the torso is high above the plane's point."""
+        quat = _axis_quat(axis, tilt - np.deg2rad(95.0))
+        normal = np.asarray(dist.height_above_ground(jnp.eye(3), jnp.zeros(3), jnp.asarray(quat)))  # R e_z
+        uphill = np.array([0.0, 0.0, 1.0]) - normal[2] * normal
+        uphill /= np.linalg.norm(uphill)
+        return torso - height * normal - 0.5 * uphill, quat
+
+    def lanes(cases: list) -> tuple:
+        state = baseline_env.reset(jax.random.PRNGKey(12), ENV_LANES, schedule=dist.fixed_schedule(ENV_LANES))
+        datas, heights, tilts = [], [], []
+        for axis, tilt, torso_z, ground in cases:
+            qpos = np.array(model.qpos0)
+            qpos[:3], qpos[3:7] = [0.0, 0.0, torso_z], _axis_quat(axis, tilt)
+            ground = ground(qpos[:3]) if callable(ground) else ground
+            pos, quat = (jnp.asarray(g, jnp.float32) for g in ground)
+            data = fresh_data(jnp.asarray(qpos, jnp.float32), jnp.zeros(model.nv), pos, quat)
+            s = read_signals(ids, data)
+            datas.append((data, pos, quat))
+            heights.append(float(dist.height_above_ground(s.body_position, pos, quat)))
+            tilts.append(np.asarray(s.leg_angles))
+            assert float(dist.height_above_ground(s.toe_position, pos, quat)) > 0.05  # the toe in the air
+        data, pos, quat = (jax.tree.map(lambda *x: jnp.stack(x), *column) for column in zip(*datas, strict=True))
+        return state.replace(lanes=state.lanes.replace(data=data, ground_pos=pos, ground_quat=quat)), heights, tilts
+
+    lowered = (np.array([0.0, 0.0, -0.4]), flat[1])
+    tilted = (np.zeros(3), _axis_quat("x", np.deg2rad(5.0)))
+    legs, _, leg_tilts = lanes(
+        [
+            ("x", limit + 0.01, 0.6, flat),
+            ("y", -(limit + 0.01), 0.6, tilted),
+            ("x", limit - 0.01, 0.6, flat),
+            ("y", -(limit - 0.01), 0.6, lowered),
+        ]
+    )
+    np.testing.assert_allclose(
+        np.max(np.abs(leg_tilts), axis=1), [limit + 0.01, limit + 0.01, limit - 0.01, limit - 0.01], atol=1e-4
+    )
+    torsos, heights, _ = lanes(
+        [
+            ("x", 0.0, 0.1, lowered),  # world z 0.1 m, 0.5 m above its ground
+            ("x", 0.5, 0.6, lambda torso: steep("x", 0.5, torso, low - 0.005)),
+            ("x", 0.5, 0.6, lambda torso: steep("x", 0.5, torso, low + 0.005)),
+            ("y", -0.5, 0.6, lambda torso: steep("y", -0.5, torso, low - 0.005)),
+        ]
+    )
+    np.testing.assert_allclose(heights, [0.5, low - 0.005, low + 0.005, low - 0.005], atol=1e-4)
+    a, b = (baseline_step(state, ZERO_ACTION) for state in (legs, torsos))
+    for after, fell in ((a, [True, True, False, False]), (b, [False, True, False, True])):
+        np.testing.assert_array_equal(np.asarray(after.terminated), fell)
+        assert not np.asarray(after.truncated).any() and float(after.metrics["nonfinite"]) == 0.0
+        assert float(after.metrics["falls"]) == sum(fell)
+        np.testing.assert_array_equal(np.asarray(after.lanes.steps), np.where(fell, 0, 1))  # the fallen ones reset
+    ended = np.abs(np.asarray(a.lanes.final_obs)[:, [OBS_NAMES.index("A_l_x"), OBS_NAMES.index("A_l_y")]]).max(1)
+    assert np.all(ended[:2] > limit) and np.all(ended[2:] < limit)  # still on their side of the limit after the step

@@ -340,16 +340,62 @@ def test_policy_names_its_model_and_eval_notes_another(straight_run, tmp_path):
 
 
 def test_truncation_bootstraps_and_termination_does_not():
-    """A lane that times out is stored with terminated = 0 and its real final observation."""
-    trainer = make_train(tiny_config())
+    """One iteration of make_train's own program (the tiny run's: ddpg.n_step 5 over K = 5 steps, 5-step episodes)
+    with lane 1 poisoned (non-finite at step 0) and lane 2 spun to fall. Every stored action is
+    clip(actor(obs) + OU noise) of its step, each lane's noise zeroed after its episode ends; the poisoned step is
+    left out of the replay; a window sums up to 5 steps and stops at its lane's episode end or the chunk's; the fall
+    is stored with terminated = 1, the time-outs with terminated = 0 and their real final observation (bootstrap);
+    the last step's reward and next observation are the ones the env returned."""
+    cfg = tiny_config()
+    k, lanes, poisoned, falling = cfg.train.env_steps_per_iter, cfg.train.lanes, 1, 2
+    trainer = make_train(cfg)
     state = trainer.init(jax.random.PRNGKey(3))
-    state, metrics = trainer.iteration(state)  # 5 steps = 0.05 s: every lane truncates at the last step
-    data = jax.tree.map(np.asarray, state.replay.data)
-    last = slice(4 * 8, 5 * 8)
-    assert float(metrics["episodes"]) == 8
-    assert np.all(data.terminated[last] == 0.0)
-    assert not np.allclose(data.next_obs[last], np.asarray(state.env.obs))  # next_obs is the end, not the reset
-    assert np.allclose(data.next_obs[last][:, 12], np.asarray(data.obs[last][:, 12]), atol=0.2)
+    data = state.env.lanes.data
+    qvel = data.qvel.at[poisoned].set(jax.numpy.nan).at[falling, 3].set(25.0)  # rad/s about the torso's x
+    state = state.replace(env=state.env.replace(lanes=state.env.lanes.replace(data=data.replace(qvel=qvel))))
+    before = jax.device_get(state)  # the iteration donates its input's buffers
+    after, metrics = trainer.iteration(state)
+    replay, end = jax.device_get(after.replay), jax.device_get(after.env.lanes)
+    kept = [(t, lane) for t in range(k) for lane in range(lanes) if (t, lane) != (0, poisoned)]
+    assert int(replay.size) == len(kept) == k * lanes - 1  # the non-finite step never reaches the replay
+    stored = {
+        f: {tl: np.asarray(getattr(replay.data, f))[i] for i, tl in enumerate(kept)}
+        for f in ("obs", "action", "reward", "next_obs", "terminated", "steps")
+    }
+    steps = {tl: int(s) for tl, s in stored["steps"].items()}
+    fall = steps[(0, falling)] - 1  # the step the spun lane fell in
+    assert 0 < fall < k - 1 and stored["terminated"][(0, falling)] == 1.0
+    assert float(metrics["falls"]) == 1.0 and float(metrics["nonfinite"]) == 1.0
+    for (t, lane), n in steps.items():
+        ends = fall if lane == falling and t <= fall else k - 1  # its episode's end, or the chunk's
+        assert n == ends - t + 1, (t, lane)
+        assert stored["terminated"][(t, lane)] == (1.0 if ends == fall and lane == falling else 0.0), (t, lane)
+        if ends == k - 1 and lane not in (poisoned, falling):  # a time-out at the chunk's last step
+            np.testing.assert_array_equal(stored["next_obs"][(t, lane)], end.final_obs[lane])
+    assert float(metrics["episodes"]) == lanes  # 6 time-outs at the last step, the fall, the non-finite lane
+    assert not np.allclose(end.final_obs, end.obs)  # the next episodes began: next_obs is the end, not the reset
+    for lane in range(lanes):
+        np.testing.assert_array_equal(stored["reward"][(k - 1, lane)], end.reward[lane])  # the env's last reward
+        if lane != poisoned:
+            np.testing.assert_array_equal(stored["obs"][(0, lane)], before.env.obs[lane])
+    assert not np.allclose(stored["obs"][(fall + 1, falling)], stored["next_obs"][(fall, falling)])  # a new episode
+    # the noise: the iteration's key split as make_train splits it, one OU draw per step, zeroed where done
+    dcfg = cfg.ddpg
+    key = jax.random.split(before.key, 3)[1]
+    ou, done_at = np.zeros((lanes, 2), np.float32), {poisoned: 0, falling: fall}
+    for t in range(k):
+        key, k_noise = jax.random.split(key)
+        eps = np.asarray(jax.random.normal(k_noise, (lanes, 2)))
+        ou = ou + dcfg.noise_theta * (0.0 - ou) + float(before.noise.sigma) * eps
+        here = [lane for lane in range(lanes) if (t, lane) in stored["obs"]]
+        mu = np.asarray(trainer.ddpg.act(before.ddpg, np.stack([stored["obs"][(t, lane)] for lane in here])))
+        for lane, m in zip(here, mu, strict=True):
+            np.testing.assert_allclose(stored["action"][(t, lane)], np.clip(m + ou[lane], -1, 1), atol=1e-5)
+        ended = np.array([done_at.get(lane, k - 1) == t for lane in range(lanes)])
+        ou = np.where(ended[:, None], 0.0, ou)
+    end_noise = np.asarray(after.noise.ou)
+    np.testing.assert_allclose(end_noise, ou, atol=1e-6)
+    assert np.abs(end_noise[[poisoned, falling]]).min() > 0 and np.all(end_noise[[0, 3, 4, 5, 6, 7]] == 0)
 
 
 @pytest.mark.slow  # a second training run in a subprocess (~140 s cold, on 2 cores shared with a training run)

@@ -277,3 +277,4 @@ print("result", rss[10], rss[50], all(math.isfinite(x) for x in losses), nonfini
     print(f"{physics}: RSS {rss10} -> {rss50} MiB, non-finite lanes {nonfinite}")
     assert float(rss50) - float(rss10) < 100, (rss10, rss50)
     assert finite == "True"
+    assert float(nonfinite) == 0.0, nonfinite  # counted over all 50 iterations; none may blow up

@@ -15,18 +15,16 @@ import functools
 import importlib.util
 import sys
 
+import brax  # noqa: F401  # in the dev extra: a missing brax is an install defect, so these tests fail, never skip
+import jax
+import jax.numpy as jnp
+import numpy as np
 import pytest
 
-pytest.importorskip("brax")
-
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-import hopper_mjx.interop.brax_env as brax_env  # noqa: E402
-from hopper_mjx.config import Config, replace  # noqa: E402
-from hopper_mjx.env import HopperEnv  # noqa: E402
-from hopper_mjx.interop.brax_env import BraxHopperEnv, wrap_for_training  # noqa: E402
+import hopper_mjx.interop.brax_env as brax_env
+from hopper_mjx.config import Config, replace
+from hopper_mjx.env import HopperEnv
+from hopper_mjx.interop.brax_env import BraxHopperEnv, wrap_for_training
 
 LANES, STEPS = 4, 60
 # 0.5 s episodes (50 control steps): lanes 0-1 (arms driven hard one way) fall at ~0.26 s; lanes 2-3 (small

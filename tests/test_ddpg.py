@@ -657,6 +657,11 @@ def test_training_the_thrust_output_alone_leaves_the_arm_outputs_exactly():
     start = ddpg.init(jax.random.key(0))
     start = start.replace(actor_params=actor, target_actor_params=actor, average_actor_params=actor)
     update, state = jax.jit(ddpg.update), start
+
+    @jax.jit
+    def q_on(learner, critic_params, obs):  # the mean Q a critic gives the actor's actions on these observations
+        return jnp.mean(ddpg.critic.apply(critic_params, normalize(learner.normalizer, obs), ddpg.act(learner, obs)))
+
     for k in range(5):
         k1, k2, k3 = jax.random.split(jax.random.key(k + 1), 3)
         batch = Transition(
@@ -667,7 +672,11 @@ def test_training_the_thrust_output_alone_leaves_the_arm_outputs_exactly():
             terminated=jnp.zeros(8),
             steps=jnp.ones(8),
         )
-        state, _ = update(state, batch)
+        before_step, (state, metrics) = state, update(state, batch)
+        # the actor stepped up the critic it was fitted against (this update's), on the batch it was fitted to
+        if np.isfinite(float(metrics["actor_loss"])):
+            critic = state.critic_params
+            assert float(q_on(state, critic, batch.obs)) > float(q_on(before_step, critic, batch.obs)), k
     obs = jax.random.normal(jax.random.key(9), (64, 24))
     before, after = ddpg.act(start, obs), ddpg.act(state, obs)
     np.testing.assert_array_equal(after[:, :2], before[:, :2])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -554,3 +555,48 @@ def test_falls_end_the_episode_at_the_limits_over_any_ground(baseline_env, basel
         np.testing.assert_array_equal(np.asarray(after.lanes.steps), np.where(fell, 0, 1))  # the fallen ones reset
     ended = np.abs(np.asarray(a.lanes.final_obs)[:, [OBS_NAMES.index("A_l_x"), OBS_NAMES.index("A_l_y")]]).max(1)
     assert np.all(ended[:2] > limit) and np.all(ended[2:] < limit)  # still on their side of the limit after the step
+
+
+def test_the_whole_reward_of_a_step_by_hand(baseline_env, baseline_step):
+    """env.step_reward for one hand-set state: Eq. 6's r = 60 t [sum of terms] Ts with t = steps x control_dt
+    ('paper', 'paper_fixed'), env.alive_bonus added to the alive term (0 or 1), 'steady' the plain sum at any t;
+    and the default reward of a real step is its terms of the state the step ended in."""
+    lane = jax.tree.map(lambda x: x[0], baseline_env.reset(jax.random.PRNGKey(3), ENV_LANES).lanes)
+    s = read_signals(baseline_env.robot.ids, lane.data).replace(
+        leg_angles=jnp.array([0.05, -0.3]),
+        arm_joint_angles=jnp.array([0.3, -0.2]),
+        arm_world_angles=jnp.array([0.1, 0.2]),
+        body_velocity=jnp.array([0.3, -0.4, 2.0]),
+        yaw_rate=jnp.float32(-0.5),
+    )
+    torques, force = jnp.array([2.0, 0.5, -0.4]), jnp.float32(10.0)  # N*m (T1, T2, T3), mean toe force N
+    weight = baseline_env.body_weight
+
+    def reward(variant: str, bonus: float, steps: int) -> float:
+        env = HopperEnv(replace(baseline_env.cfg, env={"reward": variant, "alive_bonus": bonus}), baseline_env.robot)
+        return float(env.step_reward(s, torques, torques[1:], jnp.int32(FLIGHT), force, jnp.int32(steps))[0])
+
+    legs_arms = (0.6 - 0.05) + (0.6 - 0.3) - 0.3 - 0.2  # Eq. 6's leg and arm joint terms
+    paper = legs_arms + 0.3 * 10.0 + (0.35 - 5 * 0.5) + (0.35 - 5 * 0.4) + 8 * (0.1 + 0.2)  # Fn in N, +8|level|
+    fixed = legs_arms + 0.3 * 10.0 / weight + (0.35 - 5 * 0.5) + (0.35 - 5 * 0.4) - 8 * (0.1 + 0.2)
+    dt = baseline_env.cfg.env.control_dt
+    for steps in (1, 250):
+        t = steps * dt  # s into the episode at the step's end
+        assert reward("paper", 0.0, steps) == pytest.approx(60 * t * paper * dt, rel=1e-5)
+        assert reward("paper_fixed", 0.0, steps) == pytest.approx(60 * t * fixed * dt, rel=1e-5)
+        assert reward("paper", 0.5, steps) == pytest.approx(60 * t * (paper + 0.5) * dt, rel=1e-5)
+    steady = -0.15 * 0.5**2 - 0.15 - 0.1 * 0.5**2 - 0.1 * (0.2 / 0.6) ** 2 - 0.025 * (0.5 + 0.4) - 0.2 - 0.05 * 0.25
+    for steps in (1, 250):
+        assert reward("steady", 0.0, steps) == pytest.approx(1.0 + steady, rel=1e-5)
+        assert reward("steady", 0.5, steps) == pytest.approx(1.5 + steady, rel=1e-5)
+    # one real step of the default ('balance') env, in the air: its reward is the terms of where it ended
+    state = baseline_env.reset(jax.random.PRNGKey(13), ENV_LANES)
+    after = baseline_step(state, ZERO_ACTION)
+    assert not np.asarray(after.done).any() and baseline_env.cfg.env.reward == "balance"
+    end = jax.vmap(partial(read_signals, baseline_env.robot.ids))(after.lanes.data)
+    leg, arm = np.abs(np.asarray(end.leg_angles)), np.abs(np.asarray(end.arm_joint_angles))
+    used = np.abs(np.asarray(after.lanes.torques)[:, 1:]) / baseline_env.cfg.controller.arm_torque_limit
+    by_hand = 1.0 - 0.2 * np.minimum(leg / 0.6, 1).sum(1) - 0.1 * np.minimum(arm / (np.pi / 2), 1).sum(1)
+    by_hand -= 0.1 * np.minimum(used, 1).sum(1)
+    np.testing.assert_allclose(np.asarray(after.reward), by_hand, rtol=1e-5)
+    assert np.all(by_hand < 1.0)  # the terms charged something

@@ -264,8 +264,9 @@ def test_push_sweep_brackets_the_largest_survivable_push(baseline):
     assert result["groups"][0]["survival_rate"] == 1.0  # no push: the baseline hops on
     best = result["max_survivable_force_n"]
     assert best is not None and all(g["survival_rate"] == 1.0 for g in result["groups"] if g["force_n"] <= best)
-    if result["first_failing_force_n"] is not None:
-        assert result["first_failing_force_n"] > best
+    failing = result["first_failing_force_n"]  # 60 N, the grid's top, fells the baseline: there is always one
+    assert failing is not None and best < failing <= best + 60.0 / 3 / 3 + 1e-6  # refined to a third of a step
+    assert next(g for g in result["groups"] if g["force_n"] == failing)["survival_rate"] < 1.0
 
 
 @pytest.mark.slow
@@ -516,3 +517,48 @@ def test_recovery_demonstrations_record_what_the_policy_and_the_search_applied()
     expected = np.where(demos["flight"][lead, None], own, 0.0)
     np.testing.assert_allclose(demos["target"][lead], expected, atol=1e-5)
     assert demos["flight"][lead].any()  # the push lands just before a touchdown: the lead is in flight
+
+
+def test_reported_figures_are_the_recorded_traces(baseline, tmp_path):
+    """results.json's hops, apex heights, distance, torque RMS and saturation shares (and each lane's fall time)
+    equal what the saved trace of the same lanes gives when recomputed here, counting each lane until it ended."""
+    scenario = sc.SCENARIOS["push32"]
+    ev.evaluate([scenario], baseline, SEED, out_dir=tmp_path, figures=False, log=lambda _: None)
+    (r,) = json.loads((tmp_path / "results.json").read_text())
+    trace = ev.Trace.load(tmp_path / f"{scenario.name}_trace.npz")
+    assert trace.seeds.tolist() == r["per_lane"]["seed"]  # every lane recorded
+    alive, h, phase = trace.alive, trace.height, trace.phase
+    assert np.all(np.diff(alive.astype(int), axis=1) <= 0)  # alive until the lane ends, never again
+    last = alive.sum(axis=1) - 1  # each lane's last row in its first episode
+    hops = [int(trace.hops[lane, last[lane]]) for lane in range(LANES)]
+    assert r["per_lane"]["hops"] == hops and r["hops_mean"] == pytest.approx(np.mean(hops))
+    fell = np.asarray(r["per_lane"]["fell"])
+    assert fell.any() and not fell.all(), fell  # a fall and a survivor: the counting must stop at the fall
+    np.testing.assert_array_equal(trace.fell, fell)
+    for lane in np.flatnonzero(fell):
+        assert r["per_lane"]["end_time_s"][lane] == pytest.approx(trace.time[last[lane] + 1])
+    apexes = [  # a flight row higher than the row before and not lower than the row after
+        h[lane, t - 1]
+        for lane in range(LANES)
+        for t in range(2, trace.time.size)
+        if alive[lane, t]
+        and phase[lane, t - 1] == ctl.FLIGHT
+        and h[lane, t - 1] > h[lane, t - 2]
+        and h[lane, t - 1] >= h[lane, t]
+    ]
+    assert r["apexes"] == len(apexes) > 4 * LANES
+    assert r["apex_height_mean_m"] == pytest.approx(np.mean(apexes), rel=1e-5)
+    assert r["apex_height_std_m"] == pytest.approx(np.std(apexes), rel=1e-3, abs=1e-5)
+    # the rollout reads the torso's position sensor, computed before the step's last physics substep moved it:
+    # with MuJoCo's Euler step that is the recorded position less one timestep of the recorded velocity
+    sensor = trace.body_pos[..., :2] - baseline.cfg.robot.timestep * trace.qvel[..., :2]
+    xy = np.where(alive[..., None], sensor, np.nan)
+    steps = np.linalg.norm(np.diff(np.concatenate([np.zeros((LANES, 1, 2)), xy], axis=1), axis=1), axis=-1)
+    assert r["distance_m"] == pytest.approx(np.nansum(steps, axis=1).mean(), rel=1e-5)
+    torques = trace.torques[alive]  # (live rows, 3) N*m
+    limits = np.asarray(trace.torque_limits)
+    for i, name in enumerate(("t1", "t2", "t3")):
+        assert r[f"torque_rms_{name}_nm"] == pytest.approx(np.sqrt(np.mean(torques[:, i] ** 2)), rel=1e-5)
+        saturated = np.abs(torques[:, i]) >= limits[i] * (1 - 1e-4)
+        assert r[f"saturation_{name}"] == pytest.approx(saturated.mean(), abs=1e-9)
+    assert 0.0 < r["saturation_t2"] < 1.0  # the flight controller saturates the arms sometimes, not always

@@ -339,7 +339,44 @@ def test_policy_names_its_model_and_eval_notes_another(straight_run, tmp_path):
     assert any("is not the one the policy was trained on" in note for note in notes)
 
 
-def test_truncation_bootstraps_and_termination_does_not():
+@pytest.fixture(scope="module")
+def tiny_trainer():
+    """make_train(tiny_config()) traced once for the tests that only init and iterate it."""
+    return make_train(tiny_config())
+
+
+def test_resets_draw_every_start_the_config_allows(tiny_trainer):
+    """Over 256 lanes of fresh starts (the quick preset's ranges): the toe's drop height, the torso's tilt, the
+    horizontal speed, the heading and both arm angles lie within their env config ranges and reach across them
+    (every eighth of each range holds some), and nothing else moves."""
+    env, ecfg = tiny_trainer.env, tiny_trainer.cfg.env
+    model, ids = env.robot.mj_model, env.robot.ids
+    lanes = jax.device_get([tiny_trainer.init(jax.random.PRNGKey(100 + i)).env.lanes for i in range(32)])
+    qpos = np.concatenate([x.data.qpos for x in lanes])
+    qvel = np.concatenate([x.data.qvel for x in lanes])
+    toe_z = np.concatenate([x.data.site_xpos[:, ids.toe_site, 2] for x in lanes])
+    assert np.all(np.concatenate([x.ground_pos for x in lanes]) == 0.0)  # on the flat ground at z = 0
+    w, x, y, z = qpos[:, 3:7].T
+    drawn = {
+        "drop height (m)": (toe_z - model.geom_size[ids.toe_geom][0], ecfg.drop_height_min, ecfg.drop_height_max),
+        "tilt (deg)": (np.degrees(np.arccos(np.clip(1 - 2 * (x**2 + y**2), -1, 1))), 0.0, ecfg.init_tilt_deg),
+        "speed (m/s)": (np.linalg.norm(qvel[:, :3], axis=1), 0.0, ecfg.init_speed),
+        "yaw (deg)": (np.degrees(2 * np.arctan2(z, w)), -ecfg.init_yaw_deg, ecfg.init_yaw_deg),  # q = yaw x tilt
+        "arm 1 (deg)": (np.degrees(qpos[:, ids.arm1_qpos]), -ecfg.init_arm_deg, ecfg.init_arm_deg),
+        "arm 2 (deg)": (np.degrees(qpos[:, ids.arm2_qpos]), -ecfg.init_arm_deg, ecfg.init_arm_deg),
+    }
+    assert len(toe_z) == 256 and ecfg.init_yaw_deg == 180.0 and ecfg.init_arm_deg == 30.0  # ranges worth testing
+    for name, (values, lo, hi) in drawn.items():
+        tol = 1e-4 * max(1.0, hi - lo)
+        assert values.min() >= lo - tol and values.max() <= hi + tol, (name, values.min(), values.max())
+        counts, _ = np.histogram(values, bins=8, range=(lo, hi))
+        assert counts.min() > 0, (name, counts)
+    assert np.all(qvel[:, 2] == 0.0) and np.all(qvel[:, 3:] == 0.0)  # horizontal speed only, nothing turning
+    others = [i for i in range(7, model.nq) if i not in (ids.arm1_qpos, ids.arm2_qpos)]  # the leg's joints
+    np.testing.assert_allclose(qpos[:, others], np.broadcast_to(model.qpos0[others], (256, len(others))), atol=1e-7)
+
+
+def test_truncation_bootstraps_and_termination_does_not(tiny_trainer):
     """One iteration of make_train's own program (the tiny run's: ddpg.n_step 5 over K = 5 steps, 5-step episodes)
     with lane 1 poisoned (non-finite at step 0) and lane 2 spun to fall. Every stored action is
     clip(actor(obs) + OU noise) of its step, each lane's noise zeroed after its episode ends; the poisoned step is
@@ -348,7 +385,7 @@ def test_truncation_bootstraps_and_termination_does_not():
     the last step's reward and next observation are the ones the env returned."""
     cfg = tiny_config()
     k, lanes, poisoned, falling = cfg.train.env_steps_per_iter, cfg.train.lanes, 1, 2
-    trainer = make_train(cfg)
+    trainer = tiny_trainer
     state = trainer.init(jax.random.PRNGKey(3))
     data = state.env.lanes.data
     qvel = data.qvel.at[poisoned].set(jax.numpy.nan).at[falling, 3].set(25.0)  # rad/s about the torso's x

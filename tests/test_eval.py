@@ -285,6 +285,28 @@ def test_policy_runs_inside_jax_like_the_numpy_policy(tmp_path, capsys):
     np.testing.assert_allclose(trace.torques[0, flight, 1:], expected, atol=1e-4)
 
 
+def test_the_rollouts_policy_inside_jax_is_the_numpy_policy(tmp_path):
+    """What the compiled rollout evaluates for a policy (its weights as `policy_params`, through mlp_forward in
+    jax.numpy under jit) equals NumpyPolicy on the same observations, clipped ones included. Fast stand-in for the
+    slow test_policy_runs_inside_jax_like_the_numpy_policy, which runs it through eval.py."""
+    import jax
+    import jax.numpy as jnp
+
+    from hopper_mjx.numpy_policy import mlp_forward
+
+    path, rng = write_policy(tmp_path / "policy.npz", hidden=16, seed=3), np.random.default_rng(5)
+    arrays = dict(np.load(path, allow_pickle=False))
+    arrays["obs_mean"] = rng.normal(0.0, 1.0, OBS_DIM).astype(np.float32)  # a normalizer that is not the identity
+    arrays["obs_var"] = rng.uniform(0.2, 4.0, OBS_DIM).astype(np.float32)
+    np.savez(path, **arrays)
+    policy = ev.load_policy(path)
+    params = ev.policy_params(policy)
+    obs = rng.normal(0.0, 4.0, (64, OBS_DIM)).astype(np.float32)  # some past the clip of 5 standard deviations
+    inside = jax.jit(lambda p, o: mlp_forward(*p, o, jnp))(params, jnp.asarray(obs))
+    np.testing.assert_allclose(np.asarray(inside), policy(obs), atol=1e-5)  # float32 sums in another order
+    assert np.abs(policy(obs)).max() > 0.5  # a policy that acts, not one near zero
+
+
 def test_seeds_in_batches_equal_one_batch(baseline):
     """8 seeds run as 2 batches of 4 give exactly the per-lane results of two separate 4-seed runs: each lane
     depends on its own seed only, whatever batch it runs in (the same compiled 4-lane rollout serves both)."""

@@ -416,6 +416,15 @@ def test_truncation_bootstraps_and_termination_does_not(tiny_trainer):
         if lane != poisoned:
             np.testing.assert_array_equal(stored["obs"][(0, lane)], before.env.obs[lane])
     assert not np.allclose(stored["obs"][(fall + 1, falling)], stored["next_obs"][(fall, falling)])  # a new episode
+    # the 5-step sums: each window's reward less gamma x the next window's is its own step's reward, and those
+    # add up to the returns of the episodes that ended, as the env itself summed them
+    reward, gamma = stored["reward"], cfg.ddpg.gamma
+    one_step = {
+        (t, lane): reward[(t, lane)] - (gamma * reward[(t + 1, lane)] if n > 1 else 0.0)
+        for (t, lane), n in steps.items()
+    }
+    ended = [tl for tl in one_step if tl[1] not in (poisoned, falling) or (tl[1] == falling and tl[0] <= fall)]
+    assert float(metrics["episode_return"]) == pytest.approx(sum(one_step[tl] for tl in ended), rel=1e-4, abs=1e-4)
     # the noise: the iteration's key split as make_train splits it, one OU draw per step, zeroed where done
     dcfg = cfg.ddpg
     key = jax.random.split(before.key, 3)[1]

@@ -600,3 +600,38 @@ def test_the_whole_reward_of_a_step_by_hand(baseline_env, baseline_step):
     by_hand -= 0.1 * np.minimum(used, 1).sum(1)
     np.testing.assert_allclose(np.asarray(after.reward), by_hand, rtol=1e-5)
     assert np.all(by_hand < 1.0)  # the terms charged something
+
+
+def test_resetting_only_the_ended_lanes_equals_the_full_reset_fast(baseline_env):
+    """env.reset_chunk (on by default) without a physics step: with a chunk of 2 of 4 lanes, one or two ended lanes
+    take the reset of only those, three the pass over all lanes; every time the ended lanes are what a full reset
+    draws from their own keys (the shared reset's lanes, for keys made to be its), keeping what ended them, and
+    the others are untouched. (The slow test runs it through real steps and the time limit.)"""
+    env = HopperEnv(replace(baseline_env.cfg, env={"reset_chunk": 2}), baseline_env.robot)
+    key = jax.random.PRNGKey(14)
+    fresh = jax.device_get(baseline_env.reset(key, ENV_LANES).lanes)  # reset_lane of each of split(key, lanes)
+    state = baseline_env.reset(jax.random.PRNGKey(15), ENV_LANES)
+    ended = state.lanes.replace(
+        key=jax.random.split(key, ENV_LANES),
+        steps=jnp.arange(5, 5 + ENV_LANES, dtype=jnp.int32),
+        final_obs=state.lanes.final_obs + 1.0,
+        reward=jnp.arange(ENV_LANES, dtype=jnp.float32),
+        terminated=jnp.array([True, False, True, False]),
+        truncated=jnp.array([False, True, False, True]),
+    )
+    reset_done = jax.jit(lambda lanes, done: env._reset_done(lanes, done, state.ranges))
+    kept = ("final_obs", "reward", "terminated", "truncated", "nonfinite")  # what ended the lane stays readable
+    before = jax.device_get(ended)
+    for done in ([False, True, False, False], [True, False, False, True], [True, True, True, False]):
+        after = jax.device_get(reset_done(ended, jnp.asarray(done)))
+        expected = fresh.replace(**{name: getattr(before, name) for name in kept})
+        expected = jax.tree.map(
+            lambda f, b, d=done: np.where(np.reshape(d, (-1,) + (1,) * (f.ndim - 1)), f, b), expected, before
+        )
+        for (path, a), (_, b) in zip(
+            jax.tree_util.tree_flatten_with_path(after)[0],
+            jax.tree_util.tree_flatten_with_path(expected)[0],
+            strict=True,
+        ):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=f"{done} {jax.tree_util.keystr(path)}")
+        np.testing.assert_array_equal(after.steps, np.where(done, 0, before.steps))

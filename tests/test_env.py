@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -482,3 +483,155 @@ def test_thrust_correction_adds_the_third_action_to_the_jump_pd_in_every_phase(b
     for bad in (-1.0, 73.0, float("nan")):  # 73 N*m: above the four-link limit (72)
         with pytest.raises(ConfigError, match="thrust_correction"):
             replace(cfg, env={"thrust_correction": bad})
+
+
+def _axis_quat(axis: str, angle: float) -> np.ndarray:
+    """(w, x, y, z) of a turn by `angle` rad about world x or y."""
+    unit = {"x": [1.0, 0.0, 0.0], "y": [0.0, 1.0, 0.0]}[axis]
+    return np.array([np.cos(angle / 2), *(np.sin(angle / 2) * np.asarray(unit))])
+
+
+def test_falls_end_the_episode_at_the_limits_over_any_ground(baseline_env, baseline_step, fresh_data):
+    """A leg tilted just past env.max_leg_tilt (about x or y), or a torso just below env.min_torso_height above its
+    lane's ground (a lowered one, a steep tilted one, where world z says otherwise), terminates that lane after one
+    step and counts as a fall; just inside either limit (by 0.01 rad, 5 mm), nothing ends."""
+    model, ids, ecfg = baseline_env.robot.mj_model, baseline_env.robot.ids, baseline_env.cfg.env
+    limit, low = ecfg.max_leg_tilt, ecfg.min_torso_height
+    flat = (np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
+
+    def steep(axis: str, tilt: float, torso: np.ndarray, height: float) -> tuple:
+        """A ground turned 95 deg from the leg (only the toe collides: it stays in the air), placed so the torso is
+        `height` above it along its normal, and so far along it that the torso is high above the plane's point."""
+        quat = _axis_quat(axis, tilt - np.deg2rad(95.0))
+        normal = np.asarray(dist.height_above_ground(jnp.eye(3), jnp.zeros(3), jnp.asarray(quat)))  # R e_z
+        uphill = np.array([0.0, 0.0, 1.0]) - normal[2] * normal
+        uphill /= np.linalg.norm(uphill)
+        return torso - height * normal - 0.5 * uphill, quat
+
+    def lanes(cases: list) -> tuple:
+        state = baseline_env.reset(jax.random.PRNGKey(12), ENV_LANES, schedule=dist.fixed_schedule(ENV_LANES))
+        datas, heights, tilts = [], [], []
+        for axis, tilt, torso_z, ground in cases:
+            qpos = np.array(model.qpos0)
+            qpos[:3], qpos[3:7] = [0.0, 0.0, torso_z], _axis_quat(axis, tilt)
+            ground = ground(qpos[:3]) if callable(ground) else ground
+            pos, quat = (jnp.asarray(g, jnp.float32) for g in ground)
+            data = fresh_data(jnp.asarray(qpos, jnp.float32), jnp.zeros(model.nv), pos, quat)
+            s = read_signals(ids, data)
+            datas.append((data, pos, quat))
+            heights.append(float(dist.height_above_ground(s.body_position, pos, quat)))
+            tilts.append(np.asarray(s.leg_angles))
+            assert float(dist.height_above_ground(s.toe_position, pos, quat)) > 0.05  # the toe in the air
+        data, pos, quat = (jax.tree.map(lambda *x: jnp.stack(x), *column) for column in zip(*datas, strict=True))
+        return state.replace(lanes=state.lanes.replace(data=data, ground_pos=pos, ground_quat=quat)), heights, tilts
+
+    lowered = (np.array([0.0, 0.0, -0.4]), flat[1])
+    tilted = (np.zeros(3), _axis_quat("x", np.deg2rad(5.0)))
+    legs, _, leg_tilts = lanes(
+        [
+            ("x", limit + 0.01, 0.6, flat),
+            ("y", -(limit + 0.01), 0.6, tilted),
+            ("x", limit - 0.01, 0.6, flat),
+            ("y", -(limit - 0.01), 0.6, lowered),
+        ]
+    )
+    np.testing.assert_allclose(
+        np.max(np.abs(leg_tilts), axis=1), [limit + 0.01, limit + 0.01, limit - 0.01, limit - 0.01], atol=1e-4
+    )
+    torsos, heights, _ = lanes(
+        [
+            ("x", 0.0, 0.1, lowered),  # world z 0.1 m, 0.5 m above its ground
+            ("x", 0.5, 0.6, lambda torso: steep("x", 0.5, torso, low - 0.005)),
+            ("x", 0.5, 0.6, lambda torso: steep("x", 0.5, torso, low + 0.005)),
+            ("y", -0.5, 0.6, lambda torso: steep("y", -0.5, torso, low - 0.005)),
+        ]
+    )
+    np.testing.assert_allclose(heights, [0.5, low - 0.005, low + 0.005, low - 0.005], atol=1e-4)
+    a, b = (baseline_step(state, ZERO_ACTION) for state in (legs, torsos))
+    for after, fell in ((a, [True, True, False, False]), (b, [False, True, False, True])):
+        np.testing.assert_array_equal(np.asarray(after.terminated), fell)
+        assert not np.asarray(after.truncated).any() and float(after.metrics["nonfinite"]) == 0.0
+        assert float(after.metrics["falls"]) == sum(fell)
+        np.testing.assert_array_equal(np.asarray(after.lanes.steps), np.where(fell, 0, 1))  # the fallen ones reset
+    ended = np.abs(np.asarray(a.lanes.final_obs)[:, [OBS_NAMES.index("A_l_x"), OBS_NAMES.index("A_l_y")]]).max(1)
+    assert np.all(ended[:2] > limit) and np.all(ended[2:] < limit)  # still on their side of the limit after the step
+
+
+def test_the_whole_reward_of_a_step_by_hand(baseline_env, baseline_step):
+    """env.step_reward for one hand-set state: Eq. 6's r = 60 t [sum of terms] Ts with t = steps x control_dt
+    ('paper', 'paper_fixed'), env.alive_bonus added to the alive term (0 or 1), 'steady' the plain sum at any t;
+    and the default reward of a real step is its terms of the state the step ended in."""
+    lane = jax.tree.map(lambda x: x[0], baseline_env.reset(jax.random.PRNGKey(3), ENV_LANES).lanes)
+    s = read_signals(baseline_env.robot.ids, lane.data).replace(
+        leg_angles=jnp.array([0.05, -0.3]),
+        arm_joint_angles=jnp.array([0.3, -0.2]),
+        arm_world_angles=jnp.array([0.1, 0.2]),
+        body_velocity=jnp.array([0.3, -0.4, 2.0]),
+        yaw_rate=jnp.float32(-0.5),
+    )
+    torques, force = jnp.array([2.0, 0.5, -0.4]), jnp.float32(10.0)  # N*m (T1, T2, T3), mean toe force N
+    weight = baseline_env.body_weight
+
+    def reward(variant: str, bonus: float, steps: int) -> float:
+        env = HopperEnv(replace(baseline_env.cfg, env={"reward": variant, "alive_bonus": bonus}), baseline_env.robot)
+        return float(env.step_reward(s, torques, torques[1:], jnp.int32(FLIGHT), force, jnp.int32(steps))[0])
+
+    legs_arms = (0.6 - 0.05) + (0.6 - 0.3) - 0.3 - 0.2  # Eq. 6's leg and arm joint terms
+    paper = legs_arms + 0.3 * 10.0 + (0.35 - 5 * 0.5) + (0.35 - 5 * 0.4) + 8 * (0.1 + 0.2)  # Fn in N, +8|level|
+    fixed = legs_arms + 0.3 * 10.0 / weight + (0.35 - 5 * 0.5) + (0.35 - 5 * 0.4) - 8 * (0.1 + 0.2)
+    dt = baseline_env.cfg.env.control_dt
+    for steps in (1, 250):
+        t = steps * dt  # s into the episode at the step's end
+        assert reward("paper", 0.0, steps) == pytest.approx(60 * t * paper * dt, rel=1e-5)
+        assert reward("paper_fixed", 0.0, steps) == pytest.approx(60 * t * fixed * dt, rel=1e-5)
+        assert reward("paper", 0.5, steps) == pytest.approx(60 * t * (paper + 0.5) * dt, rel=1e-5)
+    steady = -0.15 * 0.5**2 - 0.15 - 0.1 * 0.5**2 - 0.1 * (0.2 / 0.6) ** 2 - 0.025 * (0.5 + 0.4) - 0.2 - 0.05 * 0.25
+    for steps in (1, 250):
+        assert reward("steady", 0.0, steps) == pytest.approx(1.0 + steady, rel=1e-5)
+        assert reward("steady", 0.5, steps) == pytest.approx(1.5 + steady, rel=1e-5)
+    # one real step of the default ('balance') env, in the air: its reward is the terms of where it ended
+    state = baseline_env.reset(jax.random.PRNGKey(13), ENV_LANES)
+    after = baseline_step(state, ZERO_ACTION)
+    assert not np.asarray(after.done).any() and baseline_env.cfg.env.reward == "balance"
+    end = jax.vmap(partial(read_signals, baseline_env.robot.ids))(after.lanes.data)
+    leg, arm = np.abs(np.asarray(end.leg_angles)), np.abs(np.asarray(end.arm_joint_angles))
+    used = np.abs(np.asarray(after.lanes.torques)[:, 1:]) / baseline_env.cfg.controller.arm_torque_limit
+    by_hand = 1.0 - 0.2 * np.minimum(leg / 0.6, 1).sum(1) - 0.1 * np.minimum(arm / (np.pi / 2), 1).sum(1)
+    by_hand -= 0.1 * np.minimum(used, 1).sum(1)
+    np.testing.assert_allclose(np.asarray(after.reward), by_hand, rtol=1e-5)
+    assert np.all(by_hand < 1.0)  # the terms charged something
+
+
+def test_resetting_only_the_ended_lanes_equals_the_full_reset_fast(baseline_env):
+    """env.reset_chunk (on by default) without a physics step: with a chunk of 2 of 4 lanes, one or two ended lanes
+    take the reset of only those, three the pass over all lanes; every time the ended lanes are what a full reset
+    draws from their own keys (the shared reset's lanes, for keys made to be its), keeping what ended them, and
+    the others are untouched. (The slow test runs it through real steps and the time limit.)"""
+    env = HopperEnv(replace(baseline_env.cfg, env={"reset_chunk": 2}), baseline_env.robot)
+    key = jax.random.PRNGKey(14)
+    fresh = jax.device_get(baseline_env.reset(key, ENV_LANES).lanes)  # reset_lane of each of split(key, lanes)
+    state = baseline_env.reset(jax.random.PRNGKey(15), ENV_LANES)
+    ended = state.lanes.replace(
+        key=jax.random.split(key, ENV_LANES),
+        steps=jnp.arange(5, 5 + ENV_LANES, dtype=jnp.int32),
+        final_obs=state.lanes.final_obs + 1.0,
+        reward=jnp.arange(ENV_LANES, dtype=jnp.float32),
+        terminated=jnp.array([True, False, True, False]),
+        truncated=jnp.array([False, True, False, True]),
+    )
+    reset_done = jax.jit(lambda lanes, done: env._reset_done(lanes, done, state.ranges))
+    kept = ("final_obs", "reward", "terminated", "truncated", "nonfinite")  # what ended the lane stays readable
+    before = jax.device_get(ended)
+    for done in ([False, True, False, False], [True, False, False, True], [True, True, True, False]):
+        after = jax.device_get(reset_done(ended, jnp.asarray(done)))
+        expected = fresh.replace(**{name: getattr(before, name) for name in kept})
+        expected = jax.tree.map(
+            lambda f, b, d=done: np.where(np.reshape(d, (-1,) + (1,) * (f.ndim - 1)), f, b), expected, before
+        )
+        for (path, a), (_, b) in zip(
+            jax.tree_util.tree_flatten_with_path(after)[0],
+            jax.tree_util.tree_flatten_with_path(expected)[0],
+            strict=True,
+        ):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=f"{done} {jax.tree_util.keystr(path)}")
+        np.testing.assert_array_equal(after.steps, np.where(done, 0, before.steps))

@@ -297,8 +297,9 @@ def test_push_sweep_brackets_the_largest_survivable_push(baseline):
     assert result["groups"][0]["survival_rate"] == 1.0  # no push: the baseline hops on
     best = result["max_survivable_force_n"]
     assert best is not None and all(g["survival_rate"] == 1.0 for g in result["groups"] if g["force_n"] <= best)
-    if result["first_failing_force_n"] is not None:
-        assert result["first_failing_force_n"] > best
+    failing = result["first_failing_force_n"]  # 60 N, the grid's top, fells the baseline: there is always one
+    assert failing is not None and best < failing <= best + 60.0 / 3 / 3 + 1e-6  # refined to a third of a step
+    assert next(g for g in result["groups"] if g["force_n"] == failing)["survival_rate"] < 1.0
 
 
 @pytest.mark.slow
@@ -315,6 +316,28 @@ def test_policy_runs_inside_jax_like_the_numpy_policy(tmp_path, capsys):
     assert flight.size > 10
     expected = policy(trace.obs[0, flight - 1]) * policy.action_scale  # N*m, from the obs the policy saw
     np.testing.assert_allclose(trace.torques[0, flight, 1:], expected, atol=1e-4)
+
+
+def test_the_rollouts_policy_inside_jax_is_the_numpy_policy(tmp_path):
+    """What the compiled rollout evaluates for a policy (its weights as `policy_params`, through mlp_forward in
+    jax.numpy under jit) equals NumpyPolicy on the same observations, clipped ones included. Fast stand-in for the
+    slow test_policy_runs_inside_jax_like_the_numpy_policy, which runs it through eval.py."""
+    import jax
+    import jax.numpy as jnp
+
+    from hopper_mjx.numpy_policy import mlp_forward
+
+    path, rng = write_policy(tmp_path / "policy.npz", hidden=16, seed=3), np.random.default_rng(5)
+    arrays = dict(np.load(path, allow_pickle=False))
+    arrays["obs_mean"] = rng.normal(0.0, 1.0, OBS_DIM).astype(np.float32)  # a normalizer that is not the identity
+    arrays["obs_var"] = rng.uniform(0.2, 4.0, OBS_DIM).astype(np.float32)
+    np.savez(path, **arrays)
+    policy = ev.load_policy(path)
+    params = ev.policy_params(policy)
+    obs = rng.normal(0.0, 4.0, (64, OBS_DIM)).astype(np.float32)  # some past the clip of 5 standard deviations
+    inside = jax.jit(lambda p, o: mlp_forward(*p, o, jnp))(params, jnp.asarray(obs))
+    np.testing.assert_allclose(np.asarray(inside), policy(obs), atol=1e-5)  # float32 sums in another order
+    assert np.abs(policy(obs)).max() > 0.5  # a policy that acts, not one near zero
 
 
 def test_seeds_in_batches_equal_one_batch(baseline):
@@ -549,3 +572,48 @@ def test_recovery_demonstrations_record_what_the_policy_and_the_search_applied()
     expected = np.where(demos["flight"][lead, None], own, 0.0)
     np.testing.assert_allclose(demos["target"][lead], expected, atol=1e-5)
     assert demos["flight"][lead].any()  # the push lands just before a touchdown: the lead is in flight
+
+
+def test_reported_figures_are_the_recorded_traces(baseline, tmp_path):
+    """results.json's hops, apex heights, distance, torque RMS and saturation shares (and each lane's fall time)
+    equal what the saved trace of the same lanes gives when recomputed here, counting each lane until it ended."""
+    scenario = sc.SCENARIOS["push32"]
+    ev.evaluate([scenario], baseline, SEED, out_dir=tmp_path, figures=False, log=lambda _: None)
+    (r,) = json.loads((tmp_path / "results.json").read_text())
+    trace = ev.Trace.load(tmp_path / f"{scenario.name}_trace.npz")
+    assert trace.seeds.tolist() == r["per_lane"]["seed"]  # every lane recorded
+    alive, h, phase = trace.alive, trace.height, trace.phase
+    assert np.all(np.diff(alive.astype(int), axis=1) <= 0)  # alive until the lane ends, never again
+    last = alive.sum(axis=1) - 1  # each lane's last row in its first episode
+    hops = [int(trace.hops[lane, last[lane]]) for lane in range(LANES)]
+    assert r["per_lane"]["hops"] == hops and r["hops_mean"] == pytest.approx(np.mean(hops))
+    fell = np.asarray(r["per_lane"]["fell"])
+    assert fell.any() and not fell.all(), fell  # a fall and a survivor: the counting must stop at the fall
+    np.testing.assert_array_equal(trace.fell, fell)
+    for lane in np.flatnonzero(fell):
+        assert r["per_lane"]["end_time_s"][lane] == pytest.approx(trace.time[last[lane] + 1])
+    apexes = [  # a flight row higher than the row before and not lower than the row after
+        h[lane, t - 1]
+        for lane in range(LANES)
+        for t in range(2, trace.time.size)
+        if alive[lane, t]
+        and phase[lane, t - 1] == ctl.FLIGHT
+        and h[lane, t - 1] > h[lane, t - 2]
+        and h[lane, t - 1] >= h[lane, t]
+    ]
+    assert r["apexes"] == len(apexes) > 4 * LANES
+    assert r["apex_height_mean_m"] == pytest.approx(np.mean(apexes), rel=1e-5)
+    assert r["apex_height_std_m"] == pytest.approx(np.std(apexes), rel=1e-3, abs=1e-5)
+    # the rollout reads the torso's position sensor, computed before the step's last physics substep moved it:
+    # with MuJoCo's Euler step that is the recorded position less one timestep of the recorded velocity
+    sensor = trace.body_pos[..., :2] - baseline.cfg.robot.timestep * trace.qvel[..., :2]
+    xy = np.where(alive[..., None], sensor, np.nan)
+    steps = np.linalg.norm(np.diff(np.concatenate([np.zeros((LANES, 1, 2)), xy], axis=1), axis=1), axis=-1)
+    assert r["distance_m"] == pytest.approx(np.nansum(steps, axis=1).mean(), rel=1e-5)
+    torques = trace.torques[alive]  # (live rows, 3) N*m
+    limits = np.asarray(trace.torque_limits)
+    for i, name in enumerate(("t1", "t2", "t3")):
+        assert r[f"torque_rms_{name}_nm"] == pytest.approx(np.sqrt(np.mean(torques[:, i] ** 2)), rel=1e-5)
+        saturated = np.abs(torques[:, i]) >= limits[i] * (1 - 1e-4)
+        assert r[f"saturation_{name}"] == pytest.approx(saturated.mean(), abs=1e-9)
+    assert 0.0 < r["saturation_t2"] < 1.0  # the flight controller saturates the arms sometimes, not always

@@ -18,12 +18,14 @@ from flax import struct
 from hopper_mjx import control as ctl
 from hopper_mjx.config import Config, ConfigError
 from hopper_mjx.control import disturbances as dist
+from hopper_mjx.control.torques import action_torques, arm_torques, corrects_stance
+from hopper_mjx.control.torques import hybrid_torques as controller_torques
 from hopper_mjx.reward import REWARD_TERMS, reward_terms, step_reward
 from hopper_mjx.sim.c_physics import CData, LaneData
 from hopper_mjx.sim.engine import mjx, mujoco
 from hopper_mjx.sim.physics import apply_inputs, check_lanes, lane_is_finite, lane_step
 from hopper_mjx.sim.robot import Robot, load_robot
-from hopper_mjx.sim.signals import OBS_DIM, Signals, observation, read_signals
+from hopper_mjx.sim.signals import OBS_DIM, Signals, has_fallen, in_obs_frame, policy_observation, read_signals
 
 ACTION_DIM = 2  # (T2, T3), each in [-1, 1], times env.action_scale N*m; env.thrust_correction adds a third (T1)
 IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
@@ -78,17 +80,6 @@ class EnvState:
     @property
     def done(self) -> jax.Array:
         return self.lanes.terminated | self.lanes.truncated
-
-
-def corrects_stance(cfg: Config) -> bool:
-    """The action also adds env.stance_correction of itself to the stance PD's arm torques (a learned flight
-    controller that does not act in every phase): the one rule the env, the cloning and the recovery search share."""
-    ecfg = cfg.env
-    return (
-        ecfg.flight_controller in ("policy", "residual")
-        and ecfg.stance_correction > 0.0
-        and not ecfg.policy_in_all_phases
-    )
 
 
 def action_scale(cfg: Config) -> tuple[float, ...]:
@@ -263,16 +254,11 @@ class HopperEnv:
 
     def _in_obs_frame(self, s: Signals) -> Signals:
         """The signals in env.obs_frame's axes: world axes (Table 1 as printed) or the torso's heading frame."""
-        return s.in_heading_frame() if self.cfg.env.obs_frame == "heading" else s
+        return in_obs_frame(s, self.cfg.env.obs_frame)
 
     def _observe(self, s: Signals, torques: jax.Array, ground_pos: jax.Array, ground_quat: jax.Array) -> jax.Array:
-        """Table 1's 24 observations as the policy sees them: in env.obs_frame, with the toe's height measured
-        from the world's z = 0 or, with env.toe_height = 'ground', from this lane's ground under the toe."""
-        seen = self._in_obs_frame(s)
-        if self.cfg.env.toe_height == "ground":
-            height = dist.height_above_ground(s.toe_position, ground_pos, ground_quat)
-            seen = seen.replace(toe_position=seen.toe_position.at[2].set(height))
-        return observation(seen, torques)
+        """Table 1's 24 observations as the policy sees them (signals.policy_observation, shared with deploy)."""
+        return policy_observation(s, torques, ground_pos, ground_quat, self.cfg.env.obs_frame, self.cfg.env.toe_height)
 
     @property
     def _learned(self) -> bool:
@@ -284,43 +270,16 @@ class HopperEnv:
         return corrects_stance(self.cfg)
 
     def _arm_torques(self, s: Signals, seen: Signals, action: jax.Array, phase: jax.Array) -> jax.Array:
-        """(T2, T3): the flight controller's in flight, the stance PD's in contact (N*m).
-
-        `s` is in world axes (the baseline turns it into the heading frame itself); `seen` in env.obs_frame,
-        the frame the policy observes and the stance PD's risky-landing test reads its leg angles in."""
-        ccfg, ecfg = self.cfg.controller, self.cfg.env
-        baseline = ctl.baseline_flight_torques(s.leg_angles, s.leg_rates, s.body_velocity, ccfg, s.yaw)
-        flight = {
-            "policy": action,
-            "baseline": baseline,
-            "residual": ctl.saturate(baseline + action, ccfg.arm_torque_limit),
-            "none": jnp.zeros(2),
-        }[ecfg.flight_controller]
-        if ecfg.policy_in_all_phases and self._learned:
-            return flight
-        # arm 1 turns about y (pairs with the leg angle about y), arm 2 about x.
-        stance = ctl.arm_torque(seen.arm_world_angles, seen.arm_world_rates, seen.leg_angles[::-1], ccfg)
-        if self._corrects_stance:
-            stance = ctl.saturate(stance + ecfg.stance_correction * action, ccfg.arm_torque_limit)
-        return jnp.where(phase == ctl.FLIGHT, flight, stance)
+        """(T2, T3) of control.torques.arm_torques for this env's config (N*m)."""
+        return arm_torques(self.cfg, s, seen, action, phase)
 
     def hybrid_torques(
         self, s: Signals, phase: jax.Array, action: jax.Array, thrust: jax.Array | float = 0.0
     ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
         """The hybrid controller of one physics substep: (new phase, touchdown, lift-off, torques (T1, T2, T3) N*m).
 
-        The phase detector, the jump PD (T1, Eq. 1-3) plus the learned `thrust` (N*m, env.thrust_correction) and
-        the arm torques (`action`, N*m): the flight controller's in flight, the stance PD's (Eq. 4-5) in contact."""
-        ccfg = self.cfg.controller
-        new_phase = ctl.detect_phase(phase, s.toe_force, s.spring_rate, ccfg)
-        touchdown = (phase == ctl.FLIGHT) & (new_phase != ctl.FLIGHT)
-        liftoff = (phase != ctl.FLIGHT) & (new_phase == ctl.FLIGHT)
-        t1 = ctl.jump_torque(new_phase, s.alpha, s.alpha_rate, s.spring_d, s.spring_rate, ccfg)
-        if self._learned and self.action_dim == 3:  # with two actions the step compiles as it did before
-            t1 = ctl.saturate(t1 + thrust, ccfg.fourlink_torque_limit)
-        arms = self._arm_torques(s, self._in_obs_frame(s), action, new_phase)
-        torques = jnp.concatenate([t1[None], arms]) * (0.0 if self.cfg.env.actuators_off else 1.0)
-        return new_phase, touchdown, liftoff, torques
+        control.torques.hybrid_torques for this env's config: the one source hopper_mjx.deploy runs too."""
+        return controller_torques(self.cfg, s, phase, action, thrust)
 
     def step_reward(
         self,
@@ -357,10 +316,7 @@ class HopperEnv:
 
     def has_fallen(self, s: Signals, ground_pos: jax.Array, ground_quat: jax.Array) -> jax.Array:
         """Termination: the leg tilted past env.max_leg_tilt about x or y, or the torso near its ground."""
-        torso_height = dist.height_above_ground(s.body_position, ground_pos, ground_quat)
-        return (jnp.max(jnp.abs(s.leg_angles)) > self.cfg.env.max_leg_tilt) | (
-            torso_height < self.cfg.env.min_torso_height
-        )
+        return has_fallen(s, ground_pos, ground_quat, self.cfg.env.max_leg_tilt, self.cfg.env.min_torso_height)
 
     def step_lane(self, lane: LaneState, action: jax.Array) -> tuple[LaneState, dict]:
         """One control step of one lane, no reset (vmappable; `step` is this vmapped plus the auto-reset).
@@ -371,10 +327,7 @@ class HopperEnv:
         cfg, ids, model = self.cfg, self.robot.ids, self.robot.mjx_model
         if action.shape != (self.action_dim,):  # else unit[2] below would read a clamped index, silently
             raise ValueError(f"one lane's action must have shape ({self.action_dim},), got {tuple(action.shape)}")
-        limit = cfg.controller.arm_torque_limit
-        unit = jnp.clip(action, -1.0, 1.0)
-        thrust = unit[2] * cfg.env.thrust_correction if self.action_dim == 3 else 0.0  # N*m added to T1
-        action = jnp.clip(unit[:2] * cfg.env.action_scale, -limit, limit)  # (T2, T3) N*m
+        action, thrust = action_torques(cfg, action)  # (T2, T3) N*m, and N*m added to T1
         start_time = lane.steps * cfg.env.control_dt
 
         def substep(carry: tuple, i: jax.Array) -> tuple:

@@ -1,31 +1,31 @@
 """A classical flight controller (not the paper's): Raibert-style arm torques in the torso's heading frame.
 
 The reference the learned flight policy is measured against (`env.flight_controller="baseline"`), and the
-base of the `residual` extension. Sign conventions as in hopper_mjx.control.hybrid.
+base of the `residual` extension. Sign conventions as in hopper_mjx.control.hybrid; like it, written once for
+NumPy and JAX (the namespace of its inputs).
 """
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
-
+from hopper_mjx.arrays import namespace
 from hopper_mjx.config import ControllerConfig
-from hopper_mjx.control.hybrid import saturate
+from hopper_mjx.control.hybrid import Array, saturate
 
 
-def to_heading_frame(xy: jax.Array, yaw: jax.Array) -> jax.Array:
+def to_heading_frame(xy: Array, yaw: Array) -> Array:
     """World-frame horizontal components (x, y) of a vector, or of a small tilt, in the torso's heading frame."""
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    return jnp.stack([c * xy[0] + s * xy[1], -s * xy[0] + c * xy[1]])
+    xp = namespace(xy, yaw)
+    c, s = xp.cos(yaw), xp.sin(yaw)
+    return xp.stack([c * xy[0] + s * xy[1], -s * xy[0] + c * xy[1]])
 
 
 def baseline_flight_torques(
-    leg_angles: jax.Array,
-    leg_rates: jax.Array,
-    body_velocity: jax.Array,
+    leg_angles: Array,
+    leg_rates: Array,
+    body_velocity: Array,
     cfg: ControllerConfig,
-    yaw: jax.Array | float = 0.0,
-) -> jax.Array:
+    yaw: Array | float = 0.0,
+) -> Array:
     """Classical flight controller: arm torques (T2, T3) that place the leg Raibert-style (N*m).
 
     The target leg angle leans the toe into the horizontal velocity (kv per m/s) to brake it at the next
@@ -41,4 +41,4 @@ def baseline_flight_torques(
     target_y = -cfg.baseline_kv * velocity[0]  # toe toward +x leans the leg negatively about y
     t2 = cfg.baseline_kp * (tilt[1] - target_y) + cfg.baseline_kd * rate[1]
     t3 = cfg.baseline_kp * (tilt[0] - target_x) + cfg.baseline_kd * rate[0]
-    return saturate(jnp.stack([t2, t3]), cfg.arm_torque_limit)
+    return saturate(namespace(t2, t3).stack([t2, t3]), cfg.arm_torque_limit)

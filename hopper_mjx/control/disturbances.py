@@ -12,8 +12,15 @@ import jax.numpy as jnp
 from flax import struct
 
 from hopper_mjx.config import ConfigError, DisturbanceConfig
+from hopper_mjx.control.push import push_at  # noqa: F401 -- the schedule's laws, shared with hopper_mjx.deploy
+from hopper_mjx.sim.ground import (  # noqa: F401
+    NO_HOP,
+    axis_angle_quat,
+    ground_after_liftoff,
+    height_above_ground,
+    horizontal,
+)
 
-NO_HOP = 0  # a hop index of 0 means "never"
 NEVER = 1e9  # s: the start of a push that is waiting for its touchdown
 
 
@@ -90,11 +97,6 @@ def _uniform(key: jax.Array, bounds: jax.Array) -> jax.Array:
 
 def _hop(key: jax.Array, bounds: jax.Array) -> jax.Array:
     return jnp.floor(jax.random.uniform(key, (), minval=bounds[0], maxval=bounds[1] + 1.0 - 1e-6)).astype(jnp.int32)
-
-
-def horizontal(angle: jax.Array) -> jax.Array:
-    """Unit vector in the x-y plane at `angle` rad from +x."""
-    return jnp.stack([jnp.cos(angle), jnp.sin(angle), jnp.zeros_like(angle)])
 
 
 def sample_schedule(key: jax.Array, ranges: DisturbanceRanges, timestep: float) -> Schedule:
@@ -175,44 +177,3 @@ def start_push_at_touchdown(schedule: Schedule, touchdown: jax.Array, hops: jax.
         push_start=jnp.where(starts, time + schedule.push_delay, schedule.push_start),
         push_hop=jnp.where(repeats, schedule.push_hop + schedule.push_every, schedule.push_hop),
     )
-
-
-def push_at(schedule: Schedule, time: jax.Array) -> jax.Array:
-    """Force on the torso (3,) N at episode time `time` s: on during [start, start + duration)."""
-    half_step = 1e-6  # s, keeps float rounding of the grid from adding or dropping a substep
-    on = (time >= schedule.push_start - half_step) & (time < schedule.push_start + schedule.push_duration - half_step)
-    return jnp.where(on, schedule.push_force, 0.0)
-
-
-def axis_angle_quat(axis: jax.Array, angle: jax.Array) -> jax.Array:
-    """Quaternion (w, x, y, z) of a rotation by `angle` rad about unit `axis`."""
-    return jnp.concatenate([jnp.cos(angle / 2)[None], jnp.sin(angle / 2) * axis])
-
-
-def ground_after_liftoff(
-    schedule: Schedule,
-    next_hop: jax.Array,
-    toe_position: jax.Array,
-    ground_pos: jax.Array,
-    ground_quat: jax.Array,
-) -> tuple[jax.Array, jax.Array]:
-    """The ground the toe will meet at touchdown `next_hop`, set while the robot is in the air.
-
-    A drop lowers the ground by `drop`; a tilt turns it about a horizontal axis through the point under the
-    toe, so the toe meets the tilted ground at the height it would have met the flat one.
-    """
-    drops = (next_hop == schedule.drop_hop) | (next_hop == schedule.drop_second_hop)
-    drops = drops & (next_hop != NO_HOP)
-    ground_pos = ground_pos.at[2].add(jnp.where(drops, -schedule.drop, 0.0))
-    tilts = (next_hop == schedule.tilt_hop) & (next_hop != NO_HOP)
-    pivot = jnp.stack([toe_position[0], toe_position[1], ground_pos[2]])
-    ground_pos = jnp.where(tilts, pivot, ground_pos)
-    ground_quat = jnp.where(tilts, axis_angle_quat(schedule.tilt_axis, schedule.tilt), ground_quat)
-    return ground_pos, ground_quat
-
-
-def height_above_ground(point: jax.Array, ground_pos: jax.Array, ground_quat: jax.Array) -> jax.Array:
-    """Signed distance (m) of `point` above the lane's ground plane."""
-    w, x, y, z = ground_quat
-    normal = jnp.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])  # R @ e_z
-    return jnp.dot(point - ground_pos, normal)

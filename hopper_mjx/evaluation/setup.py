@@ -12,27 +12,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hopper_mjx.config import MODEL_PATH, Config, ConfigError, DisturbanceConfig, EnvConfig, config_from_dict, replace
+from hopper_mjx.config import MODEL_PATH, Config, ConfigError, DisturbanceConfig, EnvConfig, replace
 from hopper_mjx.env import ACTION_DIM, action_scale
 from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError
-from hopper_mjx.sim.robot import model_sha256
+from hopper_mjx.policy_config import ENV_FIELDS_FROM_POLICY, LEARNED, trained_config  # noqa: F401 (re-exported)
 from hopper_mjx.sim.signals import OBS_DIM, OBS_NAMES
-from hopper_mjx.versions import installed_versions
 
 FIRST_EVAL_SEED = 1_000_000  # training seeds start at 0; evaluation seeds never overlap them
 CONTROLLERS = ("none", "baseline")  # without a policy
-LEARNED = ("policy", "residual")  # flight controllers that use the policy's action (residual: baseline + action)
-ENV_FIELDS_FROM_POLICY = (
-    "control_dt",
-    "reward",
-    "obs_frame",
-    "toe_height",
-    "policy_in_all_phases",
-    "stance_correction",
-    "thrust_correction",
-    "max_leg_tilt",
-    "min_torso_height",
-)
 
 
 class EvalError(Exception):
@@ -118,41 +105,12 @@ def config_from_policy(policy: NumpyPolicy, log: Callable[[str], None] = print) 
 
     Evaluating a policy on other physics or gains than it learned on would mislead, so use its own where given.
     """
-    cfg = _trained_config(policy, log)
+    cfg = trained_config(policy, log)
     check_action_width(policy, cfg)
     scale = np.asarray(policy.action_scale, np.float64)
     if not np.allclose(scale, action_scale(cfg)):
         log(f"note: policy action_scale {scale.tolist()} N*m differs from its config's {list(action_scale(cfg))}")
     return cfg
-
-
-def _trained_config(policy: NumpyPolicy, log: Callable[[str], None]) -> Config:
-    stored = policy.metadata.get("config") if isinstance(policy.metadata, dict) else None
-    if not isinstance(stored, dict):
-        log("note: the policy file carries no training config; evaluating with the default config")
-        return Config()
-    try:
-        trained = config_from_dict(stored)
-    except (ConfigError, TypeError, ValueError) as error:
-        log(f"note: the policy's training config does not apply here ({error}); evaluating with the default config")
-        return Config()
-    default = Config()
-    xml = trained.robot.xml_path if Path(trained.robot.xml_path).is_file() else default.robot.xml_path
-    trained_sha = policy.metadata.get("model_sha256")
-    if trained_sha is not None and trained_sha != model_sha256(xml):
-        log(
-            f"note: the MJCF at {xml} is not the one the policy was trained on (its sha256 differs); its results may not hold"
-        )
-    trained_engine = policy.metadata.get("engine_versions")
-    if isinstance(trained_engine, dict) and trained_engine != installed_versions():
-        now = ", ".join(f"{k} {v}" for k, v in installed_versions().items())
-        then = ", ".join(f"{k} {v}" for k, v in trained_engine.items())
-        log(f"note: the policy learned on {then}; this is {now}; its results may not hold")
-    env = {k: getattr(trained.env, k) for k in ENV_FIELDS_FROM_POLICY}
-    if trained.env.flight_controller in LEARNED:
-        env["flight_controller"] = trained.env.flight_controller
-    robot = dataclasses.replace(trained.robot, xml_path=xml)
-    return replace(dataclasses.replace(default, robot=robot, controller=trained.controller), env=env)
 
 
 def check_action_width(policy: NumpyPolicy, cfg: Config) -> None:

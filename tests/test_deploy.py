@@ -1,0 +1,150 @@
+"""The deploy controller: NumPy and mujoco only, the env's torques on the same states, eval.py's outcomes, and
+one-line errors for what does not fit."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from hopper_mjx.config import MODEL_PATH
+from hopper_mjx.deploy import DeployError, HybridController, controller_config
+from hopper_mjx.deploy.__main__ import main
+from hopper_mjx.deploy.episode import parse_drop, parse_push, parse_tilt
+from hopper_mjx.numpy_policy import NumpyPolicy
+from hopper_mjx.sim.model import build_mj_model
+
+REPO = Path(__file__).resolve().parent.parent
+PAPER = REPO / "policies" / "paper.npz"
+SEED = 1_000_000  # eval.py's first seed
+
+
+@pytest.fixture(scope="module")
+def paper():
+    policy = NumpyPolicy.load(PAPER)
+    return policy, controller_config(policy)
+
+
+def test_deploy_imports_no_jax():
+    code = (
+        "import sys; import hopper_mjx.deploy, hopper_mjx.deploy.episode, hopper_mjx.deploy.controller; "
+        "bad = [m for m in ('jax', 'flax', 'jaxlib', 'mujoco.mjx') if m in sys.modules]; print(bad); sys.exit(bool(bad))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout + done.stderr
+
+
+def _load_env_state(data: mujoco.MjData, lane, ids) -> None:
+    """The stock MjData at one env lane's state (what the mujoco-c backend hands MuJoCo), sensors included."""
+    for name in ("qpos", "qvel", "act", "qacc_warmstart", "sensordata", "mocap_pos", "mocap_quat"):
+        getattr(data, name)[:] = np.asarray(getattr(lane.data, name)[0]).reshape(getattr(data, name).shape)
+    data.time = float(lane.data.time[0])
+
+
+def _to_float32(data: mujoco.MjData) -> None:
+    """Round what the mujoco-c backend carries between steps to float32, as it does."""
+    for name in ("qpos", "qvel", "act", "qacc_warmstart", "sensordata"):
+        field = getattr(data, name)
+        field[:] = field.astype(np.float32)
+    data.time = float(np.float32(data.time))
+
+
+def test_torques_equal_the_envs_on_mujoco_c_over_2s(paper):
+    """Every control step starts from the env's state (float32, as the mujoco-c backend carries it), so the
+    comparison sees the controller, not the divergence of two float roundings over a chaotic 2 s."""
+    import jax
+    import jax.numpy as jnp
+
+    from hopper_mjx.control.disturbances import fixed_schedule
+    from hopper_mjx.env import HopperEnv
+    from hopper_mjx.evaluation.setup import eval_config
+
+    policy, cfg = paper
+    assert cfg.robot.physics == "mujoco-c" and cfg.env.obs_frame == "heading" and cfg.env.toe_height == "ground"
+    env = HopperEnv(eval_config("policy", 40.0, cfg))
+    state = env.reset(jax.random.PRNGKey(SEED), 1, fixed_schedule(1))
+    step = jax.jit(env.step)
+    model = build_mj_model(cfg.robot)
+    controller = HybridController(model, cfg, policy)
+    data = mujoco.MjData(model)
+    acts = [controller.ids.fourlink_act, controller.ids.arm1_act, controller.ids.arm2_act]
+    errors, obs_errors, phases, hops = [], [], 0, 0
+    for _ in range(200):  # 2 s of 10 ms control steps
+        _load_env_state(data, state.lanes, controller.ids)
+        obs = np.asarray(state.obs[0])
+        state = step(state, jnp.asarray(policy(obs)[None]))
+        for substep in range(env.n_substeps):
+            torques = controller(data)
+            if substep == 0:  # the controller observed at the start of the control step, as the env did
+                obs_errors.append(np.abs(controller.obs - obs).max())
+            data.ctrl[acts] = torques.astype(np.float32)  # the backend's ctrl, state and sensors are float32
+            mujoco.mj_step(model, data)
+            _to_float32(data)
+        errors.append(np.abs(torques - np.asarray(state.lanes.torques[0])).max())
+        phases += int(controller.phase == int(state.lanes.phase[0]))
+        hops = int(state.lanes.hops[0])
+        assert not bool(state.done[0])
+    assert hops >= 3 and controller.hops == hops  # it hopped, and both counted the same touchdowns
+    assert phases == 200
+    print(f"max |T_deploy - T_env| {max(errors):.3g} N*m, max |obs_deploy - obs_env| {max(obs_errors):.3g}")
+    assert max(obs_errors) < 5e-4  # Table 1's torques are in it: T1 reaches 72 N*m
+    assert max(errors) < 5e-4, f"largest |T_deploy - T_env| {max(errors):.2e} N*m (T1 up to 72 N*m)"
+
+
+def test_a_policy_for_another_mjcf_or_frame_is_refused_naming_both(paper, tmp_path):
+    policy, _ = paper
+    other = tmp_path / "hopper.xml"
+    other.write_text(MODEL_PATH.read_text() + "<!-- another robot -->\n")
+    with pytest.raises(DeployError, match=r"sha256 e875a0b82d43\.\.\..*has [0-9a-f]{12}\.\.\.") as error:
+        controller_config(policy, xml_path=other)
+    assert "\n" not in str(error.value)
+    with pytest.raises(DeployError, match=r"'heading' frame, but this controller observes in 'world'"):
+        controller_config(policy, obs_frame="world")
+
+
+@pytest.mark.parametrize("text", ["25", "25N@0.8", "25@soon", "-5@1", "25@0.8:east", "nan@1"])
+def test_a_malformed_push_is_a_one_line_error(text, capsys):
+    with pytest.raises(DeployError, match="FORCE@TIME"):
+        parse_push(text)
+    assert main(["--controller", "baseline", "--headless", f"--push={text}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: --push") and "\n" not in err
+
+
+def test_disturbance_options_parse_to_evals_disturbances():
+    push = parse_push("25@0.8:90")
+    np.testing.assert_allclose(push.push_force, [0.0, 25.0, 0.0], atol=1e-12)
+    assert (push.push_start, push.push_duration) == (0.8, 0.1)
+    assert parse_drop("3@13").drop == pytest.approx(0.03) and parse_drop("3@13").drop_hop == 13
+    tilt = parse_tilt("3@3:0")
+    assert tilt.tilt == pytest.approx(np.radians(3)) and tilt.tilt_hop == 3
+    np.testing.assert_allclose(tilt.tilt_axis, [1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(parse_tilt("3@3").tilt_axis, [0.0, 1.0, 0.0], atol=1e-12)  # about y, as eval's
+    for bad in (parse_drop, parse_tilt):
+        with pytest.raises(DeployError):
+            bad("3@0")
+
+
+def test_without_a_display_the_viewer_says_to_add_headless(monkeypatch, capsys):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(sys, "platform", "linux")
+    assert main(["--controller", "baseline", "--seconds", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "add --headless" in err and "\n" not in err
+
+
+def test_headless_run_writes_the_measures(tmp_path, capsys):
+    out = tmp_path / "run.json"
+    argv = ["--controller", "baseline", "--headless", "--seconds", "3", "--seed", str(SEED), "--json", str(out)]
+    assert main(argv + ["--push", "25@1.0:0"]) == 0
+    result = json.loads(out.read_text())
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == result
+    assert set(result) >= {"survived", "hops", "apex_m", "fall_time_s", "distance_m", "realtime_factor"}
+    assert result["survived"] and result["fall_time_s"] is None and result["hops"] >= 4
+    assert 0.3 < result["apex_m"] < 0.5 and result["controller_us_per_step"] > 0

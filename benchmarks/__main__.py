@@ -28,6 +28,7 @@ FULL_RUNS: dict[str, tuple[list[str], int]] = {
     "peers": (["--budget", "768000"], 13),  # 300 of the default preset's iterations, each agent
     "time_to_target": ([], 60),
     "evaluation": ([], 40),  # eval.py on the results table's four columns, 100 seeds each
+    "deploy": ([], 2),  # the NumPy controller on one stock-MuJoCo robot: us per step, real-time factor
 }
 
 

@@ -45,10 +45,13 @@ class FastNumpy:
 
 
 FAST_NUMPY = FastNumpy()
+NUMPY_TYPES = frozenset({np.ndarray, np.float64, np.float32, np.int32, np.int64, np.bool_, float, int, bool})
 
 
 def namespace(*arrays: Any) -> ModuleType | FastNumpy:
     """jax.numpy when any argument is a JAX array (a tracer inside jit counts), else NumPy (as FastNumpy)."""
+    if all(type(a) in NUMPY_TYPES for a in arrays):  # the controller's every call: skip JAX's isinstance check
+        return FAST_NUMPY
     jax = sys.modules.get("jax")
     if jax is not None and any(isinstance(a, jax.Array) for a in arrays):
         return sys.modules["jax.numpy"]

@@ -148,3 +148,34 @@ def test_headless_run_writes_the_measures(tmp_path, capsys):
     assert set(result) >= {"survived", "hops", "apex_m", "fall_time_s", "distance_m", "realtime_factor"}
     assert result["survived"] and result["fall_time_s"] is None and result["hops"] >= 4
     assert 0.3 < result["apex_m"] < 0.5 and result["controller_us_per_step"] > 0
+
+
+DEPLOY_ARGS = {  # eval.py's paper scenarios as the deploy CLI's options
+    "flat": [],
+    "push25": ["--push", "25@0.8:0"],
+    "drop3": ["--drop", "3@3", "--drop", "3@13"],
+    "tilt3": ["--tilt", "3@3:90"],
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", list(DEPLOY_ARGS))
+def test_stock_mujoco_outcomes_are_evals_seed_for_seed(scenario, paper, capsys):
+    """16 seeds of 40 s: the same survival, and hops within 1, as eval.py (the mujoco-c backend) on each seed."""
+    from hopper_mjx.evaluation.runner import Evaluator
+    from hopper_mjx.evaluation.scenarios import SCENARIOS
+    from hopper_mjx.evaluation.setup import eval_config
+
+    policy, cfg = paper
+    seeds = 16
+    result, _ = Evaluator(eval_config("policy", 40.0, cfg), seeds, policy).run(SCENARIOS[scenario], SEED)
+    lanes = result["per_lane"]
+    rows = []
+    for i, seed in enumerate(lanes["seed"]):
+        assert main(["--policy", str(PAPER), "--headless", "--seed", str(seed), *DEPLOY_ARGS[scenario]]) == 0
+        deploy = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        rows.append((seed, not lanes["fell"][i], lanes["hops"][i], deploy["survived"], deploy["hops"]))
+    with capsys.disabled():
+        print(f"\n{scenario}: (seed, eval survived, eval hops, deploy survived, deploy hops)", *rows, sep="\n  ")
+    assert all(r[1] == r[3] for r in rows), "survival differs"
+    assert all(abs(r[2] - r[4]) <= 1 for r in rows), "hops differ by more than 1"

@@ -258,7 +258,12 @@ def write_video(frames: list[np.ndarray], out: Path, fps: int) -> Path:
 
 
 def make_video(
-    trace_path: str | Path, out: str | Path, lane: int = 0, seconds: float = 10.0, fps: int = 25
+    trace_path: str | Path,
+    out: str | Path,
+    lane: int = 0,
+    seconds: float = 10.0,
+    fps: int = 25,
+    size: tuple[int, int] = (480, 360),
 ) -> tuple[Path | None, str]:
     """Render in a child process with the first OpenGL backend that works; (path, '') or (None, a hint)."""
     out = Path(out)
@@ -271,7 +276,7 @@ def make_video(
         tried.append(backend)
         env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
         cmd = [sys.executable, "-m", "hopper_mjx.evaluation.figures", "video", str(trace_path), str(out)]
-        cmd += ["--lane", str(lane), "--seconds", str(seconds), "--fps", str(fps)]
+        cmd += ["--lane", str(lane), "--seconds", str(seconds), "--fps", str(fps), "--size", *map(str, size)]
         try:
             done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
         except subprocess.TimeoutExpired:
@@ -293,6 +298,10 @@ def main(argv: list[str] | None = None) -> int:
     video.add_argument("--fps", type=int, default=25)
     video.add_argument("--size", type=int, nargs=2, default=(480, 360), metavar=("W", "H"))
     args = parser.parse_args(argv)
+    if not os.environ.get("MUJOCO_GL"):  # run by hand: pick a backend that works, as eval.py --video does
+        path, hint = make_video(args.trace, args.out, args.lane, args.seconds, args.fps, tuple(args.size))
+        print(path if path else hint, file=sys.stdout if path else sys.stderr)
+        return 0 if path else 1
     trace = Trace.load(args.trace)
     frames = render_frames(trace, args.lane, args.seconds, args.fps, tuple(args.size))
     if not frames:

@@ -78,9 +78,13 @@ def _train(preset: str, *flags: str) -> Stage:
     )
 
 
+MAX_DRIFT = "0.5"  # m over flat ground's 40 s: a committed policy hops in place (issue 45)
+
+
 def _select(scenarios: str, *flags: str) -> Stage:
-    args = ("-m", "hopper_mjx.training.selection", "{run}/train", "--scenario", scenarios, "--seeds", "100", *flags)
-    return Stage("select", (*args, "--export", "{run}/policy.npz"), done="policy.npz")
+    """The checkpoint that held most of `scenarios`' validation seeds, among those that drift <= MAX_DRIFT on flat."""
+    args = ("-m", "hopper_mjx.training.selection", "{run}/train", "--scenario", f"{scenarios},flat", "--seeds", "100")
+    return Stage("select", (*args, *flags, "--max-drift", MAX_DRIFT, "--export", "{run}/policy.npz"), done="policy.npz")
 
 
 EVALUATE = Stage(
@@ -95,13 +99,13 @@ RECIPES: dict[str, Recipe] = {
         Recipe(
             "paper",
             "the paper's split of work, pure DDPG, no disturbances in training; the checkpoint held most "
-            "push_random validation seeds",
+            "push_random validation seeds among those that hop in place",
             (_train("paper"), _select("push_random"), EVALUATE),
         ),
         Recipe(
             "robust",
             "pure DDPG in the paper's split with pushes, drops and tilts randomized per lane; the checkpoint held "
-            "most push_random and push32_dirs validation seeds",
+            "most push_random and push32_dirs validation seeds among those that hop in place",
             (_train("robust"), _select("push_random,push32_dirs", "--steps", "200,225,250,275,300"), EVALUATE),
         ),
     )

@@ -92,3 +92,55 @@ def test_the_list_names_every_recipe_and_an_unknown_one_is_refused():
     bad = subprocess.run([sys.executable, "-m", "hopper_mjx.recipes", "nope"], capture_output=True, text=True)
     assert bad.returncode == 2 and "invalid choice: 'nope'" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
     assert json.loads(json.dumps(recipes.record(recipes.RECIPES["paper"], REPO / "runs")))["name"] == "paper"
+
+
+COMMITTED = sorted((REPO / "policies").glob("*.npz"))
+NO_RECIPE_YET = {"beyond.npz", "beyond_cloned.npz", "paper.npz", "robust.npz"}  # issue 45, open: not yet regenerated
+
+
+@pytest.mark.parametrize(
+    "path",
+    [
+        pytest.param(p, marks=pytest.mark.xfail(strict=True, reason="no recipe yet")) if p.name in NO_RECIPE_YET else p
+        for p in COMMITTED
+    ],
+    ids=lambda p: p.name,
+)
+def test_every_committed_policy_names_the_recipe_that_regenerates_it_from_the_repository(path):
+    """policies/NAME.npz records `python -m hopper_mjx.recipes NAME`, whose every input is a tracked file that still
+    has the sha256 it had when the policy was made, and whose stages are the recipe's own."""
+    tracked = set(subprocess.run(["git", "ls-files"], cwd=REPO, capture_output=True, text=True).stdout.split())
+    meta = NumpyPolicy.load(path).metadata
+    assert "recipe" in meta, f"{path.name} records no recipe"
+    recipe = recipes.RECIPES[meta["recipe"]["name"]]
+    assert recipe.name == path.stem and meta["recipe"]["command"] == recipe.command
+    assert list(meta["recipe"]["stages"]) == [s.name for s in recipe.stages]
+    for file, digest in meta["recipe"]["inputs"].items():
+        assert file in tracked and recipes.sha256(REPO / file) == digest, file
+    assert meta["model_sha256"] == recipes.sha256(REPO / recipes.MODEL)
+
+
+@pytest.mark.slow  # compiles a tiny paper-preset training step in a subprocess (~2-4 min on 2 cores)
+def test_a_recipes_first_stage_runs_from_an_empty_directory_and_resumes(tmp_path):
+    """The paper recipe's training stage as committed, made tiny, from nothing; then, its policy removed as if
+    killed before the export, run again: it resumes with its own flags plus --resume (train.py accepts them)."""
+    from tests.test_training import TINY
+
+    train = recipes.RECIPES["paper"].stages[0]
+    tiny = recipes.Stage(
+        train.name,
+        (*train.args, "--train.iterations", "2", *TINY),
+        done="train/policy.npz",  # TINY validates never: the run exports policy.npz once, at the end
+        resume=train.resume,
+        started=train.started,
+    )
+    recipe = recipes.Recipe("paper", "tiny", (tiny,))
+    run_dir = tmp_path / "empty"
+    lines: list[str] = []
+    recipes.run(recipe, run_dir, lines.append)
+    stored = json.loads((run_dir / "train" / "config.json").read_text())
+    assert stored["config"]["env"]["reward"] == "steady" and stored["config"]["train"]["lanes"] == 8
+    assert NumpyPolicy.load(run_dir / "train" / "policy.npz").metadata["iterations"] == 2
+    (run_dir / "train" / "policy.npz").unlink()
+    recipes.run(recipe, run_dir, lines.append)
+    assert "(resuming)" in lines[-2] and (run_dir / "train" / "policy.npz").is_file()

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from hopper_mjx import evaluation
-from hopper_mjx.config import MODEL_PATH, PRESETS, Config, replace
+from hopper_mjx.config import MODEL_PATH, PRESETS, Config, ConfigError, replace
 from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError
 from hopper_mjx.training import checkpoint, make_train, selection
 from hopper_mjx.training.run import MetricsLog, _learner_from
@@ -690,3 +690,18 @@ def test_a_frozen_normalizer_stays_as_training_starts():
         after, _ = trainer.iteration(state)
         same = jax.tree.map(np.array_equal, before, jax.device_get(after.ddpg.normalizer))
         assert all(jax.tree.leaves(same)) == frozen
+
+
+def test_selection_with_a_drift_bound_chooses_among_the_checkpoints_that_hop_in_place():
+    def row(iteration, survival, drift):
+        return {"iteration": iteration, "survival": survival, "by_scenario": {"flat": {"drift_m": drift}}}
+
+    rows = [row(100, 0.9, 0.3), row(200, 0.95, 2.0), row(300, 0.9, 0.4), row(400, 0.8, 0.1)]
+    assert selection.best(rows)["iteration"] == 200  # the most survival
+    assert selection.best(rows, max_drift=0.5)["iteration"] == 300  # ties go to the later checkpoint
+    assert selection.best(rows, max_drift=0.2)["iteration"] == 400
+    with pytest.raises(
+        ConfigError, match=r"no checkpoint drifts <= 0.05 m on flat ground \(the least: 0.10 m, checkpoint 400\)"
+    ):
+        selection.best(rows, max_drift=0.05)
+    assert selection.main(["runs/none", "--scenario", "push_random", "--max-drift", "0.5"]) == 2  # no flat: refused

@@ -83,8 +83,23 @@ def validate_checkpoints(
     return rows
 
 
-def best(rows: Sequence[dict]) -> dict:
-    """The row that survived most; ties go to the later checkpoint (trained longer), as in training."""
+def flat_drift(row: dict) -> float:
+    """A selection row's drift on flat ground, m (the torso's mean horizontal path over its validation)."""
+    return row["by_scenario"]["flat"]["drift_m"] if "by_scenario" in row else row["drift_m"]
+
+
+def best(rows: Sequence[dict], max_drift: float | None = None) -> dict:
+    """The row that survived most; ties go to the later checkpoint (trained longer), as in training. With
+    `max_drift` (m), only among the rows whose flat-ground drift is at most that (ConfigError when none is)."""
+    if max_drift is not None:
+        kept = [row for row in rows if flat_drift(row) <= max_drift]
+        if not kept:
+            least = min(rows, key=flat_drift)
+            raise ConfigError(
+                f"no checkpoint drifts <= {max_drift:g} m on flat ground (the least: {flat_drift(least):.2f} m, "
+                f"checkpoint {least['iteration']}); train longer or allow more with --max-drift"
+            )
+        rows = kept
     return max(rows, key=lambda row: (row["survival"], row["iteration"]))
 
 
@@ -105,6 +120,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=100, help="validation seeds per checkpoint (from 2,000,000)")
     p.add_argument("--steps", default="", help="comma-separated checkpoint steps (default: every saved one)")
     p.add_argument("--physics", choices=("mjx", "mujoco-c"), help="physics to validate on (default: the run's)")
+    p.add_argument(
+        "--max-drift",
+        type=float,
+        help="choose only among the checkpoints whose drift on flat ground's validation seeds (the torso's mean "
+        "horizontal path over 40 s) is at most this many m; needs flat among --scenario",
+    )
     p.add_argument("--export", type=Path, help="write the best checkpoint's policy here (a policy.npz)")
     return p
 
@@ -120,17 +141,24 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: --steps expects comma-separated integers, got {args.steps!r}", file=sys.stderr)
         return 2
     scenarios = [s.strip() for s in args.scenario.split(",")]
+    if args.max_drift is not None and not (args.max_drift >= 0 and "flat" in scenarios):
+        print(
+            f"error: --max-drift needs a drift >= 0 m and flat among --scenario, got {args.max_drift}", file=sys.stderr
+        )
+        return 2
     try:
         rows = validate_checkpoints(args.run_dir, scenarios, args.seeds, steps, args.physics)
-        chosen = best(rows)
         record = {"scenario": args.scenario, "seeds": args.seeds, "physics": args.physics, "rows": rows}
+        record["max_drift_m"] = args.max_drift
         out = args.run_dir / f"selection_{'+'.join(scenarios)}_{args.seeds}.json"
-        out.write_text(json.dumps(record, indent=1) + "\n")
+        out.write_text(json.dumps(record, indent=1) + "\n")  # the rows are kept even when none may be chosen
+        chosen = best(rows, args.max_drift)
         mean = " (mean over the scenarios)" if len(scenarios) > 1 else ""
-        print(f"best: checkpoint {chosen['iteration']} ({chosen['survival']:.1%}{mean}); wrote {out}")
+        drift = f", flat drift {flat_drift(chosen):.2f} m <= {args.max_drift:g} m" if args.max_drift is not None else ""
+        print(f"best: checkpoint {chosen['iteration']} ({chosen['survival']:.1%}{mean}{drift}); wrote {out}")
         if args.export:
             cfg, learner, step = checkpoint.restore_learner(args.run_dir, chosen["iteration"])
-            selection = {"scenario": args.scenario, "seeds": args.seeds, **chosen}
+            selection = {"scenario": args.scenario, "seeds": args.seeds, "max_drift_m": args.max_drift, **chosen}
             trained_by = json.loads((args.run_dir / checkpoint.CONFIG_FILE).read_text()).get("command", "")
             path = checkpoint.export_policy(
                 deployed_actor(learner, cfg.ddpg),

@@ -659,7 +659,7 @@ class TrainConfig:
     init_policy: str = ""
     """Start the actor and the observation normalizer from this exported policy (.npz; its layers must have
     ddpg.actor_hidden's widths), the critics fresh: DDPG on top of a policy that did not come from a run of this
-    config (e.g. one from python -m hopper_mjx.training.thrust)."""
+    config (e.g. a committed policy such as policies/beyond.npz)."""
 
     def __post_init__(self) -> None:
         at_least_one = (

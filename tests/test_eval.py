@@ -6,7 +6,6 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
-import re
 from pathlib import Path
 
 import mujoco
@@ -436,142 +435,21 @@ def test_heading_scenarios_report_where_in_the_hop_the_push_began():
     )
 
 
-def test_recovery_search_refuses_bad_settings():
-    from hopper_mjx.evaluation.recovery import Search
-
-    for bad, message in (
-        ({"phases": "stance"}, "--phases"),
-        ({"samples": 1}, "--samples"),
-        ({"sigma": 0.0}, "--sigma"),
-        ({"push_force": -1.0}, "--push-force"),
-        ({"push_force": float("nan")}, "--push-force"),
-        ({"push_force": float("inf")}, "--push-force"),
-        ({"push_force": 0.0, "force_max": 40.0}, "--force-max"),
-        ({"push_force": 36.0, "force_max": 32.0}, "--force-max"),
-        ({"seeds": 0}, "--seeds"),
-        ({"keep": 0}, "--keep"),
-        ({"delay_steps": -1}, "--delay-steps"),
-        ({"channels": "arms"}, "--channels"),
-    ):
-        with pytest.raises(ev.EvalError, match=message):
-            Search(**bad)
-
-
-def test_recovery_additions_begin_after_the_lead_and_the_delay():
-    """Knots (lanes, K, 2) become per-step additions: none over the 0.1 s lead and the push's first `delay`
-    control steps (a policy cannot react in the step the push begins), each knot held `per` steps, none after."""
-    from hopper_mjx.evaluation.recovery import added_torques
-
-    knots = np.asarray([[[0.5, -0.25], [1.0, 0.75]]], np.float32)  # one lane, two knots
-    for delay in (0, 1, 3):
-        added = np.asarray(added_torques(knots, lead=10, per=5, delay=delay, horizon=40))
-        assert added.shape == (1, 40, 2)
-        start = 10 + delay
-        np.testing.assert_array_equal(added[0, :start], 0.0)
-        np.testing.assert_array_equal(added[0, start : start + 5], [[0.5, -0.25]] * 5)
-        np.testing.assert_array_equal(added[0, start + 5 : start + 10], [[1.0, 0.75]] * 5)
-        np.testing.assert_array_equal(added[0, start + 10 :], 0.0)
-
-
-def test_recovery_search_refuses_a_policy_it_cannot_add_to(tmp_path):
-    """--policy: a missing file, and a policy acting in every phase (no stance PD to add to), are refused
-    before anything compiles, the file named; so is --channels thrust on a policy without a thrust output."""
-    from hopper_mjx.evaluation.recovery import Search, make_base, make_trial
-
-    beyond = Search(policy=str(REPO / "policies" / "beyond_cloned.npz"), phases="all", channels="thrust")
-    with pytest.raises(ev.EvalError, match="--channels thrust needs a --policy with a thrust output"):
-        make_trial(make_base(beyond), beyond)
-
-    missing = tmp_path / "missing.npz"
-    with pytest.raises(ev.EvalError, match="no policy file"):
-        make_base(Search(policy=str(missing)))
-    robust = np.load(REPO / "policies" / "robust.npz")
-    arrays = {k: robust[k] for k in robust.files}
+def test_a_three_output_policy_whose_config_takes_two_actions_is_refused(tmp_path):
+    """beyond.npz (the arm torques and the addition to T1) read under its own config takes three actions; the same
+    weights whose config says env.thrust_correction 0 (two actions) are refused, though the shape alone fits."""
+    beyond = ev.load_policy(REPO / "policies" / "beyond.npz")
+    cfg = ev.config_from_policy(beyond, log=lambda _: None)
+    assert cfg.env.action_dim == 3 and cfg.env.thrust_correction == 36.0 and cfg.env.stance_correction == 1.0
+    with np.load(REPO / "policies" / "beyond.npz") as npz:
+        arrays = dict(npz)
     metadata = json.loads(str(arrays["metadata"]))
-    metadata["config"]["env"]["policy_in_all_phases"] = True
+    metadata["config"]["env"]["thrust_correction"] = 0.0
     arrays["metadata"] = np.asarray(json.dumps(metadata))
-    np.savez(tmp_path / "all_phases.npz", **arrays)
-    with pytest.raises(ev.EvalError, match="all_phases.npz: a policy acting in all phases"):
-        make_base(Search(policy=str(tmp_path / "all_phases.npz")))
-
-
-def test_recovery_search_refuses_an_output_it_could_not_write(tmp_path, capsys):
-    """--out / --demos-out: a wrong suffix or a folder that cannot be made is refused before the search runs (exit
-    2, the flag named); a missing folder is made."""
-    from hopper_mjx.evaluation.recovery import check_output, main
-
-    blocker = tmp_path / "file"
-    blocker.write_text("")
-    for argv, message in (
-        (["--demos-out", str(tmp_path / "demos.txt")], "--demos-out .*must end in .npz"),
-        (["--out", str(tmp_path / "record.npz")], "--out .*must end in .json"),
-        (["--demos-out", str(blocker / "demos.npz")], "--demos-out .*cannot make its folder"),
-    ):
-        assert main(argv) == 2
-        assert re.search(message, capsys.readouterr().err)
-    check_output(str(tmp_path / "new" / "demos.npz"), "--demos-out", ".npz")
-    assert (tmp_path / "new").is_dir()
-
-
-@pytest.mark.slow  # compiles the env step for 4 lanes and a one-seed evaluation rollout on the C engine (~2 min)
-def test_recovery_search_starts_from_the_classical_controllers_own_fall():
-    """The search's lane 0 adds no torque: it must fall in the very control step eval.py's classical controller
-    falls in on that seed (the state copied from before the push is the evaluation's own), the search must
-    refuse a scenario without a push, and --push-force must change the push the lane falls to."""
-    from hopper_mjx.config import replace
-    from hopper_mjx.evaluation.recovery import Search, search_recovery
-
-    seed = 1_000_006  # push_random: 25 N late in flight, fatal to the classical controller
-    record = search_recovery(Search(seed=seed, samples=4, after_s=4.0), log=lambda _: None)
-    cfg = replace(ev.eval_config("baseline", 40.0), robot={"physics": "mujoco-c"})
-    acc = ev.Evaluator(cfg, 1, None, record=1).run_plan(sc.SCENARIOS["push_random"], seed)["acc"]
-    assert bool(acc["fell"][0])
-    fell_at = (int(acc["end_step"][0]) - 1) * cfg.env.control_dt  # s, the start of the step it fell in
-    assert record["rounds"][0]["classical_up_s"] == pytest.approx(fell_at - record["push_start_s"], abs=1e-6)
-    with pytest.raises(ev.EvalError, match="push"):
-        search_recovery(Search(scenario="drop3", samples=4), log=lambda _: None)
-    with pytest.raises(ev.EvalError, match="push"):  # a force alone does not make a push (no time, no heading)
-        search_recovery(Search(scenario="drop3", samples=4, push_force=30.0), log=lambda _: None)
-    # --push-force is the push's force: push32's seed 1,000,002 falls 1.33 s after 32 N, 1.17 s after 36 N
-    up = {
-        f: search_recovery(
-            Search(scenario="push32", seed=1_000_002, samples=4, after_s=4.0, push_force=f), log=lambda _: None
-        )["rounds"][0]["classical_up_s"]
-        for f in (0.0, 36.0)
-    }
-    assert up[0.0] == pytest.approx(1.33, abs=0.006) and up[36.0] == pytest.approx(1.17, abs=0.006)
-
-
-@pytest.mark.slow  # compiles the env step and the search's rollouts on the C engine for a policy (~2 min)
-def test_recovery_demonstrations_record_what_the_policy_and_the_search_applied():
-    """--demos-out on top of a learned policy: the seeds it survives alone are skipped; in the lead before the
-    push (nothing added) a recorded step's target is the policy's own action in flight and no correction in
-    stance; over the window the search's survivors are recorded, each a lead plus window of steps."""
-    from hopper_mjx.evaluation.recovery import LEAD_S, Search, record_demonstrations
-    from hopper_mjx.numpy_policy import NumpyPolicy
-
-    path = REPO / "policies" / "robust.npz"
-    search = Search(
-        policy=str(path),
-        phases="all",
-        scenario="push32",
-        push_force=36.0,
-        seed=3_000_368,
-        seeds=2,
-        samples=64,
-        iterations=3,
-        after_s=4.0,
-        keep=2,
-    )  # 36 N just before a touchdown: 3,000,369 falls to it, 3,000,368 (pushed in stance) does not
-    rows, demos = record_demonstrations(search, log=lambda _: None)
-    assert [row["seed"] for row in rows] == [3_000_369] and 1 <= rows[0]["recorded"] <= 2
-    recorded, steps = rows[0]["recorded"], int(round(LEAD_S / 0.01)) + int(round(search.window_s / 0.01))
-    assert demos["obs"].shape == (recorded * steps, 24) and demos["target"].shape == (recorded * steps, 2)
-    lead = (steps * np.arange(recorded)[:, None] + np.arange(10)).ravel()
-    own = NumpyPolicy.load(path)(demos["obs"][lead]).clip(-1.0, 1.0)
-    expected = np.where(demos["flight"][lead, None], own, 0.0)
-    np.testing.assert_allclose(demos["target"][lead], expected, atol=1e-5)
-    assert demos["flight"][lead].any()  # the push lands just before a touchdown: the lead is in flight
+    np.savez(tmp_path / "mislabelled.npz", **arrays)
+    policy = ev.load_policy(tmp_path / "mislabelled.npz")
+    with pytest.raises(ev.EvalError, match="outputs 3 actions"):
+        ev.config_from_policy(policy, log=lambda _: None)
 
 
 def test_reported_figures_are_the_recorded_traces(baseline, tmp_path):

@@ -655,6 +655,46 @@ def test_cloning_for_a_stance_correction_fits_no_correction_and_the_recorded_rec
 
 
 @pytest.mark.slow  # compiles a training iteration of its own (~50 s on 2 cores)
+def _beyond_run_config(policy: Path) -> Config:
+    """The robust preset with beyond.npz's actor (96, 96 wide, three outputs) and env corrections, from `policy`."""
+    env = {"stance_correction": 1.0, "thrust_correction": 36.0}
+    ddpg = {"actor_hidden": (96, 96), "freeze_normalizer": True}
+    return replace(PRESETS["robust"], env=env, ddpg=ddpg, train={"init_policy": str(policy)})
+
+
+def test_a_run_starts_its_actor_and_normalizer_from_a_policy_file(tmp_path):
+    """train.init_policy: the learner's actor computes the file's actions (and its target and average are it);
+    the critics stay fresh. Widths, scales or phases that differ from the config's are refused by name, and so
+    is train.init_from beside it."""
+    from hopper_mjx.ddpg import make_ddpg
+    from hopper_mjx.sim.signals import OBS_DIM
+    from hopper_mjx.training.run import _learner_from_policy
+
+    path = REPO / "policies" / "beyond.npz"
+    policy, cfg = NumpyPolicy.load(path), _beyond_run_config(path)
+    ddpg = make_ddpg(OBS_DIM, 3, cfg.ddpg)
+    fresh = ddpg.init(jax.random.key(0))
+    learner = _learner_from_policy(cfg, str(path), fresh)
+    rng = np.random.default_rng(2)
+    obs = (policy.obs_mean + np.sqrt(policy.obs_var) * rng.normal(size=(128, OBS_DIM))).astype(np.float32)
+    np.testing.assert_allclose(np.asarray(ddpg.act(learner, obs)), policy(obs), atol=1e-6)
+    for copy in (learner.target_actor_params, learner.average_actor_params):
+        assert all(jax.tree.leaves(jax.tree.map(np.array_equal, copy, learner.actor_params)))
+    assert all(jax.tree.leaves(jax.tree.map(np.array_equal, learner.critic_params, fresh.critic_params)))
+    for changes, message in (
+        ({"ddpg": {"actor_hidden": (32, 32)}}, "hidden widths \\[96, 96\\]"),
+        ({"env": {"thrust_correction": 20.0}}, "action_scale"),
+        ({"env": {"stance_correction": 0.5}}, "was trained with env.stance_correction 1.0"),
+        ({"train": {"init_policy": str(tmp_path / "none.npz")}}, "no policy file"),
+    ):
+        other = replace(cfg, **changes)
+        fresh = make_ddpg(OBS_DIM, 3, other.ddpg).init(jax.random.key(0))
+        with pytest.raises(ConfigError, match=message):
+            _learner_from_policy(other, other.train.init_policy, fresh)
+    with pytest.raises(ConfigError, match="both start the learner"):
+        replace(cfg, train={"init_from": "runs/x"})
+
+
 def test_n_step_returns_reach_the_replay():
     """ddpg.n_step 3 over K = 5 collected steps, against the one-step run of the same lanes (the first iteration
     does not learn, so both collect the same steps): each stored reward is the discounted sum of the one-step

@@ -19,7 +19,7 @@ LEARNED = ("policy", "residual")  # flight controllers that use the action
 
 def corrects_stance(cfg: Config) -> bool:
     """The action also adds env.stance_correction of itself to the stance PD's arm torques (a learned flight
-    controller that does not act in every phase): the one rule the env, the cloning and the recovery search share."""
+    controller that does not act in every phase): the one rule the env and the deployed controller share."""
     ecfg = cfg.env
     return ecfg.flight_controller in LEARNED and ecfg.stance_correction > 0.0 and not ecfg.policy_in_all_phases
 

@@ -85,7 +85,6 @@ C_BRIDGES = ("auto", "ffi", "callback")
 REWARDS = ("paper", "paper_fixed", "balance", "steady")
 # No time factor, every term but alive <= 0; the others are Eq. 6's 60 t [terms] Ts.
 STATIONARY_REWARDS = ("balance", "steady")
-TRAIN_OUTPUTS = ("all", "thrust")  # ddpg.train_outputs: which of the actor's outputs learn
 OBS_FRAMES = ("world", "heading")
 TOE_HEIGHTS = ("world", "ground")
 MAX_EPISODE_STEPS = 2**31 - 1  # control steps: the env counts them in int32
@@ -372,10 +371,6 @@ class EnvConfig:
     (saturated at the arm limit), so the actor can also act between a late push and the next lift-off; 0 = the
     paper's stance PD alone. Ignored with policy_in_all_phases (the action is then the whole torque) and when
     no policy acts (flight_controller 'baseline' or 'none')."""
-    stance_correction_cost: float = 0.0
-    """Our extension: reward charged per control step that ends in stance for the stance correction, this much per
-    arm at a full correction (linearly in |stance_correction x action| / the arm torque limit), so that the actor
-    adds torque in stance only where it pays; 0 = not charged. Only with stance_correction > 0."""
     thrust_correction: float = 0.0
     """Our extension: a third action, times this many N*m, is added to the jump PD's T1 (Eq. 1-3) in every phase
     (saturated at the four-link limit), so the actor can also change the leg's thrust and its swing after a push;
@@ -432,7 +427,6 @@ class EnvConfig:
             "init_arm_deg": Bounds(0.0, 80.0),  # the stops are at 90
             "arm_travel_scale": Bounds(0.0, math.pi / 2, lo_open=True),  # rad
             "speed_scale": Bounds(0.0, 10.0, lo_open=True),  # m/s
-            "stance_correction_cost": Bounds(0.0, 10.0),  # per arm and step; the alive term is 1
             "thrust_correction": NON_NEGATIVE,  # N*m; at most controller.fourlink_torque_limit (Config checks)
         }
         validate_numbers(self, "env", bounds)
@@ -517,10 +511,11 @@ class DDPGConfig:
     keeps the tanh off its rails where the critic's action gradient is noise."""
     actor_start: int = 0
     """Critic updates before the actor first moves (its targets then follow): the critic first learns the values of
-    a warm-started actor (train.clone_steps) instead of steering it with a fresh critic's noise. 0 = from the start."""
+    a warm-started actor (train.init_from, train.init_policy) instead of steering it with a fresh critic's noise.
+    0 = from the start."""
     freeze_normalizer: bool = False
-    """Keep the observation normalizer as training starts (after train.init_from or train.clone_steps, one needed) instead of
-    merging every collected observation into it: a warm-started actor keeps seeing the inputs it was fitted on."""
+    """Keep the observation normalizer as training starts (after train.init_from or train.init_policy, one needed)
+    instead of merging every collected observation into it: a warm-started actor keeps seeing the inputs it learned on."""
     actor_average: float = 0.0
     """Polyak rate per update of a slow average of the actor, which is then what is validated and exported
     (0 = off: the online actor). DDPG's actor swings between updates; an average over ~1/rate updates does less."""
@@ -542,16 +537,6 @@ class DDPGConfig:
     largest return exceeds critic_v_max is refused)."""
     critic_v_max: float = 110.0
     """Largest return the distributional critic represents."""
-    demo_weight: float = 0.0
-    """Keep the recorded recoveries (train.clone_demos) in the actor's loss while DDPG trains, as in DDPG from
-    demonstrations: the loss adds this times their mean squared error (action units; batch_size recorded steps per
-    update), and the critic's term is divided by its mean |Q| (as in TD3+BC) so that the weight does not depend on
-    the returns' scale. 0 = off (plain DDPG)."""
-
-    train_outputs: str = "all"
-    """Which of the actor's outputs learn: 'all', or 'thrust' (env.thrust_correction's third output alone, from a
-    warm start: the weights that reach the arm torques are frozen, and the exploration noise is on the thrust
-    alone), so a policy's arms stay as they were while DDPG learns its correction to the jump PD's T1."""
 
     def __post_init__(self) -> None:
         bounds = {
@@ -578,7 +563,6 @@ class DDPGConfig:
             "actor_start": NON_NEGATIVE,
             "n_step": AT_LEAST_ONE,
             "critic_atoms": NON_NEGATIVE,
-            "demo_weight": NON_NEGATIVE,
         }
         validate_numbers(self, "ddpg", bounds)
         _check(self.critic_atoms != 1, "ddpg.critic_atoms must be 0 (a scalar critic) or at least 2, got 1")
@@ -596,10 +580,6 @@ class DDPGConfig:
             f"with noise_sigma {self.noise_sigma}",
         )
         _check(bool(self.actor_hidden) and bool(self.critic_hidden), "ddpg hidden sizes: at least one layer each")
-        _check(
-            self.train_outputs in TRAIN_OUTPUTS,
-            f"ddpg.train_outputs must be one of {TRAIN_OUTPUTS}, got {self.train_outputs!r}",
-        )
 
 
 @dataclass(frozen=True)
@@ -639,19 +619,6 @@ class TrainConfig:
     stop_at_drift: float = 0.0
     """With train.stop_at_survival: stop only once that validation's drift (the torso's mean horizontal path over
     it, m; eval's distance_m) is also at most this, so the policy exported hops in place; 0 = no drift condition."""
-    clone_steps: int = 0
-    """Behaviour cloning of the classical controller (jump PD, baseline flight, stance arm PD) before DDPG, Adam steps
-    on its arm torques in every phase: a warm start from demonstrations for env.policy_in_all_phases (our
-    extension, as in DDPG from demonstrations); with train.init_from the teacher is that run's actor in flight and
-    the stance arm PD in stance instead; 0 = off (the paper's policies learn from scratch)."""
-    clone_demo_s: float = 20.0
-    """Seconds of demonstration per lane (train.lanes lanes, the run's disturbances) for the cloning."""
-    clone_demos: str = ""
-    """Recorded recoveries (`python -m hopper_mjx.evaluation.recovery --demos-out`; several files comma-separated)
-    the cloning also fits, for an actor that corrects the stance PD (env.stance_correction): a warm start from a
-    search's demonstrations."""
-    clone_demo_share: float = 0.5
-    """The share of each cloning minibatch drawn from train.clone_demos (the rest: the teacher's own steps)."""
     init_from: str = ""
     """Start the learner (networks, targets, optimizers, normalizer) from this run directory's newest
     checkpoint, from RUN_DIR@STEP, or from RUN_DIR@best (the checkpoint it validated best) instead of fresh
@@ -674,8 +641,6 @@ class TrainConfig:
         bounds |= {"updates_per_iter": NON_NEGATIVE, "warmup_iters": NON_NEGATIVE, "seed": Bounds(0, 2**32 - 1)}
         bounds |= {"eval_every": NON_NEGATIVE, "eval_seeds": AT_LEAST_ONE, "eval_duration_s": POSITIVE}
         bounds |= {"stop_at_survival": Bounds(0.0, 1.0), "stop_at_drift": NON_NEGATIVE}
-        bounds |= {"clone_steps": NON_NEGATIVE, "clone_demo_s": Bounds(0.0, 600.0, lo_open=True)}
-        bounds |= {"clone_demo_share": Bounds(0.0, 1.0, hi_open=True)}
         validate_numbers(self, "train", bounds)
         _check(
             self.eval_every % self.log_every == 0,
@@ -697,47 +662,20 @@ class Config:
 
     def __post_init__(self) -> None:
         self.n_substeps  # noqa: B018 -- refuses a control period that is not a multiple of the timestep
-        uses_demos = self.train.clone_steps > 0 or self.ddpg.demo_weight > 0
         _check(
             self.env.thrust_correction <= self.controller.fourlink_torque_limit,
             f"env.thrust_correction {self.env.thrust_correction:g} N*m exceeds controller.fourlink_torque_limit "
             f"{self.controller.fourlink_torque_limit:g} N*m (T1 is saturated there)",
         )
-        _check(
-            not (uses_demos and self.env.thrust_correction > 0),
-            "train.clone_steps and ddpg.demo_weight fit two arm torques: not built for env.thrust_correction's "
-            "third action (warm-start a thrust policy with python -m hopper_mjx.training.thrust instead)",
-        )
-        _check(
-            not self.train.clone_demos
-            or (uses_demos and self.env.stance_correction > 0 and not self.env.policy_in_all_phases),
-            "train.clone_demos needs train.clone_steps > 0 or ddpg.demo_weight > 0, and env.stance_correction > 0 "
-            "without env.policy_in_all_phases (the recordings' stance targets are corrections to the stance PD)",
-        )
-        _check(
-            self.ddpg.demo_weight == 0 or bool(self.train.clone_demos),
-            "ddpg.demo_weight needs train.clone_demos (the recordings it keeps in the actor's loss)",
-        )
         warm = bool(self.train.init_from) or bool(self.train.init_policy)
         _check(
-            not self.ddpg.freeze_normalizer or warm or self.train.clone_steps > 0,
-            "ddpg.freeze_normalizer needs train.init_from, train.init_policy or train.clone_steps (else it would "
-            "freeze an empty normalizer)",
+            not self.ddpg.freeze_normalizer or warm,
+            "ddpg.freeze_normalizer needs train.init_from or train.init_policy (else it would freeze an empty "
+            "normalizer)",
         )
         _check(
             not (self.train.init_from and self.train.init_policy),
             "train.init_from and train.init_policy both start the learner: give one",
-        )
-        _check(
-            not self.train.init_policy or self.train.clone_steps == 0,
-            "train.init_policy starts from a fitted policy: train.clone_steps would overwrite it",
-        )
-        _check(
-            self.ddpg.train_outputs == "all"
-            or (self.env.thrust_correction > 0 and warm and self.ddpg.freeze_normalizer),
-            "ddpg.train_outputs='thrust' trains the thrust output of a policy whose arms stay as they are: it needs "
-            "env.thrust_correction > 0, a warm start (train.init_from or train.init_policy) and "
-            "ddpg.freeze_normalizer true (the frozen arms read the normalized observation)",
         )
         _check(
             self.ddpg.n_step <= self.train.env_steps_per_iter,
@@ -863,12 +801,42 @@ def config_to_dict(cfg: Config) -> dict:
     return dataclasses.asdict(cfg)
 
 
-def config_from_dict(values: dict) -> Config:
-    """Rebuild a Config from `config_to_dict` output; unknown keys are an error (a sign of a foreign file)."""
+# Fields deleted with the research tools that alone used them (issue 45: no committed recipe ran them); the last
+# commit that has them, and the tools, is REMOVED_AFTER (e.g. `git show 659ac9b:hopper_mjx/training/imitation.py`).
+# Section -> field -> the value that leaves the feature off (None: a setting of a feature switched on elsewhere).
+REMOVED_AFTER = "659ac9b"
+REMOVED_FIELDS: dict[str, dict[str, object]] = {
+    "env": {"stance_correction_cost": 0.0},  # a reward charge for the stance correction
+    "ddpg": {"demo_weight": 0.0, "train_outputs": "all"},  # recordings in the actor loss; DDPG on the thrust alone
+    "train": {"clone_steps": 0, "clone_demos": "", "clone_demo_s": None, "clone_demo_share": None},  # cloning
+}
+
+
+def _without_removed(section: str, given: dict, refuse: bool) -> dict:
+    """`given` (one stored section) less the REMOVED_FIELDS; with `refuse`, ConfigError if one of them was on."""
+    removed = REMOVED_FIELDS.get(section, {})
+    on = {k: v for k, v in given.items() if k in removed and removed[k] is not None and v != removed[k]}
+    if refuse and on:
+        used = ", ".join(f"{section}.{k}={v!r}" for k, v in on.items())
+        raise ConfigError(
+            f"the stored config uses {used}, removed from hopper_mjx after commit {REMOVED_AFTER} with the research "
+            f"tools that used it: train it at that commit (git checkout {REMOVED_AFTER})"
+        )
+    return {k: v for k, v in given.items() if k not in removed}
+
+
+def config_from_dict(values: dict, removed: str = "refuse") -> Config:
+    """Rebuild a Config from `config_to_dict` output; unknown keys are an error (a sign of a foreign file).
+
+    Fields in REMOVED_FIELDS are dropped. One that was on (not its neutral value) is refused with `removed`
+    'refuse' (a run to resume or start from: this version cannot train it) and dropped too with 'drop' (the
+    config a policy was trained with, read to evaluate or deploy it: those fields only shaped how its weights
+    were made, never how it acts)."""
+    _check(removed in ("refuse", "drop"), f"removed must be 'refuse' or 'drop', got {removed!r}")
     sections = {}
     for f in dataclasses.fields(Config):
         section_type = type(getattr(Config(), f.name))
-        given = dict(values.get(f.name, {}))
+        given = _without_removed(f.name, dict(values.get(f.name, {})), refuse=removed == "refuse")
         known = {g.name: g for g in dataclasses.fields(section_type)}
         unknown = set(given) - set(known)
         if unknown:

@@ -18,7 +18,7 @@ from flax import struct
 from hopper_mjx import control as ctl
 from hopper_mjx.config import Config, ConfigError
 from hopper_mjx.control import disturbances as dist
-from hopper_mjx.control.torques import action_torques, arm_torques, corrects_stance
+from hopper_mjx.control.torques import action_torques, arm_torques
 from hopper_mjx.control.torques import hybrid_torques as controller_torques
 from hopper_mjx.reward import REWARD_TERMS, reward_terms, step_reward
 from hopper_mjx.sim.c_physics import CData, LaneData
@@ -265,10 +265,6 @@ class HopperEnv:
         """The action sets (part of) the flight arm torques."""
         return self.cfg.env.flight_controller in ("policy", "residual")
 
-    @property
-    def _corrects_stance(self) -> bool:
-        return corrects_stance(self.cfg)
-
     def _arm_torques(self, s: Signals, seen: Signals, action: jax.Array, phase: jax.Array) -> jax.Array:
         """(T2, T3) of control.torques.arm_torques for this env's config (N*m)."""
         return arm_torques(self.cfg, s, seen, action, phase)
@@ -290,8 +286,7 @@ class HopperEnv:
         mean_toe_force: jax.Array,
         steps: jax.Array,
     ) -> tuple[jax.Array, dict]:
-        """This control step's reward and its terms (env.reward), from the signals at its end; with
-        env.stance_correction_cost the reward is less the stance correction's charge (not one of the terms)."""
+        """This control step's reward and its terms (env.reward), from the signals at its end."""
         ecfg = self.cfg.env
         charged = torques  # the torque terms charge the learner for the torque it chose
         if ecfg.flight_controller == "residual":  # ... which, on top of the baseline, is only its addition
@@ -308,12 +303,7 @@ class HopperEnv:
             ecfg.arm_travel_scale,
             ecfg.speed_scale,
         )
-        reward = step_reward(terms, ecfg.reward, steps * ecfg.control_dt, ecfg.control_dt)
-        if self._corrects_stance and ecfg.stance_correction_cost > 0.0:
-            limit = self.cfg.controller.arm_torque_limit
-            used = jnp.minimum(jnp.abs(ecfg.stance_correction * action) / limit, 1.0).sum()  # 0-2 arms' worth
-            reward = reward - ecfg.stance_correction_cost * jnp.where(phase == ctl.FLIGHT, 0.0, used)
-        return reward, terms
+        return step_reward(terms, ecfg.reward, steps * ecfg.control_dt, ecfg.control_dt), terms
 
     def has_fallen(self, s: Signals, ground_pos: jax.Array, ground_quat: jax.Array) -> jax.Array:
         """Termination: the leg tilted past env.max_leg_tilt about x or y, or the torso near its ground."""

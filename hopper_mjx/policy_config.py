@@ -34,7 +34,7 @@ def trained_config(policy: NumpyPolicy, log: Callable[[str], None] = print) -> C
         log("note: the policy file carries no training config; evaluating with the default config")
         return Config()
     try:
-        trained = config_from_dict(stored)
+        trained = config_from_dict(stored, removed="drop")  # what only shaped its training is dropped
     except (ConfigError, TypeError, ValueError) as error:
         log(f"note: the policy's training config does not apply here ({error}); evaluating with the default config")
         return Config()

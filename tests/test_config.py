@@ -110,6 +110,32 @@ def test_defaults_and_presets_are_valid():
         cf.replace(cf.Config(), env={"control_dt": 0.005}, robot={"timestep": 0.003})
 
 
+def test_a_stored_config_with_removed_fields_loads_and_refuses_to_train_one_that_used_them():
+    """Fields deleted with the research tools (config.REMOVED_FIELDS) are dropped when they hold their neutral
+    value; one that was on is refused for a run (naming it and the commit that still has it) and dropped for a
+    policy's config, so the committed policies trained with them still load; any other unknown field is refused."""
+    stored = cf.config_to_dict(cf.PRESETS["robust"])
+    off = {
+        "env": stored["env"] | {"stance_correction_cost": 0.0},
+        "ddpg": stored["ddpg"] | {"demo_weight": 0.0, "train_outputs": "all"},
+        "train": stored["train"] | {"clone_steps": 0, "clone_demos": "", "clone_demo_s": 20.0, "clone_demo_share": 0.5},
+    }
+    assert cf.config_from_dict(stored | off) == cf.PRESETS["robust"]
+    for section, field, value in (
+        ("train", "clone_steps", 4000),
+        ("ddpg", "train_outputs", "thrust"),
+        ("ddpg", "demo_weight", 1.0),
+        ("env", "stance_correction_cost", 0.2),
+    ):
+        on = stored | off | {section: off[section] | {field: value}}
+        message = rf"uses {section}\.{field}={value!r}, removed from hopper_mjx after commit {cf.REMOVED_AFTER}"
+        with pytest.raises(cf.ConfigError, match=message):
+            cf.config_from_dict(on)
+        assert cf.config_from_dict(on, removed="drop") == cf.PRESETS["robust"]
+    with pytest.raises(cf.ConfigError, match=r"unknown env fields in the stored config: \['stance_cost'\]"):
+        cf.config_from_dict(stored | {"env": stored["env"] | {"stance_cost": 0.0}}, removed="drop")
+
+
 def test_the_distributional_support_must_hold_the_largest_return():
     robust = cf.PRESETS["robust"]  # 'steady', gamma 0.99: returns up to 1 / 0.01 = 100, support up to 110
     assert robust.ddpg.critic_atoms and robust.ddpg.critic_v_max >= 100.0

@@ -13,7 +13,6 @@ from toy_tasks import ACTION_DIM, OBS_DIM, evaluate, make_point_mass_trainer
 from hopper_mjx.config import ConfigError, DDPGConfig
 from hopper_mjx.ddpg import (
     Transition,
-    arm_free_mask,
     categorical_projection,
     critic_target,
     deployed_actor,
@@ -442,35 +441,6 @@ def test_actor_start_holds_the_actor_while_the_critic_and_its_target_learn():
     assert not same(states[2].actor_params, states[3].actor_params)
 
 
-def test_demo_weight_fits_the_actor_to_recorded_steps_beside_the_critic():
-    """ddpg.demo_weight: the metric is the recordings' mean squared error at the actor before the step (computed
-    here by hand), the critic's term of the loss is scaled into [-1, 1], and updates with a large weight bring the
-    actor onto the recorded actions, which plain DDPG (weight 0, the recordings passed and ignored) does not."""
-    key_obs, key_target = jax.random.split(jax.random.key(7))
-    demos = (
-        jax.random.normal(key_obs, (8, OBS_DIM)),
-        jax.random.uniform(key_target, (8, ACTION_DIM), minval=-0.8, maxval=0.8),
-    )
-    errors = {}
-    for weight in (0.0, 20.0):
-        cfg = dataclasses.replace(SMALL_CFG, demo_weight=weight, actor_lr=1e-2)
-        ddpg = make_ddpg(OBS_DIM, ACTION_DIM, cfg)
-        update = jax.jit(ddpg.update)
-        state = ddpg.init(jax.random.key(0))
-        first = jnp.mean(jnp.sum(jnp.square(ddpg.act(state, demos[0]) - demos[1]), axis=-1))
-        state, metrics = update(state, _random_batch(jax.random.key(1), 8), demos)
-        if weight:
-            np.testing.assert_allclose(metrics["actor_demo_error"], first, rtol=1e-5)
-            assert -1.0 - 1e-5 <= float(metrics["actor_loss"] - weight * metrics["actor_demo_error"]) <= 1.0 + 1e-5
-        else:
-            assert "actor_demo_error" not in metrics
-        for k in range(200):
-            state, metrics = update(state, _random_batch(jax.random.key(k + 2), 8), demos)
-        errors[weight] = (float(first), float(jnp.mean(jnp.sum(jnp.square(ddpg.act(state, demos[0]) - demos[1]), -1))))
-    assert errors[20.0][1] < 0.1 * errors[20.0][0]  # fitted
-    assert errors[0.0][1] > 0.5 * errors[0.0][0]  # not pulled toward them
-
-
 def test_td3_options_take_the_smaller_target_and_delay_the_actor():
     cfg = DDPGConfig(
         actor_hidden=(16,),
@@ -613,76 +583,3 @@ def test_action_l2_adds_the_mean_squared_action_to_the_actor_loss():
     penalty = float(jnp.mean(jnp.sum(jnp.square(actions), axis=-1)))
     assert penalty > 1e-3
     np.testing.assert_allclose(float(m_weighted["actor_loss"]) - float(m_plain["actor_loss"]), 3.0 * penalty, rtol=1e-4)
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# The thrust output alone (ddpg.train_outputs='thrust')
-
-
-def _block_diagonal_actor(key: jax.Array) -> dict:
-    """An actor of 24 -> 6 -> 6 -> 3 whose units 4, 5 (both layers) feed only the third output: the layout of
-    python -m hopper_mjx.training.thrust --demos (arm units 0-3, a thrust head of 2)."""
-    keys = jax.random.split(key, 6)
-    k0 = jax.random.normal(keys[0], (24, 6))
-    k1 = jax.random.normal(keys[1], (6, 6)).at[4:, :4].set(0.0)  # head units -> arm units: none
-    k2 = jax.random.normal(keys[2], (6, 3)).at[4:, :2].set(0.0)  # head units -> arm outputs: none
-    layers = [(k0, jax.random.normal(keys[3], (6,))), (k1, jax.random.normal(keys[4], (6,))), (k2, jnp.ones(3))]
-    return {"params": {f"Dense_{i}": {"kernel": k, "bias": b} for i, (k, b) in enumerate(layers)}}
-
-
-def test_arm_free_mask_frees_what_cannot_reach_the_arm_outputs():
-    """A plain MLP: only the thrust output's column and bias (64 + 1 of the last layer, nothing before). The block-
-    diagonal one: also every weight into head units 4, 5 (24 x 2 + 2 and 6 x 2 + 2), counted by hand."""
-    plain = make_ddpg(24, 3, dataclasses.replace(SMALL_CFG, actor_hidden=(64, 64))).init(jax.random.key(0)).actor_params
-    mask = arm_free_mask(plain, 2)["params"]
-    assert [float(mask[f"Dense_{i}"]["kernel"].sum() + mask[f"Dense_{i}"]["bias"].sum()) for i in range(3)] == [
-        0.0,
-        0.0,
-        65.0,
-    ]
-    assert np.array_equal(mask["Dense_2"]["kernel"][:, 2], np.ones(64))
-    mask = arm_free_mask(_block_diagonal_actor(jax.random.key(1)), 2)["params"]
-    counts = [float(mask[f"Dense_{i}"]["kernel"].sum() + mask[f"Dense_{i}"]["bias"].sum()) for i in range(3)]
-    assert counts == [24 * 2 + 2, 6 * 2 + 2, 6 + 1]
-    assert np.array_equal(mask["Dense_1"]["kernel"][:, 4:], np.ones((6, 2)))
-    assert np.array_equal(mask["Dense_1"]["kernel"][:, :4], np.zeros((6, 4)))
-
-
-def test_training_the_thrust_output_alone_leaves_the_arm_outputs_exactly():
-    """ddpg.train_outputs='thrust': after actor updates the first two outputs are bit for bit the same on any
-    observation, the zero weights from head units into arm units are still zero, and the third output has moved."""
-    cfg = dataclasses.replace(SMALL_CFG, actor_hidden=(6, 6), train_outputs="thrust", actor_lr=1e-2)
-    ddpg = make_ddpg(24, 3, cfg)
-    actor = _block_diagonal_actor(jax.random.key(1))
-    start = ddpg.init(jax.random.key(0))
-    start = start.replace(actor_params=actor, target_actor_params=actor, average_actor_params=actor)
-    update, state = jax.jit(ddpg.update), start
-
-    @jax.jit
-    def q_on(learner, critic_params, obs):  # the mean Q a critic gives the actor's actions on these observations
-        return jnp.mean(ddpg.critic.apply(critic_params, normalize(learner.normalizer, obs), ddpg.act(learner, obs)))
-
-    for k in range(5):
-        k1, k2, k3 = jax.random.split(jax.random.key(k + 1), 3)
-        batch = Transition(
-            obs=jax.random.normal(k1, (8, 24)),
-            action=jax.random.uniform(k2, (8, 3), minval=-1.0, maxval=1.0),
-            reward=jax.random.normal(k3, (8,)),
-            next_obs=jax.random.normal(k3, (8, 24)),
-            terminated=jnp.zeros(8),
-            steps=jnp.ones(8),
-        )
-        before_step, (state, metrics) = state, update(state, batch)
-        # the actor stepped up the critic it was fitted against (this update's), on the batch it was fitted to
-        if np.isfinite(float(metrics["actor_loss"])):
-            critic = state.critic_params
-            assert float(q_on(state, critic, batch.obs)) > float(q_on(before_step, critic, batch.obs)), k
-    obs = jax.random.normal(jax.random.key(9), (64, 24))
-    before, after = ddpg.act(start, obs), ddpg.act(state, obs)
-    np.testing.assert_array_equal(after[:, :2], before[:, :2])
-    assert float(jnp.abs(after[:, 2] - before[:, 2]).max()) > 1e-3
-    kernel, original = state.actor_params["params"]["Dense_1"]["kernel"], actor["params"]["Dense_1"]["kernel"]
-    assert np.array_equal(kernel[4:, :4], np.zeros((2, 4)))  # head -> arm units: still none
-    assert not np.array_equal(kernel[:4, 4:], original[:4, 4:])  # arm units -> head units: learned
-    with pytest.raises(ConfigError, match="train_outputs must be one of"):
-        DDPGConfig(train_outputs="arms")

@@ -435,29 +435,6 @@ def test_stance_correction_adds_a_fraction_of_the_action_to_the_stance_pd_only(b
         replace(cfg, env={"stance_correction": 1.5})
 
 
-def test_stance_correction_cost_charges_the_correction_in_stance_only(baseline_env):
-    """env.stance_correction_cost: a stance step's reward is less cost x sum over arms of min(|f x action| / limit,
-    1); a flight step's is unchanged, and without a stance correction nothing is charged."""
-    cfg = replace(baseline_env.cfg, env={"flight_controller": "policy", "stance_correction": 0.5})
-    free = HopperEnv(cfg, baseline_env.robot)
-    charged = HopperEnv(replace(cfg, env={"stance_correction_cost": 0.2}), baseline_env.robot)
-    lane = jax.tree.map(lambda x: x[0], baseline_env.reset(jax.random.PRNGKey(3), ENV_LANES).lanes)
-    s = read_signals(free.robot.ids, lane.data)
-    limit = cfg.controller.arm_torque_limit
-    action = jnp.array([0.8 * limit, -3.0 * limit])  # N*m; 0.5 x 3 = 1.5 limits: the charge stops at one arm's worth
-    args = (jnp.zeros(3), action)
-    rest = (jnp.float32(9.0), jnp.int32(5))  # mean toe force (N), steps so far
-    stance = jnp.int32(FLIGHT + 1)
-    by_hand = 0.2 * (0.5 * 0.8 + 1.0)  # = 0.28
-    reward = lambda env, phase: float(env.step_reward(s, *args, phase, *rest)[0])  # noqa: E731
-    np.testing.assert_allclose(reward(free, stance) - reward(charged, stance), by_hand, rtol=1e-5)
-    assert reward(charged, jnp.int32(FLIGHT)) == reward(free, jnp.int32(FLIGHT))
-    uncorrected = HopperEnv(replace(cfg, env={"stance_correction": 0.0, "stance_correction_cost": 0.2}), free.robot)
-    assert reward(uncorrected, stance) == reward(free, stance)
-    with pytest.raises(ConfigError, match="stance_correction_cost"):
-        replace(cfg, env={"stance_correction_cost": -0.1})
-
-
 def test_thrust_correction_adds_the_third_action_to_the_jump_pd_in_every_phase(baseline_env):
     """env.thrust_correction: T1 = saturate(Eq. 1-3 + thrust) in flight and stance, the arms as without it; the
     action is three wide, and a two-wide one is refused (a lane would read a clamped index)."""

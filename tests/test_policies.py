@@ -61,3 +61,16 @@ def test_the_beyond_policy_is_its_cloned_actor_with_a_thrust_output_trained_alon
     assert beyond.metadata["config"]["ddpg"]["train_outputs"] == "thrust"
     cloned_sha = hashlib.sha256((POLICIES / "beyond_cloned.npz").read_bytes()).hexdigest()
     assert beyond.metadata["source"]["source"]["sha256"] == cloned_sha
+
+
+@pytest.mark.parametrize("name", sorted(ALL_PHASES))
+def test_committed_policy_runs_under_its_own_config(name):
+    """eval.py and hopper_mjx.deploy read the policy's config (fields removed since it was trained, such as
+    beyond's ddpg.train_outputs, are dropped): its corrections, its outputs, without a note that it fell back."""
+    from hopper_mjx.policy_config import trained_config
+
+    policy, notes = NumpyPolicy.load(POLICIES / name), []
+    cfg = trained_config(policy, log=notes.append)
+    assert not any("does not apply" in note for note in notes), notes
+    assert (cfg.env.stance_correction, cfg.env.thrust_correction) == (STANCE_CORRECTION[name], THRUST[name])
+    assert cfg.env.action_dim == policy.action_dim and cfg.env.flight_controller == "policy"

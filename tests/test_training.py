@@ -161,7 +161,7 @@ def test_bad_command_lines_fail_in_one_line(tmp_path):
         (["--controller.landing-kp=-inf"], "controller.landing_kp must be a finite number"),
         (["--train.lanes", "100000000"], "GiB free"),
         (["--ddpg.critic-atoms", "100000"], "100000 critic atoms would need"),
-        (["--ddpg.freeze-normalizer", "true"], "ddpg.freeze_normalizer needs train.init_from, train.init_policy or"),
+        (["--ddpg.freeze-normalizer", "true"], "ddpg.freeze_normalizer needs train.init_from or train.init_policy"),
         (["--ddpg.n-step", "30"], "ddpg.n_step 30 must be <= train.env_steps_per_iter 20"),
     ):
         run_dir = tmp_path / "run"
@@ -537,124 +537,6 @@ def test_validation_during_training_exports_the_best_policy(tmp_path):
     assert bad.returncode == 2 and len(lines) == 1 and "train.eval_scenario must be one of" in lines[0], bad.stderr
 
 
-@pytest.mark.slow  # compiles a demonstration rollout and the cloning (~260 s cold, on 2 cores shared with a training run)
-def test_cloning_the_classical_controller_fits_its_torques():
-    """train.clone_steps: demonstrations of the classical controller (flight: the baseline; stance: the arm PD)
-    and an actor fitted to them. The fit is at least twice as close as the fresh actor (which outputs ~0) and than the
-    demonstrations' own spread, and the cloned actor is also the target and the deployed average."""
-    from hopper_mjx.ddpg import normalize
-    from hopper_mjx.training import imitation
-
-    cfg = replace(tiny_config(), train={"clone_steps": 300, "clone_demo_s": 1.0}, env={"episode_s": 2.0})
-    trainer = make_train(cfg)
-    learner = trainer.init(jax.random.PRNGKey(0)).ddpg
-    k_demo, _ = jax.random.split(jax.random.PRNGKey(1))  # the demonstrations clone_actor fits (its key's first half)
-    obs, targets = imitation.demonstrations(cfg, k_demo)
-    assert obs.shape == (targets.shape[0], 24) and targets.shape[0] > 8 * 50  # lanes x steps, ends left out
-    assert np.abs(targets).max() <= 1.0 and np.abs(targets).max() > 0.5  # saturating flight torques occur
-    cloned, error = imitation.clone_actor(learner, trainer.ddpg, cfg, jax.random.PRNGKey(1))
-    fitted = np.asarray(trainer.ddpg.actor.apply(cloned.actor_params, normalize(cloned.normalizer, obs)))
-    fresh = np.asarray(trainer.ddpg.actor.apply(learner.actor_params, normalize(cloned.normalizer, obs)))
-    mse = lambda a: float(np.mean(np.sum((a - targets) ** 2, axis=-1)))  # noqa: E731
-    assert mse(fitted) < 0.5 * mse(fresh) and mse(fitted) < 0.5 * float(np.sum(targets.var(axis=0)))
-    assert error == pytest.approx(mse(fitted), rel=0.5, abs=0.01)
-    for role in (cloned.target_actor_params, cloned.average_actor_params):
-        jax.tree.map(np.testing.assert_array_equal, role, cloned.actor_params)
-
-
-@pytest.mark.slow  # compiles a rollout of its own (~40 s on 2 cores)
-def test_cloning_a_flight_policy_imitates_it_in_flight_and_the_stance_pd_in_stance():
-    """With a flight actor as the teacher (train.init_from): its own actions in flight, the stance PD's in stance."""
-    from hopper_mjx.ddpg import normalize
-    from hopper_mjx.training import imitation
-
-    cfg = replace(tiny_config(), train={"clone_steps": 300, "clone_demo_s": 1.0}, env={"episode_s": 2.0})
-    trainer = make_train(cfg)
-    learner = trainer.init(jax.random.PRNGKey(0)).ddpg
-    teacher = lambda o: trainer.ddpg.actor.apply(learner.actor_params, normalize(learner.normalizer, o))  # noqa: E731
-    obs, targets = imitation.demonstrations(cfg, jax.random.PRNGKey(2), teacher)
-    own = np.all(np.abs(targets - np.asarray(teacher(obs))) < 1e-5, axis=-1)
-    assert 0.3 < own.mean() < 0.95  # flight steps are the teacher's; stance steps (the PD's) are not
-
-
-def test_recorded_demonstrations_are_checked_before_they_are_fitted(tmp_path):
-    """train.clone_demos: a missing file, the wrong shapes, non-finite values or targets past the torque limit are
-    refused with the file named; the option needs a cloning (or ddpg.demo_weight) that corrects the stance PD, and
-    ddpg.demo_weight needs the recordings and one device."""
-    from hopper_mjx.config import ConfigError
-    from hopper_mjx.training.imitation import load_demos
-
-    def demos(name: str, obs: np.ndarray, target: np.ndarray) -> str:
-        np.savez(tmp_path / name, obs=obs, target=target)
-        return str(tmp_path / name)
-
-    good = demos("good.npz", np.zeros((5, 24)), np.full((5, 2), 0.5))
-    obs, target = load_demos(good, 24, 2)
-    assert obs.shape == (5, 24) and target.shape == (5, 2)
-    assert load_demos(f"{good},{good}", 24, 2)[0].shape == (10, 24)  # several files, comma-separated
-    for path, message in (
-        (str(tmp_path / "none.npz"), "not a demonstrations file"),
-        (demos("short.npz", np.zeros((5, 23)), np.zeros((5, 2))), r"needs obs \(N, 24\)"),
-        (demos("rows.npz", np.zeros((5, 24)), np.zeros((4, 2))), r"needs obs \(N, 24\)"),
-        (demos("empty.npz", np.zeros((0, 24)), np.zeros((0, 2))), r"N > 0"),
-        (demos("nan.npz", np.full((5, 24), np.nan), np.zeros((5, 2))), "finite"),
-        (demos("far.npz", np.zeros((5, 24)), np.full((5, 2), 1.5)), r"within \[-1, 1\]"),
-    ):
-        with pytest.raises(ConfigError, match=message) as caught:
-            load_demos(f"{good},{path}", 24, 2)
-        assert path in str(caught.value)
-    with pytest.raises(ConfigError, match="train.clone_demos needs"):
-        replace(tiny_config(), train={"clone_demos": good, "clone_steps": 10})  # no stance correction
-    with pytest.raises(ConfigError, match="train.clone_demos needs"):  # no stance PD to correct
-        replace(
-            tiny_config(),
-            train={"clone_demos": good, "clone_steps": 10},
-            env={"stance_correction": 1.0, "policy_in_all_phases": True},
-        )
-    replace(tiny_config(), train={"clone_demos": good, "clone_steps": 10}, env={"stance_correction": 1.0})
-    with pytest.raises(ConfigError, match="ddpg.demo_weight needs train.clone_demos"):
-        replace(tiny_config(), ddpg={"demo_weight": 1.0}, env={"stance_correction": 1.0})
-    with pytest.raises(ConfigError, match="demo_weight"):
-        replace(tiny_config(), ddpg={"demo_weight": -1.0})
-    kept = replace(
-        tiny_config(), train={"clone_demos": good}, ddpg={"demo_weight": 1.0}, env={"stance_correction": 1.0}
-    )
-    from hopper_mjx.training import make_train, parallel
-
-    with pytest.raises(ConfigError, match="ddpg.demo_weight trains on one device"):
-        make_train(kept, mesh=parallel.lane_mesh(1))
-
-
-@pytest.mark.slow  # compiles a rollout and a cloning of their own (~60 s on 2 cores)
-def test_cloning_for_a_stance_correction_fits_no_correction_and_the_recorded_recoveries(tmp_path):
-    """With env.stance_correction the teacher's stance steps ask for no correction (0), its flight steps for its
-    own torques; recorded recoveries (train.clone_demos) are fitted alongside: the cloned actor comes at least
-    twice as close to them as the teacher is."""
-    from hopper_mjx.ddpg import normalize
-    from hopper_mjx.training import imitation
-
-    cfg = replace(
-        tiny_config(),
-        train={"clone_steps": 400, "clone_demo_s": 1.0},
-        env={"episode_s": 2.0, "stance_correction": 1.0},
-    )
-    trainer = make_train(cfg)
-    learner = trainer.init(jax.random.PRNGKey(0)).ddpg
-    teacher = lambda o: trainer.ddpg.actor.apply(learner.actor_params, normalize(learner.normalizer, o))  # noqa: E731
-    obs, targets = imitation.demonstrations(cfg, jax.random.PRNGKey(2), teacher)
-    own = np.all(np.abs(targets - np.asarray(teacher(obs))) < 1e-5, axis=-1)
-    none = np.all(targets == 0.0, axis=-1)
-    assert 0.3 < own.mean() < 0.95 and np.all(own | none)  # flight: the teacher's; stance: no correction
-    recorded = np.clip(np.asarray(teacher(obs[:200])) + 0.6 * np.sign(obs[:200, :2]), -1.0, 1.0)  # a recovery
-    np.savez(tmp_path / "demos.npz", obs=obs[:200], target=recorded)
-    cfg = replace(cfg, train={"clone_demos": str(tmp_path / "demos.npz"), "init_from": "x"})
-    cloned, _ = imitation.clone_actor(learner, trainer.ddpg, cfg, jax.random.PRNGKey(1), from_flight_policy=True)
-    fitted = np.asarray(trainer.ddpg.actor.apply(cloned.actor_params, normalize(cloned.normalizer, obs[:200])))
-    mse = lambda a: float(np.mean(np.sum((a - recorded) ** 2, axis=-1)))  # noqa: E731
-    assert mse(fitted) < 0.5 * mse(np.asarray(teacher(obs[:200])))
-
-
-@pytest.mark.slow  # compiles a training iteration of its own (~50 s on 2 cores)
 def _beyond_run_config(policy: Path) -> Config:
     """The robust preset with beyond.npz's actor (96, 96 wide, three outputs) and env corrections, from `policy`."""
     env = {"stance_correction": 1.0, "thrust_correction": 36.0}
@@ -723,8 +605,8 @@ def test_a_frozen_normalizer_stays_as_training_starts():
     """ddpg.freeze_normalizer: an iteration leaves the normalizer as it was; without it, the iteration's
     observations are merged in."""
     for frozen in (True, False):
-        # clone_steps only to pass the config's check: make_train does not clone (training/run.py does)
-        trainer = make_train(replace(tiny_config(), ddpg={"freeze_normalizer": frozen}, train={"clone_steps": 1}))
+        # init_from only to pass the config's check: make_train does not load it (training/run.py does)
+        trainer = make_train(replace(tiny_config(), ddpg={"freeze_normalizer": frozen}, train={"init_from": "x"}))
         state = trainer.init(jax.random.PRNGKey(0))
         before = jax.device_get(state.ddpg.normalizer)  # the iteration donates its input's buffers
         after, _ = trainer.iteration(state)

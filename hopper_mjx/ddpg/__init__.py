@@ -13,7 +13,7 @@ from hopper_mjx.ddpg.learner import (
     make_ddpg,
     soft_update,
 )
-from hopper_mjx.ddpg.networks import Actor, Critic, actor_layers, arm_free_mask
+from hopper_mjx.ddpg.networks import Actor, Critic, actor_layers
 from hopper_mjx.ddpg.noise import NoiseState, lane_scales, noise_decay, noise_init, noise_reset, noise_sample
 from hopper_mjx.ddpg.normalizer import NormalizerState, normalize, normalizer_init, normalizer_update
 from hopper_mjx.ddpg.replay import ReplayBuffer, replay_init, replay_insert, replay_sample
@@ -29,7 +29,6 @@ __all__ = [
     "ReplayBuffer",
     "Transition",
     "actor_layers",
-    "arm_free_mask",
     "categorical_projection",
     "copy_tree",
     "critic_target",

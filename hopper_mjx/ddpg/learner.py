@@ -20,7 +20,7 @@ import optax
 from flax import struct
 
 from hopper_mjx.config import DDPGConfig
-from hopper_mjx.ddpg.networks import ARM_OUTPUTS, Actor, Critic, arm_free_mask
+from hopper_mjx.ddpg.networks import Actor, Critic
 from hopper_mjx.ddpg.normalizer import NormalizerState, normalize, normalizer_init
 
 Params = Any  # a flax parameter pytree
@@ -58,7 +58,7 @@ class DDPG(NamedTuple):
 
     init: Callable[[jax.Array], DDPGState]
     act: Callable[[DDPGState, jax.Array], jax.Array]
-    update: Callable[..., tuple[DDPGState, dict[str, jax.Array]]]  # (state, batch[, demos]) -> (state, metrics)
+    update: Callable[[DDPGState, Transition], tuple[DDPGState, dict[str, jax.Array]]]  # -> (state, metrics)
     actor: Actor
     critic: Critic
 
@@ -173,14 +173,10 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
         """The critic's values from its outputs: themselves, or the mean of each distribution."""
         return jax.nn.softmax(outputs) @ support if distributional else outputs
 
-    def update(
-        state: DDPGState, batch: Transition, demos: tuple[jax.Array, jax.Array] | None = None
-    ) -> tuple[DDPGState, dict[str, jax.Array]]:
+    def update(state: DDPGState, batch: Transition) -> tuple[DDPGState, dict[str, jax.Array]]:
         """One critic step, then (every `policy_delay` steps) one actor step against the updated critic and
         soft target updates. With the TD3 options on, the target is the smaller of two critics at a smoothed
-        target action. `demos`: (raw observations [M, obs_dim], target actions [M, action_dim]), recorded steps
-        the actor is also fitted to when ddpg.demo_weight > 0."""
-        with_demos = demos is not None and cfg.demo_weight > 0  # static
+        target action."""
         obs = normalize(state.normalizer, batch.obs)  # [B, obs_dim]
         next_obs = normalize(state.normalizer, batch.next_obs)  # [B, obs_dim]
 
@@ -220,28 +216,18 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
         critic_updates, critic_opt_state = critic_opt.update(critic_grads, state.critic_opt_state, state.critic_params)
         critic_params = optax.apply_updates(state.critic_params, critic_updates)
 
-        def actor_loss_fn(params: Params) -> tuple[jax.Array, jax.Array]:
+        def actor_loss_fn(params: Params) -> jax.Array:
             action = actor.apply(params, obs)
             first_critic = critic_params[0] if cfg.twin_critics else critic_params  # TD3: the actor follows Q1 only
-            q = mean_q(critic.apply(first_critic, obs, action))  # [B]
-            loss = -jnp.mean(q)
-            demo_error = jnp.float32(jnp.nan)
-            if with_demos:  # DDPG from demonstrations, the critic's term scaled to ~1 as in TD3+BC
-                loss = loss / jax.lax.stop_gradient(jnp.mean(jnp.abs(q)) + 1e-6)
-                fitted = actor.apply(params, normalize(state.normalizer, demos[0]))
-                demo_error = jnp.mean(jnp.sum(jnp.square(fitted - demos[1]), axis=-1))
-                loss = loss + cfg.demo_weight * demo_error
+            loss = -jnp.mean(mean_q(critic.apply(first_critic, obs, action)))
             if cfg.action_l2 > 0:  # static choice
                 loss = loss + cfg.action_l2 * jnp.mean(jnp.sum(jnp.square(action), axis=-1))
-            return loss, demo_error
+            return loss
 
         # The actor's gradient is computed only on the updates that apply it: with ddpg.policy_delay 2 that is half
         # of them, and the actor loss's pass through the critic is about a quarter of an update's time on a CPU.
         def move_actor_and_targets() -> tuple:
-            (actor_loss, demo_error), actor_grads = jax.value_and_grad(actor_loss_fn, has_aux=True)(state.actor_params)
-            if cfg.train_outputs == "thrust":  # static: the arms' weights get no gradient (Adam then leaves them)
-                free = arm_free_mask(state.actor_params, ARM_OUTPUTS)
-                actor_grads = jax.tree.map(jnp.multiply, actor_grads, free)
+            actor_loss, actor_grads = jax.value_and_grad(actor_loss_fn)(state.actor_params)
             actor_updates, actor_opt_state = actor_opt.update(actor_grads, state.actor_opt_state, state.actor_params)
             actor_params = optax.apply_updates(state.actor_params, actor_updates)
             moved = (
@@ -250,9 +236,9 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
                 soft_update(state.target_actor_params, actor_params, cfg.tau),
                 soft_update(state.target_critic_params, critic_params, cfg.tau),
             )
-            return moved, (actor_loss, optax.tree.norm(actor_grads), demo_error)
+            return moved, (actor_loss, optax.tree.norm(actor_grads))
 
-        not_computed = (jnp.float32(jnp.nan),) * 3
+        not_computed = (jnp.float32(jnp.nan),) * 2
 
         def move_critic_target_only() -> tuple:  # while the actor waits (ddpg.actor_start)
             critic_target = soft_update(state.target_critic_params, critic_params, cfg.tau)
@@ -263,12 +249,12 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
             return moved, not_computed
 
         if cfg.policy_delay == 1 and cfg.actor_start == 0:  # static: plain DDPG moves everything every update
-            moved, (actor_loss, actor_grad_norm, demo_error) = move_actor_and_targets()
+            moved, (actor_loss, actor_grad_norm) = move_actor_and_targets()
         else:
             branch = jnp.where(
                 state.update_count % cfg.policy_delay != 0, 0, jnp.where(state.update_count < cfg.actor_start, 1, 2)
             )
-            moved, (actor_loss, actor_grad_norm, demo_error) = jax.lax.switch(
+            moved, (actor_loss, actor_grad_norm) = jax.lax.switch(
                 branch, (hold, move_critic_target_only, move_actor_and_targets)
             )
         actor_params, actor_opt_state, target_actor_params, target_critic_params = moved
@@ -294,8 +280,6 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
             "critic_grad_norm": optax.tree.norm(critic_grads),  # before clipping
             "actor_grad_norm": actor_grad_norm,  # before clipping
         }  # the actor's are NaN on updates that leave the actor alone (ddpg.policy_delay, ddpg.actor_start)
-        if with_demos:
-            metrics["actor_demo_error"] = demo_error  # the recordings' mean squared error, action units
         return new_state, metrics
 
     return DDPG(init=init, act=act, update=update, actor=actor, critic=critic)

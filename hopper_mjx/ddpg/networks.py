@@ -1,7 +1,8 @@
 """Actor and critic MLPs for DDPG (Flax linen).
 
 The actor maps a normalized observation to an action in [-1, 1]^action_dim (tanh); the environment
-scales that to torques. The critic maps (normalized observation, action) to a scalar Q value.
+scales that to torques (the arm torques T2, T3, and with env.thrust_correction a third, added to T1). The
+critic maps (normalized observation, action) to a scalar Q value.
 """
 
 from __future__ import annotations
@@ -11,9 +12,6 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 from flax import linen as nn
-
-ARM_OUTPUTS = 2
-"""The actor's first two outputs are the arm torques (T2, T3); a third, when there is one, corrects the thrust T1."""
 
 FINAL_INIT_SCALE = 3e-3
 """Final-layer weights and biases are drawn from U(-3e-3, 3e-3) so the first actions and Q values are near 0."""
@@ -71,24 +69,3 @@ def actor_layers(actor_params: dict) -> list[tuple[jax.Array, jax.Array]]:
     params = actor_params["params"]
     names = sorted(params, key=lambda name: int(name.rsplit("_", 1)[1]))  # Dense_0, Dense_1, ...
     return [(params[name]["kernel"], params[name]["bias"]) for name in names]
-
-
-def arm_free_mask(actor_params: dict, arm_outputs: int) -> dict:
-    """1 on the actor's weights and biases that cannot change its first `arm_outputs` outputs, 0 elsewhere
-    (actor_params' structure): what ddpg.train_outputs='thrust' lets learn, so the arm torques stay as they were.
-
-    A hidden unit reaches the arms when a nonzero weight leads from it to a unit (or an output) that does; the
-    weights into such a unit are frozen, so a zero weight from a thrust-only unit into it stays zero and the split
-    holds for the whole run. A plain MLP leaves only the thrust output's own column and bias; a block-diagonal one
-    (python -m hopper_mjx.training.thrust --demos) also its thrust head's hidden units."""
-    params = actor_params["params"]
-    names = sorted(params, key=lambda name: int(name.rsplit("_", 1)[1]))
-    width = params[names[-1]]["kernel"].shape[1]
-    reaches_arms = jnp.arange(width) < arm_outputs  # [out] of the last layer
-    masks = {}
-    for name in reversed(names):
-        kernel = params[name]["kernel"]  # [in, out]
-        free = (~reaches_arms).astype(kernel.dtype)
-        masks[name] = {"kernel": jnp.broadcast_to(free, kernel.shape), "bias": free}
-        reaches_arms = jnp.any((kernel != 0) & reaches_arms[None, :], axis=1)  # [in]
-    return {"params": masks}

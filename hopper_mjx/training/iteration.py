@@ -5,7 +5,6 @@
         (ddpg.n_step > 1: each sums up to n rewards of its lane within those K steps)
         normalizer <- new observations; replay <- transitions (non-finite lanes left out)
         lax.scan over U gradient steps: sample, critic + actor update, soft targets (after warm-up)
-            (ddpg.demo_weight > 0: each update also draws a minibatch of the recorded recoveries for the actor)
         noise scale decays
 
 Nothing in the iteration touches the host; the host loop (train.py) logs, checkpoints and exports.
@@ -13,7 +12,6 @@ Nothing in the iteration touches the host; the host loop (train.py) logs, checkp
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -40,7 +38,6 @@ from hopper_mjx.ddpg import (
     replay_insert,
     replay_sample,
 )
-from hopper_mjx.ddpg.networks import ARM_OUTPUTS
 from hopper_mjx.env import EnvState, HopperEnv
 from hopper_mjx.memory import check_fits, tree_bytes
 from hopper_mjx.training import parallel
@@ -94,13 +91,6 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
         parallel.check_divisible(lanes, capacity, mesh)
         if dcfg.batch_size % mesh.size:
             raise ConfigError(f"ddpg.batch_size {dcfg.batch_size} must be a multiple of the {mesh.size} devices")
-        if dcfg.demo_weight > 0:
-            raise ConfigError("ddpg.demo_weight trains on one device (--devices 1): the recordings are not sharded")
-    demos = None  # (raw observations, target actions) of the recorded recoveries the actor keeps fitting
-    if dcfg.demo_weight > 0:
-        from hopper_mjx.training.imitation import load_demos  # the cloning's reader and checks
-
-        demos = tuple(jnp.asarray(x) for x in load_demos(cfg.train.clone_demos, env.obs_dim, env.action_dim))
 
     def init(key: jax.Array) -> TrainState:
         k_ddpg, k_env, k_run = jax.random.split(key, 3)
@@ -126,8 +116,6 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
         env_state, noise, key, learner = carry
         key, k_noise = jax.random.split(key)
         noise, eps = noise_sample(noise, k_noise, dcfg)
-        if dcfg.train_outputs == "thrust":  # static: explore only what learns, the arms act as the actor says
-            eps = eps.at[:, :ARM_OUTPUTS].set(0.0)
         action = jnp.clip(ddpg.act(learner, env_state.obs) + eps, -1.0, 1.0)
         next_state = env.step(env_state, action)
         transition = Transition(
@@ -142,21 +130,16 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
         noise = noise_reset(noise, next_state.done)
         return (next_state, noise, key, learner), (transition, valid, next_state.done, next_state.metrics)
 
-    def learn(learner: DDPGState, replay: ReplayBuffer, key: jax.Array, demos: tuple | None) -> tuple[DDPGState, dict]:
+    def learn(learner: DDPGState, replay: ReplayBuffer, key: jax.Array) -> tuple[DDPGState, dict]:
         def one_update(learner: DDPGState, k: jax.Array) -> tuple[DDPGState, dict]:
-            if demos is not None:  # static; without recordings the minibatches are drawn as they always were
-                k, k_demo = jax.random.split(k)
             batch = replay_sample(replay, k, dcfg.batch_size)
             if mesh is not None:  # data-parallel learner: each device takes its share of the minibatch
                 batch = jax.lax.with_sharding_constraint(batch, NamedSharding(mesh, PartitionSpec(parallel.LANES)))
-            if demos is None:
-                return ddpg.update(learner, batch)
-            rows = jax.random.randint(k_demo, (dcfg.batch_size,), 0, demos[0].shape[0])
-            return ddpg.update(learner, batch, (demos[0][rows], demos[1][rows]))
+            return ddpg.update(learner, batch)
 
         return jax.lax.scan(one_update, learner, jax.random.split(key, tcfg.updates_per_iter))
 
-    def iteration(state: TrainState, demos: tuple | None = None) -> tuple[TrainState, dict]:
+    def iteration(state: TrainState) -> tuple[TrainState, dict]:
         key, k_collect, k_learn = jax.random.split(state.key, 3)
         (env_state, noise, _, _), (transitions, valid, done, env_metrics) = jax.lax.scan(
             collect, (state.env, state.noise, k_collect, state.ddpg), None, length=tcfg.env_steps_per_iter
@@ -170,11 +153,11 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
             learner = learner.replace(normalizer=normalizer_update(learner.normalizer, flat.obs))
         replay = replay_insert(state.replay, flat, valid=flat_valid)
         if tcfg.updates_per_iter > 0:
-            shapes = jax.eval_shape(learn, learner, replay, k_learn, demos)[1]
+            shapes = jax.eval_shape(learn, learner, replay, k_learn)[1]
             skipped = jax.tree.map(lambda s: jnp.full(s.shape, jnp.nan, s.dtype), shapes)
             learner, learn_metrics = jax.lax.cond(
                 state.iteration >= tcfg.warmup_iters,
-                lambda: learn(learner, replay, k_learn, demos),
+                lambda: learn(learner, replay, k_learn),
                 lambda: (learner, skipped),
             )
             # the actor's metrics are NaN on the updates that skip it: averaged over the others
@@ -207,10 +190,7 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
         "lower train.lanes, ddpg.buffer_size or ddpg.critic_atoms",
     )
     if mesh is None:
-        step = jax.jit(iteration, donate_argnums=0)
-        if demos is not None:  # an argument, not a closed-over constant in the compiled program
-            step = functools.partial(step, demos=demos)
-        return Trainer(cfg, env, ddpg, init=jax.jit(init), iteration=step)
+        return Trainer(cfg, env, ddpg, init=jax.jit(init), iteration=jax.jit(iteration, donate_argnums=0))
     shardings = parallel.state_shardings(abstract, mesh)
     replicated = NamedSharding(mesh, PartitionSpec())
     return Trainer(

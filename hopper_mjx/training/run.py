@@ -16,7 +16,7 @@ from jax.sharding import Mesh
 from hopper_mjx.config import Config, ConfigError
 from hopper_mjx.ddpg import copy_tree, deployed_actor
 from hopper_mjx.ddpg.normalizer import OBS_CLIP
-from hopper_mjx.env import action_scale, corrects_stance
+from hopper_mjx.env import action_scale
 from hopper_mjx.numpy_policy import NumpyPolicy
 from hopper_mjx.training import TrainState, checkpoint, make_train, parallel
 
@@ -149,19 +149,6 @@ def train(
             state = state.replace(ddpg=parallel.place(learner, _learner_shardings(trainer)))
             if is_writer:
                 print(f"actor and observation normalizer from {cfg.train.init_policy}; critics fresh")
-        if cfg.train.clone_steps:
-            from hopper_mjx.training import imitation
-
-            key = jax.random.fold_in(jax.random.PRNGKey(cfg.train.seed), 1)
-            teacher = bool(cfg.train.init_from)  # the initialized actor in flight, the stance PD in stance
-            cloned, error = imitation.clone_actor(state.ddpg, trainer.ddpg, cfg, key, from_flight_policy=teacher)
-            state = state.replace(ddpg=parallel.place(cloned, _learner_shardings(trainer)))
-            if is_writer:
-                stance = "no stance correction" if corrects_stance(cfg) else "the stance PD"
-                source = f"{cfg.train.init_from}'s flight actor and {stance}" if teacher else "the classical controller"
-                if cfg.train.clone_demos:
-                    source += f", and the recoveries in {cfg.train.clone_demos}"
-                print(f"actor cloned from {source}: mean squared error {error:.4f} (action units)")
         if is_writer:
             checkpoint.save_config(run_dir, cfg, command)
     start = int(state.iteration)

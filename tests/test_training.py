@@ -577,6 +577,7 @@ def test_a_run_starts_its_actor_and_normalizer_from_a_policy_file(tmp_path):
         replace(cfg, train={"init_from": "runs/x"})
 
 
+@pytest.mark.slow  # compiles a training iteration of its own (~50 s on 2 cores)
 def test_n_step_returns_reach_the_replay():
     """ddpg.n_step 3 over K = 5 collected steps, against the one-step run of the same lanes (the first iteration
     does not learn, so both collect the same steps): each stored reward is the discounted sum of the one-step

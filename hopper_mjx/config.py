@@ -403,9 +403,6 @@ class EnvConfig:
     arm_travel_scale: float = 0.6
     """The arms' joint angle at which the 'steady' reward's arm-travel charge reaches its full weight, rad (the stops
     are at 1.57): past it the charge stops growing, so a larger scale keeps charging the last of the range."""
-    speed_scale: float = 0.5
-    """The horizontal body speed at which the 'steady' reward's speed charge reaches its full weight, m/s: smaller
-    charges a slow drift more (hopping in place; the policy sees velocities, not where it is)."""
     reset_chunk: int = 32
     """When at most this many lanes end in a step, only they are reset; more, and every lane is reset in one pass
     and kept where it ended (0: always every lane). A reset costs MJX kinematics per lane it touches: one pass
@@ -426,7 +423,6 @@ class EnvConfig:
             "init_yaw_deg": Bounds(0.0, 180.0),
             "init_arm_deg": Bounds(0.0, 80.0),  # the stops are at 90
             "arm_travel_scale": Bounds(0.0, math.pi / 2, lo_open=True),  # rad
-            "speed_scale": Bounds(0.0, 10.0, lo_open=True),  # m/s
             "thrust_correction": NON_NEGATIVE,  # N*m; at most controller.fourlink_torque_limit (Config checks)
         }
         validate_numbers(self, "env", bounds)
@@ -616,9 +612,6 @@ class TrainConfig:
     stop_at_survival: float = 0.0
     """Stop training (a checkpoint at that iteration, the policy exported) once a validation (train.eval_every)
     reaches this survival fraction: train.iterations is then the most it runs; 0 = off, or no validations."""
-    stop_at_drift: float = 0.0
-    """With train.stop_at_survival: stop only once that validation's drift (the torso's mean horizontal path over
-    it, m; eval's distance_m) is also at most this, so the policy exported hops in place; 0 = no drift condition."""
     init_from: str = ""
     """Start the learner (networks, targets, optimizers, normalizer) from this run directory's newest
     checkpoint, from RUN_DIR@STEP, or from RUN_DIR@best (the checkpoint it validated best) instead of fresh
@@ -640,7 +633,7 @@ class TrainConfig:
         bounds = {name: AT_LEAST_ONE for name in at_least_one}
         bounds |= {"updates_per_iter": NON_NEGATIVE, "warmup_iters": NON_NEGATIVE, "seed": Bounds(0, 2**32 - 1)}
         bounds |= {"eval_every": NON_NEGATIVE, "eval_seeds": AT_LEAST_ONE, "eval_duration_s": POSITIVE}
-        bounds |= {"stop_at_survival": Bounds(0.0, 1.0), "stop_at_drift": NON_NEGATIVE}
+        bounds |= {"stop_at_survival": Bounds(0.0, 1.0)}
         validate_numbers(self, "train", bounds)
         _check(
             self.eval_every % self.log_every == 0,

@@ -301,7 +301,6 @@ class HopperEnv:
             ecfg.max_leg_tilt,
             self.cfg.controller.arm_torque_limit,
             ecfg.arm_travel_scale,
-            ecfg.speed_scale,
         )
         return step_reward(terms, ecfg.reward, steps * ecfg.control_dt, ecfg.control_dt), terms
 

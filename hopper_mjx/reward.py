@@ -35,7 +35,6 @@ def reward_terms(
     max_leg_tilt: float = 0.6,
     torque_limit: float = 1.0,
     arm_travel_scale: float | None = None,
-    speed_scale: float | None = None,
 ) -> dict:
     """The bracketed terms of Eq. 6 ('paper', 'paper_fixed'), or the bounded 'balance' / 'steady' terms, each on
     its own.
@@ -50,7 +49,6 @@ def reward_terms(
     zero = jnp.float32(0.0)
     if variant == "steady":
         arm_scale = STEADY["arm"][1] if arm_travel_scale is None else arm_travel_scale  # rad (env.arm_travel_scale)
-        speed = STEADY["speed"][1] if speed_scale is None else speed_scale  # m/s (env.speed_scale)
         return {
             "leg_x": -STEADY["leg"][0] * _bowl(s.leg_angles[0], STEADY["leg"][1]),
             "leg_y": -STEADY["leg"][0] * _bowl(s.leg_angles[1], STEADY["leg"][1]),
@@ -61,7 +59,7 @@ def reward_terms(
             "torque3": -STEADY["torque"][0] * jnp.minimum(jnp.abs(torques[2]) / torque_limit, 1.0),
             "arm1_level": zero,
             "arm2_level": zero,
-            "speed": -STEADY["speed"][0] * _bowl(jnp.linalg.norm(s.body_velocity[:2]), speed),
+            "speed": -STEADY["speed"][0] * _bowl(jnp.linalg.norm(s.body_velocity[:2]), STEADY["speed"][1]),
             "spin": -STEADY["spin"][0] * _bowl(s.yaw_rate, STEADY["spin"][1]),
             "alive": jnp.float32(1.0 + alive_bonus),
         }
@@ -103,7 +101,7 @@ def reward_terms(
 STEADY = {
     "leg": (0.15, 0.1),  # per axis; rad: the leg 6 deg from vertical costs the full 0.15
     "arm": (0.1, 0.6),  # per arm joint; rad: the arms' travel is a budget (stops at +-1.57); env.arm_travel_scale
-    "speed": (0.2, 0.5),  # horizontal body speed, m/s: hopping in place, not drifting away; env.speed_scale
+    "speed": (0.2, 0.5),  # horizontal body speed, m/s: hopping in place, not drifting away
     "spin": (0.05, 1.0),  # yaw rate, rad/s: the arms act about the torso's axes, which turn with it
     "torque": (0.025, 1.0),  # per arm motor, charged linearly in |T| / limit
 }

@@ -522,16 +522,9 @@ def test_validation_during_training_exports_the_best_policy(tmp_path):
     assert [r["iteration"] for r in csv.DictReader((stopped_dir / "metrics.csv").open())] == ["1"]
     assert checkpoint.restore_run(stopped_dir)[2] == 1  # the newest checkpoint is the stop's
     assert NumpyPolicy.load(stopped_dir / "policy.npz").metadata["validation"]["iteration"] == 1
-    # train.stop_at_drift: the same 100% validations, but none drifts less than 1 um in 0.1 s of hopping: no stop
+    # validation reports the drift: the torso's path over the 0.1 s of each validation seed, mean over them
     drifted = [float(r["val/drift_m"]) for r in csv.DictReader((stopped_dir / "metrics.csv").open())]
     assert 0.0 < drifted[0] < 0.5
-    on_dir = tmp_path / "drifting"
-    on = train_cli(
-        "--run-dir", str(on_dir), "--train.iterations", "2", *TINY, *short, "--train.stop-at-survival", "1",
-        "--train.stop-at-drift", "1e-6",
-    )  # fmt: skip
-    assert on.returncode == 0 and "stopped at" not in on.stdout, on.stderr[-3000:]
-    assert [r["iteration"] for r in csv.DictReader((on_dir / "metrics.csv").open())] == ["1", "2"]
     bad = train_cli("--run-dir", str(tmp_path / "bad"), *TINY, *validate, "--train.eval-scenario", "push_sweep")
     lines = [line for line in bad.stderr.splitlines() if line.strip()]
     assert bad.returncode == 2 and len(lines) == 1 and "train.eval_scenario must be one of" in lines[0], bad.stderr

@@ -160,7 +160,7 @@ def train(
     wall_before = log.truncate_after(start) if resume else 0.0  # s spent before this process
     window, started, last = Window(), time.time() - wall_before, None
     progress = _progress(show_progress and is_writer)
-    stop = None  # (iteration, survival, drift m) of the validation that reached train.stop_at_survival (and drift)
+    stop = None  # (iteration, survival) of the validation that reached train.stop_at_survival
 
     origin = checkpoint.origin_record(cfg)
 
@@ -189,9 +189,8 @@ def train(
                         if best is None or result.survival >= best["survival"]:  # ties: the later, trained longer
                             best = {"iteration": done, "survival": result.survival, "time_up_s": result.time_up_s}
                             export(run_dir / POLICY_FILE, {"validation": best})
-                        drift_ok = cfg.train.stop_at_drift == 0 or result.drift_m <= cfg.train.stop_at_drift
-                        if 0 < cfg.train.stop_at_survival <= result.survival and drift_ok:
-                            stop = (done, result.survival, result.drift_m)
+                        if 0 < cfg.train.stop_at_survival <= result.survival:
+                            stop = (done, result.survival)
                 log.write(row)
                 last = row
                 progress.update(task, completed=done, description="training", stats=_stats(row))
@@ -204,14 +203,9 @@ def train(
                 break
     log.close()
     if stop is not None and is_writer:
-        drift = (
-            f", drift {stop[2]:.2f} m <= train.stop_at_drift {cfg.train.stop_at_drift:g}"
-            if cfg.train.stop_at_drift
-            else ""
-        )
         print(
             f"stopped at iteration {stop[0]} of {total}: validation {stop[1]:.0%} of {cfg.train.eval_seeds} seeds "
-            f">= train.stop_at_survival {cfg.train.stop_at_survival:g}{drift}"
+            f">= train.stop_at_survival {cfg.train.stop_at_survival:g}"
         )
     if last is not None and is_writer:
         print("last log:", _stats(last))

@@ -6,6 +6,10 @@ that `python -m benchmarks.render` writes into README.md and docs/evaluation.md.
     python -m benchmarks.evaluation --only paper robust beyond  # the committed policies only
     python -m benchmarks.evaluation --from out           # keep what eval.py already wrote to out/eval_<name>/
     python -m benchmarks.evaluation --quick              # 8 seeds each: eval_<name>_quick.json (a smoke run)
+    python -m benchmarks.evaluation --only paper --scenario push_any30,push_any36  # measure these, keep the rest
+
+With --scenario, eval.py runs those scenarios alone and their entries replace (or join, in eval.py's order) the
+ones in eval_<name>.json; the file's `added` list says which entries were measured when, by which command.
 
 Each file records the eval.py command, the machine and versions, the MJCF's sha256, the commit, and for a
 policy the sha256 of the policy file; with --from, also when eval.py wrote the results it was made from.
@@ -22,7 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from benchmarks.harness import REPO, write_results
+from benchmarks.harness import REPO, RESULTS_DIR, machine_info, write_results
 
 SEEDS, QUICK_SEEDS = 100, 8
 # file name -> (column name in the table, eval.py flags)
@@ -64,13 +68,58 @@ def keep(name: str, out_dir: Path, summarized_from: bool, seeds: int = SEEDS, su
     return write_results(f"eval_{name}{suffix}", payload)
 
 
+def add_scenarios(name: str, out_dirs: list[Path], seeds: int = SEEDS) -> Path:
+    """Merge eval.py's results of a few scenarios (`out_dirs`, one each) into benchmarks/results/eval_<name>.json."""
+    from hopper_mjx.evaluation.scenarios import GROUPS  # the order of eval.py's --scenario all
+
+    path = RESULTS_DIR / f"eval_{name}.json"
+    payload = json.loads(path.read_text())
+    new = [r for d in out_dirs for r in summary(json.loads((d / "results.json").read_text()))]
+    by_name = {r["scenario"]: r for r in payload["results"]} | {r["scenario"]: r for r in new}
+    order = [s.name for s in GROUPS["all"]]
+    payload["results"] = sorted(
+        by_name.values(), key=lambda r: order.index(r["scenario"]) if r["scenario"] in order else len(order)
+    )
+    flags = RUNS[name][1]
+    scenario = flags.index("--scenario") + 1
+    added = {
+        "scenarios": [r["scenario"] for r in new],
+        "commands": [
+            " ".join(
+                ["python eval.py", *flags[:scenario], r["scenario"], *flags[scenario + 1 :], "--seeds", str(seeds)]
+            )
+            for r in new
+        ],
+        "machine": machine_info(),
+    }
+    payload["added"] = [a for a in payload.get("added", []) if not set(a["scenarios"]) & set(added["scenarios"])]
+    payload["added"].append(added)
+    path.write_text(json.dumps(payload, indent=2) + "\n")
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.evaluation", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     parser.add_argument("--only", nargs="+", choices=list(RUNS), metavar="NAME", help="these columns only")
     parser.add_argument("--from", dest="source", type=Path, metavar="DIR", help="summarize DIR/eval_<name>/ only")
     parser.add_argument("--quick", action="store_true", help=f"{QUICK_SEEDS} seeds each (a smoke run, not for quoting)")
+    parser.add_argument("--scenario", help="comma-separated scenarios to measure and merge into the kept files")
     args = parser.parse_args(argv)
+    if args.scenario:
+        for name in args.only or list(RUNS):
+            out_dirs = []
+            for scenario in args.scenario.split(","):
+                flags = list(RUNS[name][1])
+                flags[flags.index("--scenario") + 1] = scenario.strip()
+                out_dirs.append(REPO / "out" / f"eval_{name}" / scenario.strip())
+                flags += ["--seeds", str(SEEDS), "--out", str(out_dirs[-1]), "--no-figures"]
+                print(f"=== python eval.py {' '.join(flags)}", flush=True)
+                if subprocess.run([sys.executable, "eval.py", *flags], cwd=REPO).returncode:
+                    print(f"eval.py failed for {name}; its results file is unchanged", file=sys.stderr)
+                    return 1
+            print(f"wrote {add_scenarios(name, out_dirs).relative_to(REPO)}")
+        return 0
     names = args.only or list(RUNS)
     seeds, suffix = (QUICK_SEEDS, "_quick") if args.quick else (SEEDS, "")
     for name in names:

@@ -45,6 +45,9 @@ def provenance(payloads: list[dict[str, Any]], files: tuple[str, ...]) -> str:
     lines: dict[str, list[str]] = {}
     for payload, file in zip(payloads, files, strict=True):
         lines.setdefault(_measured(payload), []).append(f"`benchmarks/results/{file}.json`")
+        for added in payload.get("added", []):  # scenarios measured later and merged in (benchmarks.evaluation)
+            named = f"`benchmarks/results/{file}.json`'s {', '.join(added['scenarios'])}"
+            lines.setdefault(_measured({"machine": added["machine"]}), []).append(named)
     return "\n\n".join(f"_{', '.join(names)}: {said}_" for said, names in lines.items())  # a paragraph each
 
 

@@ -163,3 +163,31 @@ def test_brax_actors_convert_to_the_validation_rollout_exactly() -> None:
     # Brax's default activation (swish) is not what the rollout computes: the check must say so.
     swish = ppo_networks.make_inference_fn(networks(linen.swish))
     assert _conversion_error(swish, params, converted, obs_dim) > 1e-3
+
+
+def test_scenarios_measured_later_join_the_kept_results_in_evals_order(tmp_path, monkeypatch):
+    """benchmarks.evaluation --scenario: the new entries replace or join the kept ones, in eval.py's order, and the
+    file says which were measured later, by which command (the rendered table names them under it)."""
+    from benchmarks import evaluation
+
+    monkeypatch.setattr(evaluation, "RESULTS_DIR", tmp_path)
+    kept = {
+        "column": "paper policy",
+        "machine": {"date_utc": "old"},
+        "results": [{"scenario": s} for s in ("flat", "mixed")],
+    }
+    (tmp_path / "eval_paper.json").write_text(json.dumps(kept))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "results.json").write_text(
+        json.dumps([{"scenario": "push_any36", "per_lane": [1]}, {"scenario": "flat", "new": 1}])
+    )
+    path = evaluation.add_scenarios("paper", [out])
+    merged = json.loads(path.read_text())
+    assert [r["scenario"] for r in merged["results"]] == ["flat", "push_any36", "mixed"]
+    assert merged["results"][0] == {"scenario": "flat", "new": 1} and "per_lane" not in merged["results"][1]
+    (added,) = merged["added"]
+    assert (
+        added["scenarios"] == ["push_any36", "flat"] and "machine" in added and merged["machine"] == {"date_utc": "old"}
+    )
+    assert added["commands"][0] == "python eval.py --policy policies/paper.npz --scenario push_any36 --seeds 100"

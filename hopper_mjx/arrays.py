@@ -4,14 +4,20 @@ The control laws, the signals and the observation are written once against the n
 are given, so the batched JAX env and the single-robot NumPy controller (hopper_mjx.deploy) run one source.
 This module never imports JAX: it only recognises JAX arrays when JAX is already loaded.
 
-On NumPy the laws act on scalars and 2- or 3-vectors, where a few NumPy functions cost more in Python than the
-arithmetic (np.stack ~5 us, np.select ~15 us): `FastNumpy` is NumPy with those few replaced by equal-valued
-cheaper forms, so the controller keeps up with 500 Hz physics (docs/deploy.md).
+On one robot the laws act on scalars and 2- or 3-vectors, where any NumPy call costs more in Python than the
+arithmetic (a ufunc on a scalar ~0.5-1 us, Python float arithmetic ~20-50 ns). So there are two NumPy-side
+namespaces: `FastNumpy` (NumPy, with np.stack / clip / select / linalg.norm as equal-valued cheaper forms) for
+NumPy arrays, and `ScalarMath` for Python floats and `Vec`s (tuples of Python floats with NumPy's elementwise
+arithmetic): the same functions as `math` operations. The deploy controller hands the laws its MjData's
+readings as Vecs (`lane_view`), so its every step runs on Python floats (docs/deploy.md).
 """
 
 from __future__ import annotations
 
+import math
+import operator
 import sys
+from collections.abc import Callable, Iterable
 from types import ModuleType, SimpleNamespace
 from typing import Any
 
@@ -44,15 +50,230 @@ class FastNumpy:
     linalg = SimpleNamespace(norm=lambda v: np.sqrt(np.sum(np.square(v))))
 
 
+def _elementwise(op: Callable[[Any, Any], Any]) -> Callable[[Vec, Any], Any]:
+    """A Vec operator: elementwise with another Vec (or tuple) of its length, broadcast with a Python scalar;
+    anything else (a NumPy array) is left to that operand, so a mixed expression gives what NumPy gives."""
+
+    def method(self: Vec, other: Any) -> Any:
+        if isinstance(other, tuple):
+            if len(other) != len(self):
+                raise ValueError(f"Vec shapes ({len(self)},) and ({len(other)},) differ")
+            return Vec(map(op, self, other))
+        if type(other) in PYTHON_SCALARS:
+            return Vec([op(a, other) for a in self])
+        return NotImplemented
+
+    return method
+
+
+def _reflected(op: Callable[[Any, Any], Any]) -> Callable[[Vec, Any], Any]:
+    return _elementwise(lambda a, b: op(b, a))
+
+
+class Vec(tuple):
+    """A small 1-D vector of Python floats (or bools) with NumPy's elementwise arithmetic and comparisons.
+
+    A tuple, so indexing is a tuple's; a slice is a Vec again. `+` and `*` are elementwise, never a tuple's
+    concatenation or repetition. What the laws do to a NumPy vector, they do to a Vec, in Python floats.
+    """
+
+    __slots__ = ()
+    dtype = np.dtype(np.float64)
+    ndim = 1
+
+    def __getitem__(self, key: Any) -> Any:
+        if key.__class__ is int:
+            return tuple.__getitem__(self, key)
+        if key.__class__ is tuple:  # x[..., a:b], as the batched reads index
+            if len(key) != 2 or key[0] is not Ellipsis:
+                raise IndexError(f"a Vec takes one index, got {key!r}")
+            key = key[1]
+        item = tuple.__getitem__(self, key)
+        return Vec(item) if key.__class__ is slice else item
+
+    @property
+    def shape(self) -> tuple[int]:
+        return (len(self),)
+
+    __add__ = _elementwise(operator.add)
+    __radd__ = _reflected(operator.add)
+    __sub__ = _elementwise(operator.sub)
+    __rsub__ = _reflected(operator.sub)
+    __mul__ = _elementwise(operator.mul)
+    __rmul__ = _reflected(operator.mul)
+    __truediv__ = _elementwise(operator.truediv)
+    __rtruediv__ = _reflected(operator.truediv)
+    __and__ = _elementwise(operator.and_)
+    __rand__ = _reflected(operator.and_)
+    __or__ = _elementwise(operator.or_)
+    __ror__ = _reflected(operator.or_)
+    __gt__ = _elementwise(operator.gt)
+    __lt__ = _elementwise(operator.lt)
+    __ge__ = _elementwise(operator.ge)
+    __le__ = _elementwise(operator.le)
+    __eq__ = _elementwise(operator.eq)
+    __ne__ = _elementwise(operator.ne)
+    __hash__ = None  # type: ignore[assignment]  # elementwise ==, as NumPy's
+
+    def __neg__(self) -> Vec:
+        return Vec([-a for a in self])
+
+    def __abs__(self) -> Vec:
+        return Vec([abs(a) for a in self])
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
+        return np.array(tuple(self), dtype=dtype)
+
+    def tolist(self) -> list:
+        return list(self)
+
+
+PYTHON_SCALARS = frozenset({float, int, bool})
+
+
+def _unary(f: Callable[[float], float]) -> Callable[[Any], Any]:
+    """A math function on a Python scalar or elementwise on a Vec; NaN where math raises (NumPy's result)."""
+
+    def g(x: Any) -> Any:
+        if x.__class__ is Vec:
+            return Vec([g(a) for a in x])
+        try:
+            return f(x)
+        except ValueError:  # cos(inf), sqrt(-1): NumPy gives nan
+            return math.nan
+
+    g.__doc__ = f"{f.__name__} of a Python scalar, or of each element of a Vec."
+    return g
+
+
+def _pairs(*args: Any) -> Iterable[tuple]:
+    """The elements of Vec arguments, zipped, with scalar arguments repeated (NumPy's broadcasting in 1-D)."""
+    n = max(len(a) for a in args if a.__class__ is Vec)
+    return zip(*(a if a.__class__ is Vec else (a,) * n for a in args), strict=True)
+
+
+class ScalarMath:
+    """The handful of NumPy functions the laws use, on Python scalars and Vecs, as Python and `math` operations.
+
+    Equal in value to NumPy's float64 results (the same libm functions, the same order of additions), and
+    20-50 times cheaper per call on one robot's scalars."""
+
+    int32 = int
+    float32 = float
+    float64 = float
+    pi = math.pi
+    cos = staticmethod(_unary(math.cos))
+    sin = staticmethod(_unary(math.sin))
+    tan = staticmethod(_unary(math.tan))
+    arctan = staticmethod(_unary(math.atan))
+    sqrt = staticmethod(_unary(math.sqrt))
+    abs = staticmethod(abs)
+
+    @staticmethod
+    def arctan2(y: Any, x: Any) -> Any:
+        if y.__class__ is Vec or x.__class__ is Vec:
+            return Vec([math.atan2(a, b) for a, b in _pairs(y, x)])
+        return math.atan2(y, x)
+
+    @staticmethod
+    def where(condition: Any, a: Any, b: Any) -> Any:
+        if condition.__class__ is Vec:
+            return Vec([p if c else q for c, p, q in _pairs(condition, a, b)])
+        return a if condition else b
+
+    @staticmethod
+    def select(conditions: list, choices: list, default: Any) -> Any:
+        """The first choice whose condition holds, else `default` (np.select)."""
+        out = default
+        for condition, choice in zip(reversed(conditions), reversed(choices), strict=True):
+            out = ScalarMath.where(condition, choice, out)
+        return out
+
+    @staticmethod
+    def clip(x: Any, lo: float, hi: float) -> Any:
+        """np.clip with scalar bounds (NaN stays NaN)."""
+        if x.__class__ is Vec:
+            return Vec([a if a != a else min(max(a, lo), hi) for a in x])
+        return x if x != x else min(max(x, lo), hi)
+
+    @staticmethod
+    def stack(items: list) -> Vec:
+        return Vec(items)
+
+    @staticmethod
+    def concatenate(parts: list) -> Vec:
+        return Vec([a for part in parts for a in part])
+
+    @staticmethod
+    def reshape(x: Any, shape: tuple) -> Vec:
+        """A scalar or a Vec as a Vec of `shape` (1-D only)."""
+        flat = x if x.__class__ is Vec else Vec((x,))
+        if tuple(shape) not in ((len(flat),), (-1,)):
+            raise ValueError(f"cannot reshape ({len(flat)},) to {shape}")
+        return flat
+
+    @staticmethod
+    def dot(a: Vec, b: Vec) -> float:
+        total = 0.0
+        for p, q in zip(a, b, strict=True):
+            total += p * q
+        return total
+
+    @staticmethod
+    def max(v: Any) -> Any:
+        """The largest element, NaN if any is NaN (np.max)."""
+        if v.__class__ is not Vec:
+            return v
+        return math.nan if any(a != a for a in v) else max(v)
+
+    @staticmethod
+    def astype(x: Any, dtype: type) -> Any:
+        return Vec([dtype(a) for a in x]) if x.__class__ is Vec else dtype(x)
+
+    @staticmethod
+    def zeros(shape: int | tuple, dtype: Any = None) -> Vec:
+        return Vec((0.0,) * (shape if isinstance(shape, int) else math.prod(shape)))
+
+    @staticmethod
+    def zeros_like(x: Any) -> Any:
+        return Vec((0.0,) * len(x)) if x.__class__ is Vec else 0.0
+
+    @staticmethod
+    def norm(v: Vec) -> float:
+        """sqrt(sum(v**2)), as FastNumpy's linalg.norm."""
+        total = 0.0
+        for a in v:
+            total += a * a
+        return math.sqrt(total)
+
+    linalg = SimpleNamespace(norm=norm)
+
+
 FAST_NUMPY = FastNumpy()
-NUMPY_TYPES = frozenset({np.ndarray, np.float64, np.float32, np.int32, np.int64, np.bool_, float, int, bool})
+SCALAR_MATH = ScalarMath()
+SCALAR_TYPES = frozenset({Vec, float, int, bool})
+NUMPY_TYPES = frozenset({np.ndarray, np.float64, np.float32, np.int32, np.int64, np.bool_, float, int, bool, Vec})
 
 
-def namespace(*arrays: Any) -> ModuleType | FastNumpy:
-    """jax.numpy when any argument is a JAX array (a tracer inside jit counts), else NumPy (as FastNumpy)."""
-    if all(type(a) in NUMPY_TYPES for a in arrays):  # the controller's every call: skip JAX's isinstance check
+def namespace(*arrays: Any) -> ModuleType | FastNumpy | ScalarMath:
+    """jax.numpy when any argument is a JAX array (a tracer inside jit counts); ScalarMath when every argument is
+    a Python scalar or a Vec and at least one is a Vec or a float; else NumPy (as FastNumpy)."""
+    for a in arrays:
+        if a.__class__ not in SCALAR_TYPES:
+            break
+    else:
+        return SCALAR_MATH
+    if all(a.__class__ in NUMPY_TYPES for a in arrays):  # skip JAX's isinstance check
         return FAST_NUMPY
     jax = sys.modules.get("jax")
     if jax is not None and any(isinstance(a, jax.Array) for a in arrays):
         return sys.modules["jax.numpy"]
     return FAST_NUMPY
+
+
+def lane_view(data: Any) -> SimpleNamespace:
+    """qpos, qvel and sensordata of one MjData as Vecs of Python floats: what read_signals reads, in the form
+    ScalarMath runs on (three tolist() calls, ~1 us, instead of ~100 NumPy calls on scalars later)."""
+    return SimpleNamespace(
+        qpos=Vec(data.qpos.tolist()), qvel=Vec(data.qvel.tolist()), sensordata=Vec(data.sensordata.tolist())
+    )

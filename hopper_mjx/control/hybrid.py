@@ -37,7 +37,7 @@ def detect_phase(prev_phase: Array, toe_force: Array, spring_rate: Array, cfg: C
     was_in_contact = prev_phase != FLIGHT
     in_contact = xp.where(was_in_contact, toe_force > cfg.contact_off_force, toe_force > cfg.contact_on_force)
     extending = (prev_phase == TAKEOFF) | (spring_rate > cfg.extending_rate)
-    return xp.where(in_contact, xp.where(extending, TAKEOFF, LANDING), FLIGHT).astype(xp.int32)
+    return xp.astype(xp.where(in_contact, xp.where(extending, TAKEOFF, LANDING), FLIGHT), xp.int32)
 
 
 def jump_error(alpha: Array, spring_d: Array, cfg: ControllerConfig) -> Array:

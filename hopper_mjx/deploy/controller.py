@@ -4,6 +4,9 @@ Every physics step (500 Hz) it reads the signals (hopper_mjx.sim.signals.read_si
 the phase and returns the torques of control.torques.hybrid_torques; every control step (100 Hz) it first builds
 Table 1's observation in the frame the policy was trained in and runs the NumPy actor. The env's step does the
 same in the same order, so on one seed the two give the same torques (tests/test_deploy.py). No JAX.
+
+The laws run on the MjData's readings as Python floats (arrays.lane_view, arrays.ScalarMath): the same source
+as the env's, at a small fraction of the cost of NumPy calls on scalars.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from hopper_mjx.arrays import Vec, lane_view
 from hopper_mjx.config import MODEL_PATH, Config, ConfigError, replace
 from hopper_mjx.control.hybrid import FLIGHT
 from hopper_mjx.control.torques import LEARNED, action_torques, hybrid_torques
@@ -95,12 +99,13 @@ class HybridController:
 
     def reset(self) -> None:
         """A fresh start (the robot in the air): flight phase, no hops, no torques yet."""
-        self.phase = np.int32(FLIGHT)
+        self.phase = FLIGHT
         self.hops = 0  # touchdowns so far
         self.steps = 0  # physics steps so far
         self.torques = np.zeros(3)  # N*m, applied in the last physics step
+        self._torques = Vec((0.0, 0.0, 0.0))  # the same, as the laws take it
         self.obs = np.zeros(len(OBS_NAMES), np.float32)
-        self.action, self.thrust = np.zeros(2), 0.0  # N*m, held over the control step
+        self.action, self.thrust = Vec((0.0, 0.0)), 0.0  # N*m, held over the control step
         self.touchdown = self.liftoff = False  # in the last physics step
         self.signals: Signals | None = None
 
@@ -110,18 +115,20 @@ class HybridController:
 
     def __call__(self, data: mujoco.MjData) -> np.ndarray:
         """(T1, T2, T3) N*m for this physics step, from the sensors and joint readings in `data`."""
-        s = read_signals(self.ids, data)
+        s = read_signals(self.ids, lane_view(data))
         if self.steps % self.n_substeps == 0:  # a control step starts: observe and act (100 Hz)
             ecfg = self.cfg.env
-            self.obs = np.asarray(
-                policy_observation(s, self.torques, *self.ground_pose(data), ecfg.obs_frame, ecfg.toe_height),
-                np.float32,
+            pos, quat = (Vec(a.tolist()) for a in self.ground_pose(data))
+            self.obs = np.array(
+                policy_observation(s, self._torques, pos, quat, ecfg.obs_frame, ecfg.toe_height), np.float32
             )
-            if self.policy is not None:
-                self.action, self.thrust = action_torques(self.cfg, self.policy(self.obs))
+            if self.policy is not None:  # the actor and its clipping in NumPy float32, as before; held as floats
+                action, thrust = action_torques(self.cfg, self.policy(self.obs))
+                self.action, self.thrust = Vec(action.tolist()), float(thrust)
         phase, touchdown, liftoff, torques = hybrid_torques(self.cfg, s, self.phase, self.action, self.thrust)
-        self.phase, self.touchdown, self.liftoff = phase, bool(touchdown), bool(liftoff)
-        self.hops += int(touchdown)
+        self.phase, self.touchdown, self.liftoff = phase, touchdown, liftoff
+        self.hops += touchdown
         self.steps += 1
-        self.torques, self.signals = torques, s
-        return torques
+        self._torques, self.signals = torques, s
+        self.torques = np.array(torques)
+        return self.torques

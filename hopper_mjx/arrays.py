@@ -59,7 +59,7 @@ def _elementwise(op: Callable[[Any, Any], Any]) -> Callable[[Vec, Any], Any]:
             if len(other) != len(self):
                 raise ValueError(f"Vec shapes ({len(self)},) and ({len(other)},) differ")
             return Vec(map(op, self, other))
-        if type(other) in PYTHON_SCALARS:
+        if other.__class__ in SCALARS:
             return Vec([op(a, other) for a in self])
         return NotImplemented
 
@@ -115,6 +115,11 @@ class Vec(tuple):
     __ne__ = _elementwise(operator.ne)
     __hash__ = None  # type: ignore[assignment]  # elementwise ==, as NumPy's
 
+    def __bool__(self) -> bool:  # as NumPy's: `assert vec == other` must not pass for being non-empty
+        if len(self) != 1:
+            raise ValueError("the truth value of a Vec of more than one element is ambiguous (NumPy's rule)")
+        return bool(tuple.__getitem__(self, 0))
+
     def __neg__(self) -> Vec:
         return Vec([-a for a in self])
 
@@ -128,7 +133,68 @@ class Vec(tuple):
         return list(self)
 
 
+class Sym:
+    """A traced Python scalar: each operation on it is recorded (as one line of Python) instead of done.
+
+    `scalar_jit` runs a law once on Syms and compiles the recorded operations into one straight-line Python
+    function, as jax.jit does with tracers: the laws are jit-traceable, so they branch only on the config, never
+    on a value (a Sym refuses bool()). The compiled function does the same float operations in the same order
+    as the law run on Python floats, without the law's calls, dispatch and Vec objects around them.
+    """
+
+    __slots__ = ("name", "code", "args")
+
+    def __init__(self, code: str, args: tuple = ()) -> None:
+        self.code, self.args = code, args
+        if _TRACE is None:
+            raise RuntimeError("a Sym outside scalar_jit")
+        self.name = code if not args else f"v{len(_TRACE)}"  # an input is read where it is used
+        if args:
+            _TRACE.append(self)
+
+    @staticmethod
+    def node(template: str, *operands: Any) -> Sym:
+        """A new operation: `template` with each operand's name (a Sym) or literal (a Python scalar)."""
+        return Sym(template.format(*map(_operand, operands)), tuple(o for o in operands if o.__class__ is Sym))
+
+    def __bool__(self) -> bool:
+        raise TypeError("a law branched in Python on a traced value: use xp.where (as under jax.jit)")
+
+    __float__ = __int__ = __index__ = __bool__  # type: ignore[assignment]
+    __hash__ = object.__hash__
+
+
+def _sym_binary(template: str, reflected: bool = False) -> Callable[[Sym, Any], Any]:
+    def method(self: Sym, other: Any) -> Any:
+        if other.__class__ not in SCALARS:
+            return NotImplemented  # a Vec broadcasts itself
+        return Sym.node(template, other, self) if reflected else Sym.node(template, self, other)
+
+    return method
+
+
+for _name, _symbol in (
+    ("add", "+"), ("sub", "-"), ("mul", "*"), ("truediv", "/"), ("and", "&"), ("or", "|"),
+):  # fmt: skip
+    setattr(Sym, f"__{_name}__", _sym_binary(f"({{}} {_symbol} {{}})"))
+    setattr(Sym, f"__r{_name}__", _sym_binary(f"({{}} {_symbol} {{}})", reflected=True))
+for _name, _symbol in (("gt", ">"), ("lt", "<"), ("ge", ">="), ("le", "<="), ("eq", "=="), ("ne", "!=")):
+    setattr(Sym, f"__{_name}__", _sym_binary(f"({{}} {_symbol} {{}})"))
+Sym.__neg__ = lambda self: Sym.node("(-{})", self)  # type: ignore[attr-defined]
+Sym.__abs__ = lambda self: Sym.node("abs({})", self)  # type: ignore[attr-defined]
+
+_TRACE: list[Sym] | None = None
 PYTHON_SCALARS = frozenset({float, int, bool})
+SCALARS = PYTHON_SCALARS | {Sym}
+
+
+def _operand(x: Any) -> str:
+    """How an operand reads in compiled code: a Sym's name, a Python scalar's exact repr."""
+    if x.__class__ is Sym:
+        return x.name
+    if x.__class__ not in PYTHON_SCALARS:
+        raise TypeError(f"scalar_jit traces Python scalars and Vecs, got a {type(x).__name__}")
+    return repr(x)
 
 
 def _unary(f: Callable[[float], float]) -> Callable[[Any], Any]:
@@ -137,6 +203,8 @@ def _unary(f: Callable[[float], float]) -> Callable[[Any], Any]:
     def g(x: Any) -> Any:
         if x.__class__ is Vec:
             return Vec([g(a) for a in x])
+        if x.__class__ is Sym:
+            return Sym.node(f"{f.__name__}({{}})", x)
         try:
             return f(x)
         except ValueError:  # cos(inf), sqrt(-1): NumPy gives nan
@@ -172,13 +240,17 @@ class ScalarMath:
     @staticmethod
     def arctan2(y: Any, x: Any) -> Any:
         if y.__class__ is Vec or x.__class__ is Vec:
-            return Vec([math.atan2(a, b) for a, b in _pairs(y, x)])
+            return Vec([ScalarMath.arctan2(a, b) for a, b in _pairs(y, x)])
+        if y.__class__ is Sym or x.__class__ is Sym:
+            return Sym.node("atan2({}, {})", y, x)
         return math.atan2(y, x)
 
     @staticmethod
     def where(condition: Any, a: Any, b: Any) -> Any:
-        if condition.__class__ is Vec:
-            return Vec([p if c else q for c, p, q in _pairs(condition, a, b)])
+        if condition.__class__ is Vec or a.__class__ is Vec or b.__class__ is Vec:
+            return Vec([ScalarMath.where(c, p, q) for c, p, q in _pairs(condition, a, b)])
+        if condition.__class__ is Sym:
+            return Sym.node("({} if {} else {})", a, condition, b)
         return a if condition else b
 
     @staticmethod
@@ -193,7 +265,9 @@ class ScalarMath:
     def clip(x: Any, lo: float, hi: float) -> Any:
         """np.clip with scalar bounds (NaN stays NaN)."""
         if x.__class__ is Vec:
-            return Vec([a if a != a else min(max(a, lo), hi) for a in x])
+            return Vec([ScalarMath.clip(a, lo, hi) for a in x])
+        if x.__class__ is Sym:
+            return Sym.node("({0} if {0} != {0} else min(max({0}, {1}), {2}))", x, lo, hi)
         return x if x != x else min(max(x, lo), hi)
 
     @staticmethod
@@ -224,11 +298,17 @@ class ScalarMath:
         """The largest element, NaN if any is NaN (np.max)."""
         if v.__class__ is not Vec:
             return v
+        if any(a.__class__ is Sym for a in v):
+            raise TypeError("ScalarMath.max is not traced")
         return math.nan if any(a != a for a in v) else max(v)
 
     @staticmethod
     def astype(x: Any, dtype: type) -> Any:
-        return Vec([dtype(a) for a in x]) if x.__class__ is Vec else dtype(x)
+        if x.__class__ is Vec:
+            return Vec([ScalarMath.astype(a, dtype) for a in x])
+        if x.__class__ is Sym:
+            return Sym.node(f"{dtype.__name__}({{}})", x)
+        return dtype(x)
 
     @staticmethod
     def zeros(shape: int | tuple, dtype: Any = None) -> Vec:
@@ -244,14 +324,14 @@ class ScalarMath:
         total = 0.0
         for a in v:
             total += a * a
-        return math.sqrt(total)
+        return ScalarMath.sqrt(total)
 
     linalg = SimpleNamespace(norm=norm)
 
 
 FAST_NUMPY = FastNumpy()
 SCALAR_MATH = ScalarMath()
-SCALAR_TYPES = frozenset({Vec, float, int, bool})
+SCALAR_TYPES = frozenset({Vec, float, int, bool, Sym})
 NUMPY_TYPES = frozenset({np.ndarray, np.float64, np.float32, np.int32, np.int64, np.bool_, float, int, bool, Vec})
 
 
@@ -277,3 +357,45 @@ def lane_view(data: Any) -> SimpleNamespace:
     return SimpleNamespace(
         qpos=Vec(data.qpos.tolist()), qvel=Vec(data.qvel.tolist()), sensordata=Vec(data.sensordata.tolist())
     )
+
+
+def scalar_jit(fn: Callable[..., Any], *sizes: int | None) -> Callable[..., tuple]:
+    """`fn` compiled to straight-line Python on floats, by running it once on Syms (as jax.jit traces).
+
+    Argument i is a Python scalar where sizes[i] is None, else a sequence of sizes[i] floats (a list from
+    tolist(), a Vec). The compiled function returns fn's outputs (scalars, Vecs, tuples of them) flattened to one
+    tuple of Python scalars, computed by the same float operations in the same order as `fn` on Python floats
+    and Vecs; only the operations the outputs depend on are kept."""
+    global _TRACE
+    names = [f"a{i}" for i in range(len(sizes))]
+    _TRACE = []
+    try:
+        args = [
+            Sym(n) if k is None else Vec(Sym(f"{n}[{j}]") for j in range(k)) for n, k in zip(names, sizes, strict=True)
+        ]
+        outputs = _flatten(fn(*args))
+        trace = _TRACE
+    finally:
+        _TRACE = None
+    needed, stack = set(), [o for o in outputs if o.__class__ is Sym]
+    while stack:  # the operations the outputs depend on
+        node = stack.pop()
+        if id(node) not in needed:
+            needed.add(id(node))
+            stack.extend(node.args)
+    lines = [f"    {n.name} = {n.code}" for n in trace if id(n) in needed]
+    body = "\n".join(lines + [f"    return ({''.join(_operand(o) + ', ' for o in outputs)})"])
+    source = f"def law({', '.join(names)}):\n{body}\n"
+    scope = {"atan2": math.atan2, "min": min, "max": max, "abs": abs, "int": int, "float": float}
+    scope.update(inf=math.inf, nan=math.nan, cos=ScalarMath.cos, sin=ScalarMath.sin, tan=ScalarMath.tan)
+    scope.update(atan=ScalarMath.arctan, sqrt=ScalarMath.sqrt)  # NaN where math raises, as in ScalarMath
+    exec(compile(source, f"<scalar_jit {getattr(fn, '__name__', 'law')}>", "exec"), scope)  # noqa: S102
+    compiled = scope["law"]
+    compiled.source = source  # type: ignore[attr-defined]
+    return compiled
+
+
+def _flatten(x: Any) -> list:
+    if isinstance(x, tuple):
+        return [leaf for item in x for leaf in _flatten(item)]
+    return [x]

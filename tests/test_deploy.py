@@ -7,6 +7,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import mujoco
 import numpy as np
@@ -179,3 +180,39 @@ def test_stock_mujoco_outcomes_are_evals_seed_for_seed(scenario, paper, capsys):
         print(f"\n{scenario}: (seed, eval survived, eval hops, deploy survived, deploy hops)", *rows, sep="\n  ")
     assert all(r[1] == r[3] for r in rows), "survival differs"
     assert all(abs(r[2] - r[4]) <= 1 for r in rows), "hops differ by more than 1"
+
+
+@pytest.mark.parametrize("controller", ["policy", "baseline"])
+def test_the_traced_step_is_the_laws_on_python_floats_and_on_numpy(controller, paper):
+    """The controller's traced, straight-line step (arrays.scalar_jit) against the laws themselves, on every
+    physics step of a pushed 1.5 s run: equal bit for bit to them run on Python floats (arrays.ScalarMath),
+    and to float64 rounding to them run on NumPy arrays (FastNumpy, as before the tracing)."""
+    from hopper_mjx.arrays import Vec, lane_view
+    from hopper_mjx.control.torques import hybrid_torques
+    from hopper_mjx.deploy.episode import Robot
+    from hopper_mjx.deploy.start import initial_state
+    from hopper_mjx.sim.signals import policy_observation, read_signals
+
+    policy = paper[0] if controller == "policy" else None
+    cfg = paper[1] if controller == "policy" else controller_config(None, "baseline")
+    model = build_mj_model(cfg.robot)
+    robot = Robot(model, HybridController(model, cfg, policy), *initial_state(cfg, SEED, 1.5))
+    robot.push(parse_push("30@0.4:60"))
+    c, ecfg, touchdowns, worst = robot.controller, cfg.env, 0, 0.0
+    while robot.physics_steps < 750:
+        data, phase, torques_before = robot.data, c.phase, c._torques
+        copy = SimpleNamespace(qpos=data.qpos.copy(), qvel=data.qvel.copy(), sensordata=data.sensordata.copy())
+        s, s_numpy = read_signals(c.ids, lane_view(data)), read_signals(c.ids, copy)  # NumPy arrays, as before
+        pose = [data.mocap_pos[c.ids.ground_mocap].tolist(), data.mocap_quat[c.ids.ground_mocap].tolist()]
+        robot.step()  # the controller's step (its action is then the one it held over this step)
+        expected = hybrid_torques(cfg, s, phase, Vec(c.action), c.thrust)
+        on_numpy = hybrid_torques(cfg, s_numpy, np.int32(phase), np.array(c.action), c.thrust)
+        assert (c.phase, c.touchdown, c.liftoff) == expected[:3] == tuple(map(int, on_numpy[:3]))
+        assert c.torques.tolist() == list(expected[3])
+        worst = max(worst, float(np.abs(c.torques - on_numpy[3]).max()))
+        if (robot.physics_steps - 1) % c.n_substeps == 0:
+            obs = policy_observation(s, Vec(torques_before), *map(Vec, pose), ecfg.obs_frame, ecfg.toe_height)
+            assert c.obs.tolist() == np.array(obs, np.float32).tolist()
+        touchdowns += c.touchdown
+    assert touchdowns >= 2 and not robot.fell
+    assert worst < 1e-9, f"largest |T_traced - T_numpy| {worst:.2e} N*m"

@@ -5,19 +5,25 @@ the phase and returns the torques of control.torques.hybrid_torques; every contr
 Table 1's observation in the frame the policy was trained in and runs the NumPy actor. The env's step does the
 same in the same order, so on one seed the two give the same torques (tests/test_deploy.py). No JAX.
 
-The laws run on the MjData's readings as Python floats (arrays.lane_view, arrays.ScalarMath): the same source
-as the env's, at a small fraction of the cost of NumPy calls on scalars.
+Speed: the laws are jit-traceable (they branch only on the config), so at construction the controller traces
+its two compositions (read the signals, then the torques; read the signals, then the observation) once on
+symbolic scalars (arrays.scalar_jit) into straight-line Python on floats, as jax.jit traces them for the env.
+The same source, the same float operations in the same order as the laws run on Python floats
+(arrays.ScalarMath), without ~300 Python calls a step around them (docs/deploy.md, tests/test_deploy.py).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from functools import partial
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
 import mujoco
 import numpy as np
 
-from hopper_mjx.arrays import Vec, lane_view
+from hopper_mjx.arrays import Vec, scalar_jit
 from hopper_mjx.config import MODEL_PATH, Config, ConfigError, replace
 from hopper_mjx.control.hybrid import FLIGHT
 from hopper_mjx.control.torques import LEARNED, action_torques, hybrid_torques
@@ -78,6 +84,18 @@ def controller_config(
     return dataclasses.replace(cfg, robot=dataclasses.replace(cfg.robot, xml_path=str(xml_path)))
 
 
+def _step_law(cfg: Config, ids: RobotIds, qpos: Any, qvel: Any, sensordata: Any, phase: Any, action: Any, thrust: Any):
+    """One physics step as the env's substep composes it: the signals, then control.torques.hybrid_torques."""
+    s = read_signals(ids, SimpleNamespace(qpos=qpos, qvel=qvel, sensordata=sensordata))
+    return hybrid_torques(cfg, s, phase, action, thrust)
+
+
+def _observe_law(cfg: Config, ids: RobotIds, qpos: Any, qvel: Any, sensordata: Any, torques: Any, pos: Any, quat: Any):
+    """Table 1's observation as the env's step builds it: the signals, then signals.policy_observation."""
+    s = read_signals(ids, SimpleNamespace(qpos=qpos, qvel=qvel, sensordata=sensordata))
+    return policy_observation(s, torques, pos, quat, cfg.env.obs_frame, cfg.env.toe_height)
+
+
 class HybridController:
     """The paper's hybrid controller for one robot: call it once per physics step with the robot's MjData.
 
@@ -95,6 +113,9 @@ class HybridController:
         self.cfg, self.policy = cfg, policy
         self.ids: RobotIds = lookup_ids(model)
         self.n_substeps = cfg.n_substeps  # physics steps per control step
+        sizes = (model.nq, model.nv, model.nsensordata)
+        self._step = scalar_jit(partial(_step_law, cfg, self.ids), *sizes, None, 2, None)
+        self._observe = scalar_jit(partial(_observe_law, cfg, self.ids), *sizes, 3, 3, 4)
         self.reset()
 
     def reset(self) -> None:
@@ -103,11 +124,19 @@ class HybridController:
         self.hops = 0  # touchdowns so far
         self.steps = 0  # physics steps so far
         self.torques = np.zeros(3)  # N*m, applied in the last physics step
-        self._torques = Vec((0.0, 0.0, 0.0))  # the same, as the laws take it
         self.obs = np.zeros(len(OBS_NAMES), np.float32)
-        self.action, self.thrust = Vec((0.0, 0.0)), 0.0  # N*m, held over the control step
+        self.action, self.thrust = (0.0, 0.0), 0.0  # N*m, held over the control step
         self.touchdown = self.liftoff = False  # in the last physics step
-        self.signals: Signals | None = None
+        self._torques: tuple = (0.0, 0.0, 0.0)  # self.torques as floats
+        self._readings: tuple | None = None  # this step's qpos, qvel and sensordata as lists of floats
+
+    @property
+    def signals(self) -> Signals | None:
+        """The signals of the last step (read_signals on its readings, on demand: the traced step keeps none)."""
+        if self._readings is None:
+            return None
+        qpos, qvel, sensordata = map(Vec, self._readings)
+        return read_signals(self.ids, SimpleNamespace(qpos=qpos, qvel=qvel, sensordata=sensordata))
 
     def ground_pose(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
         """Position (3,) m and quaternion (4,) of the ground under the robot."""
@@ -115,20 +144,17 @@ class HybridController:
 
     def __call__(self, data: mujoco.MjData) -> np.ndarray:
         """(T1, T2, T3) N*m for this physics step, from the sensors and joint readings in `data`."""
-        s = read_signals(self.ids, lane_view(data))
+        readings = qpos, qvel, sensordata = data.qpos.tolist(), data.qvel.tolist(), data.sensordata.tolist()
         if self.steps % self.n_substeps == 0:  # a control step starts: observe and act (100 Hz)
-            ecfg = self.cfg.env
-            pos, quat = (Vec(a.tolist()) for a in self.ground_pose(data))
-            self.obs = np.array(
-                policy_observation(s, self._torques, pos, quat, ecfg.obs_frame, ecfg.toe_height), np.float32
-            )
+            pos, quat = (a.tolist() for a in self.ground_pose(data))
+            self.obs = np.array(self._observe(*readings, self._torques, pos, quat), np.float32)
             if self.policy is not None:  # the actor and its clipping in NumPy float32, as before; held as floats
                 action, thrust = action_torques(self.cfg, self.policy(self.obs))
-                self.action, self.thrust = Vec(action.tolist()), float(thrust)
-        phase, touchdown, liftoff, torques = hybrid_torques(self.cfg, s, self.phase, self.action, self.thrust)
+                self.action, self.thrust = tuple(action.tolist()), float(thrust)
+        phase, touchdown, liftoff, *torques = self._step(qpos, qvel, sensordata, self.phase, self.action, self.thrust)
         self.phase, self.touchdown, self.liftoff = phase, touchdown, liftoff
         self.hops += touchdown
         self.steps += 1
-        self._torques, self.signals = torques, s
+        self._torques, self._readings = tuple(torques), readings
         self.torques = np.array(torques)
         return self.torques

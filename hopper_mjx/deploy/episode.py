@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from hopper_mjx.arrays import Vec, lane_view
 from hopper_mjx.control.hybrid import FLIGHT
 from hopper_mjx.control.push import push_at
 from hopper_mjx.deploy.controller import DeployError, HybridController
@@ -174,10 +175,10 @@ class Robot:
     def _measure(self) -> None:
         """eval.py's per-control-step bookkeeping: fall, hops, path length, apexes of the torso's height."""
         mocap = self.ids.ground_mocap
-        s = read_signals(self.ids, self.data)
         finite = np.all(np.isfinite(self.data.qpos)) and np.all(np.abs(self.data.qvel) < 1e4)
+        s = read_signals(self.ids, lane_view(self.data))  # on Python floats (arrays.ScalarMath)
         ecfg = self.controller.cfg.env
-        pose = self.data.mocap_pos[mocap], self.data.mocap_quat[mocap]
+        pose = Vec(self.data.mocap_pos[mocap].tolist()), Vec(self.data.mocap_quat[mocap].tolist())
         if not finite or bool(has_fallen(s, *pose, ecfg.max_leg_tilt, ecfg.min_torso_height)):
             self.fell, self.fall_time_s = True, round(self.time_s, 6)
             return

@@ -214,6 +214,11 @@ def _unary(f: Callable[[float], float]) -> Callable[[Any], Any]:
     return g
 
 
+def _nanmax(*values: float) -> float:
+    """The largest value, NaN if any is NaN (np.max's rule; Python's max depends on the order)."""
+    return math.nan if any(a != a for a in values) else max(values)
+
+
 def _pairs(*args: Any) -> Iterable[tuple]:
     """The elements of Vec arguments, zipped, with scalar arguments repeated (NumPy's broadcasting in 1-D)."""
     n = max(len(a) for a in args if a.__class__ is Vec)
@@ -299,8 +304,8 @@ class ScalarMath:
         if v.__class__ is not Vec:
             return v
         if any(a.__class__ is Sym for a in v):
-            raise TypeError("ScalarMath.max is not traced")
-        return math.nan if any(a != a for a in v) else max(v)
+            return Sym.node(f"nanmax({', '.join('{}' for _ in v)})", *v)
+        return _nanmax(*v)
 
     @staticmethod
     def astype(x: Any, dtype: type) -> Any:
@@ -388,7 +393,9 @@ def scalar_jit(fn: Callable[..., Any], *sizes: int | None) -> Callable[..., tupl
     source = f"def law({', '.join(names)}):\n{body}\n"
     scope = {"atan2": math.atan2, "min": min, "max": max, "abs": abs, "int": int, "float": float}
     scope.update(inf=math.inf, nan=math.nan, cos=ScalarMath.cos, sin=ScalarMath.sin, tan=ScalarMath.tan)
-    scope.update(atan=ScalarMath.arctan, sqrt=ScalarMath.sqrt)  # NaN where math raises, as in ScalarMath
+    scope.update(
+        atan=ScalarMath.arctan, sqrt=ScalarMath.sqrt, nanmax=_nanmax
+    )  # NaN where math raises, as in ScalarMath
     exec(compile(source, f"<scalar_jit {getattr(fn, '__name__', 'law')}>", "exec"), scope)  # noqa: S102
     compiled = scope["law"]
     compiled.source = source  # type: ignore[attr-defined]

@@ -186,12 +186,13 @@ def test_stock_mujoco_outcomes_are_evals_seed_for_seed(scenario, paper, capsys):
 def test_the_traced_step_is_the_laws_on_python_floats_and_on_numpy(controller, paper):
     """The controller's traced, straight-line step (arrays.scalar_jit) against the laws themselves, on every
     physics step of a pushed 1.5 s run: equal bit for bit to them run on Python floats (arrays.ScalarMath),
-    and to float64 rounding to them run on NumPy arrays (FastNumpy, as before the tracing)."""
+    and to float64 rounding to them run on NumPy arrays (FastNumpy, as before the tracing); the same for the
+    observation and the episode's fall test."""
     from hopper_mjx.arrays import Vec, lane_view
     from hopper_mjx.control.torques import hybrid_torques
     from hopper_mjx.deploy.episode import Robot
     from hopper_mjx.deploy.start import initial_state
-    from hopper_mjx.sim.signals import policy_observation, read_signals
+    from hopper_mjx.sim.signals import has_fallen, policy_observation, read_signals
 
     policy = paper[0] if controller == "policy" else None
     cfg = paper[1] if controller == "policy" else controller_config(None, "baseline")
@@ -213,6 +214,8 @@ def test_the_traced_step_is_the_laws_on_python_floats_and_on_numpy(controller, p
         if (robot.physics_steps - 1) % c.n_substeps == 0:
             obs = policy_observation(s, Vec(torques_before), *map(Vec, pose), ecfg.obs_frame, ecfg.toe_height)
             assert c.obs.tolist() == np.array(obs, np.float32).tolist()
+            fell = has_fallen(s_numpy, *map(np.array, pose), ecfg.max_leg_tilt, ecfg.min_torso_height)
+            assert robot._fallen(*(a.tolist() for a in vars(copy).values()), *pose) == (bool(fell),)
         touchdowns += c.touchdown
     assert touchdowns >= 2 and not robot.fell
     assert worst < 1e-9, f"largest |T_traced - T_numpy| {worst:.2e} N*m"

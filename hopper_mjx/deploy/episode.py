@@ -10,11 +10,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from functools import partial
+from types import SimpleNamespace
+from typing import Any
 
 import mujoco
 import numpy as np
 
-from hopper_mjx.arrays import Vec, lane_view
+from hopper_mjx.arrays import scalar_jit
 from hopper_mjx.control.hybrid import FLIGHT
 from hopper_mjx.control.push import push_at
 from hopper_mjx.deploy.controller import DeployError, HybridController
@@ -22,6 +25,13 @@ from hopper_mjx.sim.ground import NO_HOP, ground_after_liftoff, height_above_gro
 from hopper_mjx.sim.signals import has_fallen, read_signals
 
 ABOUT_Y_DEG = 90.0  # a tilt axis along +y (eval's tilt scenarios)
+
+
+def _fallen_law(ids: Any, max_leg_tilt: float, min_torso_height: float, *lane: Any) -> Any:
+    """signals.has_fallen of one lane's readings (qpos, qvel, sensordata) and its ground pose (pos, quat)."""
+    qpos, qvel, sensordata, pos, quat = lane
+    s = read_signals(ids, SimpleNamespace(qpos=qpos, qvel=qvel, sensordata=sensordata))
+    return has_fallen(s, pos, quat, max_leg_tilt, min_torso_height)
 
 
 @dataclass(frozen=True)
@@ -120,6 +130,9 @@ class Robot:
         self.data = mujoco.MjData(model)
         self.data.qpos[:], self.data.qvel[:] = qpos, qvel
         self.actuators = [self.ids.fourlink_act, self.ids.arm1_act, self.ids.arm2_act]
+        ecfg, sizes = controller.cfg.env, (model.nq, model.nv, model.nsensordata)
+        fallen = partial(_fallen_law, self.ids, ecfg.max_leg_tilt, ecfg.min_torso_height)
+        self._fallen = scalar_jit(fallen, *sizes, 3, 4)  # the env's fall test, traced as the controller is
         self.dt = model.opt.timestep  # s
         mujoco.mj_kinematics(model, self.data)
         toe = self.data.site_xpos[self.ids.toe_site].copy()
@@ -176,10 +189,9 @@ class Robot:
         """eval.py's per-control-step bookkeeping: fall, hops, path length, apexes of the torso's height."""
         mocap = self.ids.ground_mocap
         finite = np.all(np.isfinite(self.data.qpos)) and np.all(np.abs(self.data.qvel) < 1e4)
-        s = read_signals(self.ids, lane_view(self.data))  # on Python floats (arrays.ScalarMath)
-        ecfg = self.controller.cfg.env
-        pose = Vec(self.data.mocap_pos[mocap].tolist()), Vec(self.data.mocap_quat[mocap].tolist())
-        if not finite or bool(has_fallen(s, *pose, ecfg.max_leg_tilt, ecfg.min_torso_height)):
+        readings = (getattr(self.data, name).tolist() for name in ("qpos", "qvel", "sensordata"))
+        pose = self.data.mocap_pos[mocap].tolist(), self.data.mocap_quat[mocap].tolist()
+        if not finite or self._fallen(*readings, *pose)[0]:
             self.fell, self.fall_time_s = True, round(self.time_s, 6)
             return
         self.hops = self.controller.hops

@@ -8,8 +8,12 @@ On one robot the laws act on scalars and 2- or 3-vectors, where any NumPy call c
 arithmetic (a ufunc on a scalar ~0.5-1 us, Python float arithmetic ~20-50 ns). So there are two NumPy-side
 namespaces: `FastNumpy` (NumPy, with np.stack / clip / select / linalg.norm as equal-valued cheaper forms) for
 NumPy arrays, and `ScalarMath` for Python floats and `Vec`s (tuples of Python floats with NumPy's elementwise
-arithmetic): the same functions as `math` operations. The deploy controller hands the laws its MjData's
-readings as Vecs (`lane_view`), so its every step runs on Python floats (docs/deploy.md).
+arithmetic): the same functions as `math` operations (`lane_view` gives an MjData's readings as Vecs).
+
+`scalar_jit` goes one step further, as jax.jit does for the env: it runs a law once on `Sym`s (traced
+scalars) and compiles the float operations it recorded into one straight-line Python function, which the
+deploy controller calls every physics step (docs/deploy.md). The laws stay the one source; the tracer is
+generic and knows none of them.
 """
 
 from __future__ import annotations

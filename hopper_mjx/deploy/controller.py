@@ -84,13 +84,17 @@ def controller_config(
     return dataclasses.replace(cfg, robot=dataclasses.replace(cfg.robot, xml_path=str(xml_path)))
 
 
-def _step_law(cfg: Config, ids: RobotIds, qpos: Any, qvel: Any, sensordata: Any, phase: Any, action: Any, thrust: Any):
+def _step_law(
+    cfg: Config, ids: RobotIds, qpos: Any, qvel: Any, sensordata: Any, phase: Any, action: Any, thrust: Any
+) -> tuple:
     """One physics step as the env's substep composes it: the signals, then control.torques.hybrid_torques."""
     s = read_signals(ids, SimpleNamespace(qpos=qpos, qvel=qvel, sensordata=sensordata))
     return hybrid_torques(cfg, s, phase, action, thrust)
 
 
-def _observe_law(cfg: Config, ids: RobotIds, qpos: Any, qvel: Any, sensordata: Any, torques: Any, pos: Any, quat: Any):
+def _observe_law(
+    cfg: Config, ids: RobotIds, qpos: Any, qvel: Any, sensordata: Any, torques: Any, pos: Any, quat: Any
+) -> Any:
     """Table 1's observation as the env's step builds it: the signals, then signals.policy_observation."""
     s = read_signals(ids, SimpleNamespace(qpos=qpos, qvel=qvel, sensordata=sensordata))
     return policy_observation(s, torques, pos, quat, cfg.env.obs_frame, cfg.env.toe_height)

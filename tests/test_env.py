@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -570,8 +569,12 @@ def test_the_whole_reward_of_a_step_by_hand(baseline_env, baseline_step):
     state = baseline_env.reset(jax.random.PRNGKey(13), ENV_LANES)
     after = baseline_step(state, ZERO_ACTION)
     assert not np.asarray(after.done).any() and baseline_env.cfg.env.reward == "balance"
-    end = jax.vmap(partial(read_signals, baseline_env.robot.ids))(after.lanes.data)
-    leg, arm = np.abs(np.asarray(end.leg_angles)), np.abs(np.asarray(end.arm_joint_angles))
+
+    def angles(data):  # Signals is no pytree (the laws serve NumPy too): vmap what the reward reads of it
+        s = read_signals(baseline_env.robot.ids, data)
+        return s.leg_angles, s.arm_joint_angles
+
+    leg, arm = (np.abs(np.asarray(a)) for a in jax.vmap(angles)(after.lanes.data))
     used = np.abs(np.asarray(after.lanes.torques)[:, 1:]) / baseline_env.cfg.controller.arm_torque_limit
     by_hand = 1.0 - 0.2 * np.minimum(leg / 0.6, 1).sum(1) - 0.1 * np.minimum(arm / (np.pi / 2), 1).sum(1)
     by_hand -= 0.1 * np.minimum(used, 1).sum(1)

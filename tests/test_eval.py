@@ -361,7 +361,9 @@ def test_comparison_table_puts_controllers_side_by_side(baseline, tmp_path):
     table = comparison_table({"baseline": [flat, dirs], "again": [flat]}).splitlines()
     assert table[0] == f"| scenario | paper | baseline ({LANES} seeds) | again ({LANES} seeds) |"
     assert table[2].startswith(f"| flat | survives | {flat['survival_rate']:.0%}, {flat['hops_mean']:.1f} hops, apex ")
-    assert table[3].startswith("| push32_dirs | - | ") and "worst heading" in table[3] and table[3].endswith("| - |")
+    drift = f"{flat['distance_m']:.2f} m"
+    assert table[3] == f"| flat drift | - | {drift} | {drift} |"  # the torso's path over flat ground, read from it
+    assert table[4].startswith("| push32_dirs | - | ") and "worst heading" in table[4] and table[4].endswith("| - |")
     ev.write_results([flat], tmp_path / "a")
     assert main([f"a={tmp_path / 'a'}"]) == 0 and main([f"b={tmp_path / 'nothing'}"]) == 2
 

@@ -28,6 +28,14 @@ from typing import Any
 import numpy as np
 
 
+def select_by(where: Callable[[Any, Any, Any], Any], conditions: list, choices: list, default: Any) -> Any:
+    """np.select from a `where`: the first choice whose condition holds, else `default`."""
+    out = default
+    for condition, choice in zip(reversed(conditions), reversed(choices), strict=True):
+        out = where(condition, choice, out)
+    return out
+
+
 class FastNumpy:
     """numpy, with stack, clip, select and linalg.norm as cheaper equal-valued forms for small arrays."""
 
@@ -46,10 +54,7 @@ class FastNumpy:
     @staticmethod
     def select(conditions: list, choices: list, default: Any) -> Any:
         """The first choice whose condition holds, else `default` (np.select)."""
-        out = default
-        for condition, choice in zip(reversed(conditions), reversed(choices), strict=True):
-            out = np.where(condition, choice, out)
-        return out
+        return select_by(np.where, conditions, choices, default)
 
     linalg = SimpleNamespace(norm=lambda v: np.sqrt(np.sum(np.square(v))))
 
@@ -265,10 +270,7 @@ class ScalarMath:
     @staticmethod
     def select(conditions: list, choices: list, default: Any) -> Any:
         """The first choice whose condition holds, else `default` (np.select)."""
-        out = default
-        for condition, choice in zip(reversed(conditions), reversed(choices), strict=True):
-            out = ScalarMath.where(condition, choice, out)
-        return out
+        return select_by(ScalarMath.where, conditions, choices, default)
 
     @staticmethod
     def clip(x: Any, lo: float, hi: float) -> Any:

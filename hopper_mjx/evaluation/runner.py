@@ -191,10 +191,12 @@ class Evaluator:
         failing = climb(grid)
         held = [f for f in runs if f < (failing if failing is not None else np.inf)]
         if held and failing is not None:
-            failing = climb(np.linspace(max(held), failing, SWEEP_REFINE + 1)[1:-1]) or failing
-        best = max((f for f in runs if f < failing), default=None) if failing is not None else max(runs)
-        result, trace = runs[best if best is not None else min(runs)]
-        result = {**result, "force_n": best if best is not None else min(runs)}
+            finer = climb(np.linspace(max(held), failing, SWEEP_REFINE + 1)[1:-1])
+            failing = failing if finer is None else finer
+        best = max((f for f in runs if failing is None or f < failing), default=None)
+        shown = best if best is not None else min(runs)
+        result, trace = runs[shown]
+        result = {**result, "force_n": shown}
         result["groups"] = [{"force_n": f, **_brief(r)} for f, (r, _) in sorted(runs.items())]
         result["max_survivable_force_n"] = best
         result["first_failing_force_n"] = failing

@@ -609,15 +609,25 @@ def test_a_frozen_normalizer_stays_as_training_starts():
 
 
 def test_selection_with_a_drift_bound_chooses_among_the_checkpoints_that_hop_in_place():
-    def row(iteration, survival, drift):
-        return {"iteration": iteration, "survival": survival, "by_scenario": {"flat": {"drift_m": drift}}}
+    def row(iteration, survival, drift, flat=1.0):
+        return {
+            "iteration": iteration,
+            "survival": survival,
+            "by_scenario": {"flat": {"drift_m": drift, "survival": flat}},
+        }
 
-    rows = [row(100, 0.9, 0.3), row(200, 0.95, 2.0), row(300, 0.9, 0.4), row(400, 0.8, 0.1)]
+    rows = [
+        row(50, 0.0, 0.05, flat=0.0),
+        row(100, 0.9, 0.3),
+        row(200, 0.95, 2.0),
+        row(300, 0.9, 0.4),
+        row(400, 0.8, 0.1),
+    ]
     assert selection.best(rows)["iteration"] == 200  # the most survival
     assert selection.best(rows, max_drift=0.5)["iteration"] == 300  # ties go to the later checkpoint
-    assert selection.best(rows, max_drift=0.2)["iteration"] == 400
-    with pytest.raises(
-        ConfigError, match=r"no checkpoint drifts <= 0.05 m on flat ground \(the least: 0.10 m, checkpoint 400\)"
-    ):
+    assert selection.best(rows, max_drift=0.2)["iteration"] == 400  # 50 drifts least, but it falls: not hopping
+    with pytest.raises(ConfigError, match=r"drifting <= 0.05 m \(the least: 0.10 m, checkpoint 400\)"):
         selection.best(rows, max_drift=0.05)
+    with pytest.raises(ConfigError, match="none holds it"):
+        selection.best(rows[:1], max_drift=1.0)
     assert selection.main(["runs/none", "--scenario", "push_random", "--max-drift", "0.5"]) == 2  # no flat: refused

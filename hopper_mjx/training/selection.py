@@ -88,16 +88,27 @@ def flat_drift(row: dict) -> float:
     return row["by_scenario"]["flat"]["drift_m"] if "by_scenario" in row else row["drift_m"]
 
 
+def _holds_flat(row: dict) -> bool:
+    """Every validation seed hopped the whole of flat ground: only then is its drift a measure of hopping in place
+    (a checkpoint that falls at once travels little)."""
+    return (row["by_scenario"]["flat"]["survival"] if "by_scenario" in row else row["survival"]) == 1.0
+
+
 def best(rows: Sequence[dict], max_drift: float | None = None) -> dict:
     """The row that survived most; ties go to the later checkpoint (trained longer), as in training. With
-    `max_drift` (m), only among the rows whose flat-ground drift is at most that (ConfigError when none is)."""
+    `max_drift` (m), only among the rows that hold flat ground on every seed and drift at most that there
+    (ConfigError when none does)."""
     if max_drift is not None:
-        kept = [row for row in rows if flat_drift(row) <= max_drift]
+        holding = [row for row in rows if _holds_flat(row)]
+        kept = [row for row in holding if flat_drift(row) <= max_drift]
         if not kept:
-            least = min(rows, key=flat_drift)
+            least = min(holding, key=flat_drift, default=None)
+            found = (
+                f"the least: {flat_drift(least):.2f} m, checkpoint {least['iteration']}" if least else "none holds it"
+            )
             raise ConfigError(
-                f"no checkpoint drifts <= {max_drift:g} m on flat ground (the least: {flat_drift(least):.2f} m, "
-                f"checkpoint {least['iteration']}); train longer or allow more with --max-drift"
+                f"no checkpoint holds flat ground on every validation seed while drifting <= {max_drift:g} m "
+                f"({found}); train longer or allow more with --max-drift"
             )
         rows = kept
     return max(rows, key=lambda row: (row["survival"], row["iteration"]))

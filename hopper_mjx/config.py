@@ -90,6 +90,8 @@ TOE_HEIGHTS = ("world", "ground")
 MAX_EPISODE_STEPS = 2**31 - 1  # control steps: the env counts them in int32
 MAX_GROUND_STEP = 0.20  # m: a ground drop or rise beyond the leg's length is not a disturbance but a cliff
 MAX_TILT_DEG = 30.0  # deg: past this the toe's friction (0.8, ~39 deg) cannot hold any stance
+ABOUT_Y_DEG = 90.0  # deg from +x: the tilt axis of the paper's tilt test ("around the y-axis")
+FIRST_EVAL_SEED = 1_000_000  # test seeds (eval.py, deploy): training seeds start at 0, validation's at 2,000,000
 
 
 def _field_names(obj: object) -> list[str]:

@@ -129,6 +129,12 @@ def test_disturbance_options_parse_to_evals_disturbances():
     for bad in (parse_drop, parse_tilt):
         with pytest.raises(DeployError):
             bad("3@0")
+    # eval.py's bounds: a step of up to 20 cm and a tilt of up to 30 deg, no more (nor NaN)
+    assert parse_drop("20@3").drop == pytest.approx(0.2) and parse_tilt("30@3").tilt == pytest.approx(np.radians(30))
+    for bad, text, limit in ((parse_drop, "21@3", "|CM| <= 20"), (parse_drop, "nan@3", "|CM| <= 20"),
+                             (parse_tilt, "31@3", "|DEG| <= 30"), (parse_tilt, "nan@3", "|DEG| <= 30")):  # fmt: skip
+        with pytest.raises(DeployError, match=limit.replace("|", r"\|")):
+            bad(text)
 
 
 def test_without_a_display_the_viewer_says_to_add_headless(monkeypatch, capsys):

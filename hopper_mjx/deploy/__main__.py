@@ -13,9 +13,7 @@ import os
 import sys
 from pathlib import Path
 
-from hopper_mjx.config import MODEL_PATH
-
-FIRST_EVAL_SEED = 1_000_000  # eval.py's first seed (hopper_mjx.evaluation.setup.FIRST_EVAL_SEED)
+from hopper_mjx.config import FIRST_EVAL_SEED, MODEL_PATH
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -18,13 +18,12 @@ import mujoco
 import numpy as np
 
 from hopper_mjx.arrays import scalar_jit
+from hopper_mjx.config import ABOUT_Y_DEG, MAX_GROUND_STEP, MAX_TILT_DEG
 from hopper_mjx.control.hybrid import FLIGHT
 from hopper_mjx.control.push import push_at
 from hopper_mjx.deploy.controller import DeployError, HybridController
 from hopper_mjx.sim.ground import NO_HOP, ground_after_liftoff, height_above_ground, horizontal
 from hopper_mjx.sim.signals import has_fallen, read_signals
-
-ABOUT_Y_DEG = 90.0  # a tilt axis along +y (eval's tilt scenarios)
 
 
 def _fallen_law(ids: Any, max_leg_tilt: float, min_torso_height: float, *lane: Any) -> Any:
@@ -91,8 +90,8 @@ def parse_drop(text: str) -> GroundChange:
         change = GroundChange(drop=float(cm) / 100.0, drop_hop=int(hop))
     except ValueError:
         raise DeployError(usage) from None
-    if change.drop_hop < 1 or not math.isfinite(change.drop) or abs(change.drop) > 0.2:
-        raise DeployError(f"{usage} (HOP >= 1, |CM| <= 20)")
+    if change.drop_hop < 1 or not abs(change.drop) <= MAX_GROUND_STEP:  # NaN fails it too
+        raise DeployError(f"{usage} (HOP >= 1, |CM| <= {100 * MAX_GROUND_STEP:g}, as eval.py)")
     return change
 
 
@@ -108,8 +107,8 @@ def parse_tilt(text: str) -> GroundChange:
         )
     except ValueError:
         raise DeployError(usage) from None
-    if change.tilt_hop < 1 or not abs(math.degrees(change.tilt)) <= 20:
-        raise DeployError(f"{usage} (HOP >= 1, |DEG| <= 20)")
+    if change.tilt_hop < 1 or not abs(math.degrees(change.tilt)) <= MAX_TILT_DEG:
+        raise DeployError(f"{usage} (HOP >= 1, |DEG| <= {MAX_TILT_DEG:g}, as eval.py)")
     return change
 
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hopper_mjx.config import (
+    ABOUT_Y_DEG,
     MAX_GROUND_STEP,
     MAX_TILT_DEG,
     NON_NEGATIVE,
@@ -271,7 +272,6 @@ def tilt(deg: float = 3.0, axis_deg: float = 0.0, at_hop: int = 3) -> Scenario:
 
 PAPER_PUSH_TIME = 0.8  # s, the impact in the paper's Fig. 16
 ANY_MOMENT_S = (1.0, 8.0)  # s: the any-moment pushes' start range, many hops of ~0.5 s after the first landings
-ABOUT_Y = 90.0  # deg: the paper tilts the ground "around the y-axis"
 
 
 def _paper_push(force: float) -> Disturbance:
@@ -283,7 +283,7 @@ def _paper_drop(drop_m: float) -> Disturbance:
 
 
 def _paper_tilt(deg: float) -> Disturbance:
-    return Disturbance(tilt_deg=deg, tilt_axis_deg=ABOUT_Y, tilt_hop=3)
+    return Disturbance(tilt_deg=deg, tilt_axis_deg=ABOUT_Y_DEG, tilt_hop=3)
 
 
 PAPER_SCENARIOS: tuple[Scenario, ...] = (
@@ -336,7 +336,7 @@ OUR_SCENARIOS: tuple[Scenario, ...] = (
             drop=0.02,
             drop_hop=6,
             tilt_deg=2.0,
-            tilt_axis_deg=ABOUT_Y,
+            tilt_axis_deg=ABOUT_Y_DEG,
             tilt_hop=10,
         ),
     ),

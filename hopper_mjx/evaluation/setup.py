@@ -12,13 +12,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hopper_mjx.config import MODEL_PATH, Config, ConfigError, DisturbanceConfig, EnvConfig, replace
+from hopper_mjx.config import FIRST_EVAL_SEED, MODEL_PATH, Config, ConfigError, DisturbanceConfig, EnvConfig, replace
 from hopper_mjx.env import ACTION_DIM, action_scale
 from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError
 from hopper_mjx.policy_config import ENV_FIELDS_FROM_POLICY, LEARNED, trained_config  # noqa: F401 (re-exported)
 from hopper_mjx.sim.signals import OBS_DIM, OBS_NAMES
 
-FIRST_EVAL_SEED = 1_000_000  # training seeds start at 0; evaluation seeds never overlap them
 CONTROLLERS = ("none", "baseline")  # without a policy
 
 

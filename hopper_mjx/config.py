@@ -405,6 +405,10 @@ class EnvConfig:
     arm_travel_scale: float = 0.6
     """The arms' joint angle at which the 'steady' reward's arm-travel charge reaches its full weight, rad (the stops
     are at 1.57): past it the charge stops growing, so a larger scale keeps charging the last of the range."""
+    hop_speed_weight: float = 0.0
+    """'steady' only: the weight of its charge on each flight's horizontal speed (the hop's drift; full at
+    reward.HOP_SPEED_SCALE m/s). Below 0.2, so with the other charges (0.8 in all) a living step stays worth more
+    than a fall; 0 = off."""
     reset_chunk: int = 32
     """When at most this many lanes end in a step, only they are reset; more, and every lane is reset in one pass
     and kept where it ended (0: always every lane). A reset costs MJX kinematics per lane it touches: one pass
@@ -425,6 +429,7 @@ class EnvConfig:
             "init_yaw_deg": Bounds(0.0, 180.0),
             "init_arm_deg": Bounds(0.0, 80.0),  # the stops are at 90
             "arm_travel_scale": Bounds(0.0, math.pi / 2, lo_open=True),  # rad
+            "hop_speed_weight": Bounds(0.0, 0.2, hi_open=True, why="so that a living step beats a fall"),
             "thrust_correction": NON_NEGATIVE,  # N*m; at most controller.fourlink_torque_limit (Config checks)
         }
         validate_numbers(self, "env", bounds)

@@ -301,6 +301,8 @@ class HopperEnv:
             ecfg.max_leg_tilt,
             self.cfg.controller.arm_torque_limit,
             ecfg.arm_travel_scale,
+            phase == ctl.FLIGHT,
+            ecfg.hop_speed_weight,
         )
         return step_reward(terms, ecfg.reward, steps * ecfg.control_dt, ecfg.control_dt), terms
 

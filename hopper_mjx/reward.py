@@ -20,6 +20,7 @@ REWARD_TERMS = (
     "arm1_level",
     "arm2_level",
     "speed",
+    "hop_speed",
     "spin",
     "alive",
 )
@@ -35,6 +36,8 @@ def reward_terms(
     max_leg_tilt: float = 0.6,
     torque_limit: float = 1.0,
     arm_travel_scale: float | None = None,
+    in_flight: jax.Array | bool = False,
+    hop_speed_weight: float = 0.0,
 ) -> dict:
     """The bracketed terms of Eq. 6 ('paper', 'paper_fixed'), or the bounded 'balance' / 'steady' terms, each on
     its own.
@@ -44,10 +47,13 @@ def reward_terms(
     can turn a living step negative once the arms swing, which teaches a learner to fall early.
     'steady' (weights in STEADY) also charges what drifts before a fall, quadratically near zero: the
     horizontal speed, the arms' travel toward their stops and the yaw rate, and the leg's tilt in degrees
-    rather than as a fraction of the fall limit.
+    rather than as a fraction of the fall limit. With `hop_speed_weight` it charges each flight's horizontal
+    speed too, linearly up to HOP_SPEED_SCALE: in the air that speed is constant and is the hop's drift, which
+    the instantaneous charge, dominated by each stance's swing, barely sees (docs/learning.md, finding 16).
     """
     zero = jnp.float32(0.0)
     if variant == "steady":
+        speed = jnp.linalg.norm(s.body_velocity[:2])  # m/s, horizontal
         arm_scale = STEADY["arm"][1] if arm_travel_scale is None else arm_travel_scale  # rad (env.arm_travel_scale)
         return {
             "leg_x": -STEADY["leg"][0] * _bowl(s.leg_angles[0], STEADY["leg"][1]),
@@ -59,7 +65,8 @@ def reward_terms(
             "torque3": -STEADY["torque"][0] * jnp.minimum(jnp.abs(torques[2]) / torque_limit, 1.0),
             "arm1_level": zero,
             "arm2_level": zero,
-            "speed": -STEADY["speed"][0] * _bowl(jnp.linalg.norm(s.body_velocity[:2]), STEADY["speed"][1]),
+            "speed": -STEADY["speed"][0] * _bowl(speed, STEADY["speed"][1]),
+            "hop_speed": jnp.where(in_flight, -hop_speed_weight * jnp.minimum(speed / HOP_SPEED_SCALE, 1.0), zero),
             "spin": -STEADY["spin"][0] * _bowl(s.yaw_rate, STEADY["spin"][1]),
             "alive": jnp.float32(1.0 + alive_bonus),
         }
@@ -75,6 +82,7 @@ def reward_terms(
             "arm1_level": zero,
             "arm2_level": zero,
             "speed": zero,
+            "hop_speed": zero,
             "spin": zero,
             "alive": jnp.float32(1.0 + alive_bonus),
         }
@@ -105,6 +113,9 @@ STEADY = {
     "spin": (0.05, 1.0),  # yaw rate, rad/s: the arms act about the torso's axes, which turn with it
     "torque": (0.025, 1.0),  # per arm motor, charged linearly in |T| / limit
 }
+
+
+HOP_SPEED_SCALE = 0.2  # m/s: a flight this fast (8 m in 40 s) costs the full env.hop_speed_weight
 
 
 def _bowl(value: jax.Array, scale: float) -> jax.Array:

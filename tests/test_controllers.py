@@ -145,6 +145,7 @@ def test_reward_terms_by_hand():
         "arm1_joint": -0.1 * (0.3 / 0.6) ** 2,
         "arm2_joint": -0.1,
         "speed": -0.2 * (0.5 / 0.5) ** 2,  # |(0.3, -0.4)| = 0.5 m/s; the vertical 2 m/s is hopping, not drift
+        "hop_speed": 0.0,  # env.hop_speed_weight 0: off
         "spin": -0.05 * 0.5**2,
         "torque2": -0.025 * 0.5,
         "torque3": -0.025,
@@ -163,6 +164,14 @@ def test_reward_terms_by_hand():
     wide = reward_terms(moving, torques, 10.0, 16.0, "steady", arm_travel_scale=1.5)  # env.arm_travel_scale
     np.testing.assert_allclose(float(wide["arm1_joint"]), -0.1 * (0.3 / 1.5) ** 2, rtol=1e-5)
     np.testing.assert_allclose(float(wide["arm2_joint"]), -0.1, rtol=1e-5)  # 3 rad is past 1.5: saturated
+    slow = moving.replace(body_velocity=jnp.asarray([0.06, -0.08, 2.0]))  # 0.1 m/s horizontal
+    flight = reward_terms(slow, torques, 10.0, 16.0, "steady", in_flight=True, hop_speed_weight=0.15)
+    stance = reward_terms(slow, torques, 10.0, 16.0, "steady", in_flight=False, hop_speed_weight=0.15)
+    np.testing.assert_allclose(float(flight["hop_speed"]), -0.15 * 0.1 / 0.2, rtol=1e-5)  # linear up to 0.2 m/s
+    assert float(stance["hop_speed"]) == 0.0  # stance's swing of the speed is how a hop brakes: not charged
+    fast = reward_terms(worst, torques, 10.0, 16.0, "steady", in_flight=True, hop_speed_weight=0.19)
+    assert float(fast["hop_speed"]) == pytest.approx(-0.19)  # 0.5 m/s > 0.2: saturated
+    assert float(sum(fast.values())) > 0.0  # with env.hop_speed_weight < 0.2, still worth more than a fall
 
     fixed = reward_terms(_signals(), torques, 10.0, 16.0, "paper_fixed")
     paper = reward_terms(_signals(), torques, 10.0, 16.0, "paper")

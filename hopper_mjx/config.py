@@ -619,6 +619,9 @@ class TrainConfig:
     stop_at_survival: float = 0.0
     """Stop training (a checkpoint at that iteration, the policy exported) once a validation (train.eval_every)
     reaches this survival fraction: train.iterations is then the most it runs; 0 = off, or no validations."""
+    stop_at_drift: float = 0.0
+    """With train.stop_at_survival: stop only once that validation's drift (the torso's mean horizontal path over
+    it, m; eval's distance_m) is also at most this, so the policy exported hops in place; 0 = no drift condition."""
     init_from: str = ""
     """Start the learner (networks, targets, optimizers, normalizer) from this run directory's newest
     checkpoint, from RUN_DIR@STEP, or from RUN_DIR@best (the checkpoint it validated best) instead of fresh
@@ -640,7 +643,7 @@ class TrainConfig:
         bounds = {name: AT_LEAST_ONE for name in at_least_one}
         bounds |= {"updates_per_iter": NON_NEGATIVE, "warmup_iters": NON_NEGATIVE, "seed": Bounds(0, 2**32 - 1)}
         bounds |= {"eval_every": NON_NEGATIVE, "eval_seeds": AT_LEAST_ONE, "eval_duration_s": POSITIVE}
-        bounds |= {"stop_at_survival": Bounds(0.0, 1.0)}
+        bounds |= {"stop_at_survival": Bounds(0.0, 1.0), "stop_at_drift": NON_NEGATIVE}
         validate_numbers(self, "train", bounds)
         _check(
             self.eval_every % self.log_every == 0,

@@ -525,9 +525,36 @@ def test_validation_during_training_exports_the_best_policy(tmp_path):
     # validation reports the drift: the torso's path over the 0.1 s of each validation seed, mean over them
     drifted = [float(r["val/drift_m"]) for r in csv.DictReader((stopped_dir / "metrics.csv").open())]
     assert 0.0 < drifted[0] < 0.5
+    # train.stop_at_drift: the same 100% validations, but none drifts less than 1 um in 0.1 s of hopping: no stop
+    on_dir = tmp_path / "drifting"
+    on = train_cli(
+        "--run-dir", str(on_dir), "--train.iterations", "2", *TINY, *short, "--train.stop-at-survival", "1",
+        "--train.stop-at-drift", "1e-6",
+    )  # fmt: skip
+    assert on.returncode == 0 and "stopped at" not in on.stdout, on.stderr[-3000:]
+    assert [r["iteration"] for r in csv.DictReader((on_dir / "metrics.csv").open())] == ["1", "2"]
     bad = train_cli("--run-dir", str(tmp_path / "bad"), *TINY, *validate, "--train.eval-scenario", "push_sweep")
     lines = [line for line in bad.stderr.splitlines() if line.strip()]
     assert bad.returncode == 2 and len(lines) == 1 and "train.eval_scenario must be one of" in lines[0], bad.stderr
+
+
+def test_the_best_validation_survives_most_then_drifts_least():
+    """policy.npz's choice: more seeds surviving wins; among as many, the one that drifts no farther (the later on
+    a tie, or when an older record has no drift)."""
+    from types import SimpleNamespace
+
+    from hopper_mjx.training.run import _better
+
+    def val(survival: float, drift: float) -> SimpleNamespace:
+        return SimpleNamespace(survival=survival, drift_m=drift)
+
+    best = {"survival": 1.0, "drift_m": 0.8}
+    assert _better(val(0.5, 0.1), None)
+    assert not _better(val(0.9, 0.1), best)  # fewer survive: however little it drifts
+    assert _better(val(1.0, 0.5), best) and _better(val(1.0, 0.8), best)
+    assert not _better(val(1.0, 0.9), best)
+    assert _better(val(1.0, 0.9), {"survival": 1.0})  # a record from before drift was measured
+    assert _better(val(0.75, 3.0), {"survival": 0.5, "drift_m": 0.1})
 
 
 def _beyond_run_config(policy: Path) -> Config:

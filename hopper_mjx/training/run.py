@@ -160,7 +160,7 @@ def train(
     wall_before = log.truncate_after(start) if resume else 0.0  # s spent before this process
     window, started, last = Window(), time.time() - wall_before, None
     progress = _progress(show_progress and is_writer)
-    stop = None  # (iteration, survival) of the validation that reached train.stop_at_survival
+    stop = None  # (iteration, survival, drift m) of the validation that reached train.stop_at_survival (and drift)
 
     origin = checkpoint.origin_record(cfg)
 
@@ -186,11 +186,13 @@ def train(
                         progress.update(task, description="validating")
                         result = validate(state.ddpg, done)
                         row.update(result.row())
-                        if best is None or result.survival >= best["survival"]:  # ties: the later, trained longer
+                        if _better(result, best):
                             best = {"iteration": done, "survival": result.survival, "time_up_s": result.time_up_s}
+                            best["drift_m"] = result.drift_m
                             export(run_dir / POLICY_FILE, {"validation": best})
-                        if 0 < cfg.train.stop_at_survival <= result.survival:
-                            stop = (done, result.survival)
+                        drift_ok = cfg.train.stop_at_drift == 0 or result.drift_m <= cfg.train.stop_at_drift
+                        if 0 < cfg.train.stop_at_survival <= result.survival and drift_ok:
+                            stop = (done, result.survival, result.drift_m)
                 log.write(row)
                 last = row
                 progress.update(task, completed=done, description="training", stats=_stats(row))
@@ -203,9 +205,10 @@ def train(
                 break
     log.close()
     if stop is not None and is_writer:
+        drift = f", drift {stop[2]:.2f} m <= train.stop_at_drift {cfg.train.stop_at_drift:g}"
         print(
             f"stopped at iteration {stop[0]} of {total}: validation {stop[1]:.0%} of {cfg.train.eval_seeds} seeds "
-            f">= train.stop_at_survival {cfg.train.stop_at_survival:g}"
+            f">= train.stop_at_survival {cfg.train.stop_at_survival:g}{drift if cfg.train.stop_at_drift else ''}"
         )
     if last is not None and is_writer:
         print("last log:", _stats(last))
@@ -222,6 +225,14 @@ def train(
             )
         print(f"checkpoints: {run_dir / checkpoint.CHECKPOINT_DIR}  policy: {policy}")
     return state, policy
+
+
+def _better(result: Any, best: dict | None) -> bool:
+    """Whether a validation beats the best so far: more seeds survive, or as many while drifting no farther (on a
+    tie, the later checkpoint, trained longer)."""
+    if best is None or result.survival != best["survival"]:
+        return best is None or result.survival > best["survival"]
+    return not result.drift_m > best.get("drift_m", math.nan)  # a NaN drift (none measured) never loses the tie
 
 
 VALIDATION_COLUMNS = {

@@ -720,7 +720,8 @@ def replace(cfg: Config, **sections: dict) -> Config:
 # made that learn and hold (docs/learning.md): the 'steady' reward, observations in the torso's heading frame
 # with the toe's height above its ground, training starts at any heading with the arms up to 30 deg off, tilted
 # up to 3 deg, moving up to 0.3 m/s, from 15-30 cm, 20 s episodes, TD3's twin critics, target
-# smoothing and delayed actor, a slowly averaged actor as the deployed one, and validation-based selection.
+# smoothing and delayed actor, a slowly averaged actor as the deployed one, and validation-based selection; and,
+# to hop in place, the charge on each flight's horizontal speed (env.hop_speed_weight: docs/learning.md, 16).
 PURE_ENV = EnvConfig(
     reward="steady",
     obs_frame="heading",
@@ -732,6 +733,7 @@ PURE_ENV = EnvConfig(
     drop_height_min=0.15,
     drop_height_max=0.30,
     episode_s=20.0,
+    hop_speed_weight=0.1,
 )
 PURE_DDPG = DDPGConfig(twin_critics=True, target_noise=0.1, policy_delay=2, actor_average=0.002)
 C_ROBOT = RobotConfig(physics="mujoco-c")
@@ -761,11 +763,13 @@ PRESETS: dict[str, Config] = {
     # The README's first command: the paper's setting on MJX, within ~10 minutes on a 2-core CPU; leaves
     # checkpoints, metrics and the best-validated policy. 5-step returns held validation from iteration ~200-300
     # (one-step: ~400-500); a failed validation ends early and costs seconds, so it validates every 50 and
-    # stops at the first that every seed survives.
+    # stops at the first that every seed survives while drifting <= 0.5 m (the drift falls with training).
     "quick": Config(
         env=PURE_ENV,
         ddpg=dataclasses.replace(PURE_DDPG, n_step=5),
-        train=TrainConfig(lanes=128, iterations=600, stop_at_survival=1.0, **(VALIDATED | {"eval_every": 50})),
+        train=TrainConfig(
+            lanes=128, iterations=800, stop_at_survival=1.0, stop_at_drift=0.5, **(VALIDATED | {"eval_every": 50})
+        ),
     ),
     # policies/paper.npz: the paper's setting (no disturbances while training), on MuJoCo's C engine (the fastest
     # backend on a CPU; --robot.physics mjx works too), with per-lane exploration scales; its checkpoint is then

@@ -773,12 +773,18 @@ PRESETS: dict[str, Config] = {
     ),
     # policies/paper.npz: the paper's setting (no disturbances while training), on MuJoCo's C engine (the fastest
     # backend on a CPU; --robot.physics mjx works too), with per-lane exploration scales; its checkpoint is then
-    # chosen on push_random's validation seeds (hopper_mjx.training.selection; docs/learning.md).
+    # chosen on push_random's validation seeds (hopper_mjx.training.selection; docs/learning.md) among the last 13
+    # (600-1,200, every 50: a checkpoint's drift on flat ground swings between 0.4 and 2.5 m from one to the next).
     "paper": Config(
         robot=C_ROBOT,
         env=PURE_ENV,
         ddpg=dataclasses.replace(PURE_DDPG, noise_sigma_max=0.3),
-        train=TrainConfig(lanes=128, iterations=1200, keep_checkpoints=12, **VALIDATED),
+        train=TrainConfig(
+            lanes=128,
+            iterations=1200,
+            keep_checkpoints=13,
+            **(VALIDATED | {"eval_every": 50, "checkpoint_every": 50}),
+        ),
     ),
     # policies/robust.npz: the paper's split of work trained with disturbances from scratch (starting from a paper
     # run's learner, --train.init-from runs/paper@best, collapsed first and did worse: docs/learning.md),

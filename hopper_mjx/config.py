@@ -772,13 +772,14 @@ PRESETS: dict[str, Config] = {
         ),
     ),
     # policies/paper.npz: the paper's setting (no disturbances while training), on MuJoCo's C engine (the fastest
-    # backend on a CPU; --robot.physics mjx works too), with per-lane exploration scales; its checkpoint is then
+    # backend on a CPU; --robot.physics mjx works too), with per-lane exploration scales and 5-step returns (with
+    # one-step returns no checkpoint of 600-1,200 drifted <= 0.5 m: docs/learning.md, 16); its checkpoint is then
     # chosen on push_random's validation seeds (hopper_mjx.training.selection; docs/learning.md) among the last 13
     # (600-1,200, every 50: a checkpoint's drift on flat ground swings between 0.4 and 2.5 m from one to the next).
     "paper": Config(
         robot=C_ROBOT,
         env=PURE_ENV,
-        ddpg=dataclasses.replace(PURE_DDPG, noise_sigma_max=0.3),
+        ddpg=dataclasses.replace(PURE_DDPG, n_step=5, noise_sigma_max=0.3),
         train=TrainConfig(
             lanes=128,
             iterations=1200,

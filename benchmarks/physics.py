@@ -134,6 +134,8 @@ def case_mjx(case: dict[str, Any]) -> dict[str, Any]:
 
     lanes, calls, impl, warmup = case["lanes"], case["calls"], case["impl"], case.get("warmup", 0)
     overrides = {k: case[k] for k in ("solver_iterations", "ls_iterations", "physics", "c_bridge") if k in case}
+    if "ls_iterations" in overrides:  # a solver setting: MJX's line search too
+        overrides["mjx_ls_iterations"] = overrides["ls_iterations"]
     robot = load_robot(RobotConfig(impl=impl, **overrides))
     model = robot.mj_model
     step = make_physics_step(robot, n_substeps=N_SUBSTEPS)
@@ -170,7 +172,7 @@ def case_mjx(case: dict[str, Any]) -> dict[str, Any]:
         **_quality(robot, np.asarray(data.sensordata)),
         "warmup_calls": warmup,
         "solver_iterations": int(model.opt.iterations),
-        "ls_iterations": int(model.opt.ls_iterations),
+        "ls_iterations": int((model if robot.cfg.physics == "mujoco-c" else robot.mjx_model).opt.ls_iterations),
         "sim_s": round((warmup + done + 1) * N_SUBSTEPS * model.opt.timestep, 3),  # incl. the compile call
         "completed": done == calls,
         "fallen_lanes": int(np.sum(torso_z < 0.05)),  # torso near or under the ground (only the toe collides)

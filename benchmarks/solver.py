@@ -5,7 +5,7 @@ bounded torques (`benchmarks/physics.py`) long enough to see which settings go u
 steps/s, how far it got, non-finite lanes, lanes whose toe is more than 1 cm into the ground, the deepest toe.
 A setting stops early once its timed calls have used --budget wall seconds (the result says how far it got).
 
-    python -m benchmarks.solver                         # 4/4, 8/6 (the default), 15/10
+    python -m benchmarks.solver                         # 4/4, 8/3 (MJX's default), 8/6, 15/10
     python -m benchmarks.solver --settings 100,50 --budget 300
 """
 
@@ -17,7 +17,7 @@ import sys
 from benchmarks.harness import Benchmark, Plan, main
 from benchmarks.physics import N_SUBSTEPS, measure, physics_case
 
-SETTINGS = ((4, 4), (8, 6), (15, 10))  # (solver iterations, line-search iterations); 8/6 is the model's
+SETTINGS = ((4, 4), (8, 3), (8, 6), (15, 10))  # (iterations, line-search iterations); MJX's default is 8/3
 LANES = 1024
 SIM_S_FULL, SIM_S_QUICK = 10.0, 2.0  # simulated seconds per setting
 BUDGET_FULL, BUDGET_QUICK = 900.0, 15.0  # wall s of timed calls per setting before stopping early

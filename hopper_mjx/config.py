@@ -138,6 +138,10 @@ class RobotConfig:
     """CG solver iterations (MuJoCo default 100; see README 'physics options')."""
     ls_iterations: int = 6
     """CG line-search iterations (MuJoCo default 50)."""
+    mjx_ls_iterations: int = 3
+    """Line-search iterations of MJX's solver (physics='mjx'; MuJoCo C keeps ls_iterations). Under vmap MJX runs
+    every one of them in every CG iteration (its line search is a scan whose early exit becomes a select): 3
+    instead of 6 is 1.25x MJX's step and the same trajectories (docs/performance.md, "Where MJX's step goes")."""
     physics: str = "mjx"
     """Physics backend: 'mjx' (MJX under jit/vmap; any device) or 'mujoco-c' (MuJoCo's C engine for all lanes
     per step, called from the jitted step through robot.c_bridge; CPU, one JAX device; fastest on a CPU)."""
@@ -158,6 +162,7 @@ class RobotConfig:
             "timestep": Bounds(0.0, 0.02, lo_open=True),  # s; beyond 20 ms the 4 ms contact solref is meaningless
             "solver_iterations": AT_LEAST_ONE,
             "ls_iterations": AT_LEAST_ONE,
+            "mjx_ls_iterations": AT_LEAST_ONE,
             "c_threads": Bounds(0, 1024),
         }
         validate_numbers(self, "robot", bounds)

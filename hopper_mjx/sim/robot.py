@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import jax
@@ -37,8 +38,9 @@ class Robot:
         return float(self.mj_model.body_subtreemass[self.ids.torso_body])
 
 
-def put_mjx_model(model: mujoco.MjModel, impl: str) -> mjx.Model:
-    """The MJX model for `impl` ('jax' or 'warp'), with a clear error when the warp extra is missing."""
+def put_mjx_model(model: mujoco.MjModel, impl: str, ls_iterations: int | None = None) -> mjx.Model:
+    """The MJX model for `impl` ('jax' or 'warp'), with a clear error when the warp extra is missing; with
+    `ls_iterations`, MJX's line search gets that many iterations (`model`, MuJoCo C's, keeps its own)."""
     if impl not in ("jax", "warp"):
         raise ConfigError(f"robot.impl must be 'jax' or 'warp', got {impl!r}")
     if impl == "warp":
@@ -47,6 +49,9 @@ def put_mjx_model(model: mujoco.MjModel, impl: str) -> mjx.Model:
             import warp  # noqa: F401
         except ImportError:
             raise ConfigError("robot.impl='warp' needs the warp extra: pip install -e '.[warp]'") from None
+    if ls_iterations is not None and ls_iterations != model.opt.ls_iterations:
+        model = copy.deepcopy(model)
+        model.opt.ls_iterations = ls_iterations
     if impl == "jax":  # this process's own device: mjx's default, jax.devices()[0], is process 0's
         return mjx.put_model(model, impl=impl, device=jax.local_devices()[0])
     return mjx.put_model(model, impl=impl)
@@ -56,4 +61,5 @@ def load_robot(cfg: RobotConfig | None = None) -> Robot:
     """Compile the MJCF with `cfg` and return the C model, the MJX model and the ids."""
     cfg = cfg or RobotConfig()
     model = build_mj_model(cfg)
-    return Robot(cfg=cfg, mj_model=model, mjx_model=put_mjx_model(model, cfg.impl), ids=lookup_ids(model))
+    mjx_model = put_mjx_model(model, cfg.impl, cfg.mjx_ls_iterations)
+    return Robot(cfg=cfg, mj_model=model, mjx_model=mjx_model, ids=lookup_ids(model))

@@ -21,6 +21,7 @@ from benchmarks.harness import REPO
 FULL_RUNS: dict[str, tuple[list[str], int]] = {
     "physics": ([], 3),
     "solver": ([], 10),
+    "mjx_profile": ([], 30),  # where MJX's step goes, its levers, Newton's deadlock re-checked
     "env": ([], 6),
     "train": (["--presets", "quick", "--lanes", "128", "1024"], 10),
     "substep": ([], 4),

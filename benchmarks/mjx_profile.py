@@ -15,7 +15,7 @@ shared/design/platform.md is caught by the harness's stall guard and recorded as
 
     python -m benchmarks.mjx_profile --quick --json /tmp/m.json   # smoke run at 256 lanes, a few minutes
     python -m benchmarks.mjx_profile                              # 1024 lanes: stages, levers, Newton at 1024 / 2048
-    python -m benchmarks.mjx_profile --parts levers --levers default ls3 tol1e-4
+    python -m benchmarks.mjx_profile --parts levers --levers default ls6 tol1e-4
 
 Accuracy is not measured here: a lever adopted must pass tests/test_model.py and tests/test_backends.py, and
 `python -m benchmarks.solver` (10 s simulated, no lane non-finite).
@@ -48,8 +48,9 @@ NEWTON_STALL_S = 150.0  # no progress for this long: the deadlock
 # name -> one change of the model's options (applied to the compiled MjModel before mjx.put_model)
 LEVERS: dict[str, dict[str, Any]] = {
     "default": {},
+    "ls6": {"ls_iterations": 6},  # the MJCF's, and MJX's before hopper_mjx.config.RobotConfig.mjx_ls_iterations
     "ls4": {"ls_iterations": 4},
-    "ls3": {"ls_iterations": 3},
+    "ls2": {"ls_iterations": 2},
     "tol1e-6": {"tolerance": 1e-6},
     "tol1e-4": {"tolerance": 1e-4},
     "it12_tol1e-4": {"iterations": 12, "tolerance": 1e-4},
@@ -59,8 +60,8 @@ LEVERS: dict[str, dict[str, Any]] = {
     "condim1": {"condim": 1},  # a frictionless toe: other physics, measured for what the friction rows cost
     "newton": {"solver": "NEWTON"},
 }
-DEFAULT_LEVERS = [n for n in LEVERS if n != "newton"] + ["default@2", "ls3@2"]
-QUICK_LEVERS = ["default", "ls3", "default@2"]
+DEFAULT_LEVERS = [n for n in LEVERS if n != "newton"] + ["default@2", "ls6@2"]
+QUICK_LEVERS = ["default", "ls6", "default@2"]
 
 
 # ----- shared by both children -----
@@ -97,7 +98,8 @@ def lever_robot(lever: dict[str, Any]) -> Any:
 
     cfg = RobotConfig()
     model = apply_lever(build_mj_model(cfg), lever)
-    return Robot(cfg=cfg, mj_model=model, mjx_model=put_mjx_model(model, "jax"), ids=lookup_ids(model))
+    mjx_model = put_mjx_model(model, "jax", lever.get("ls_iterations", cfg.mjx_ls_iterations))
+    return Robot(cfg=cfg, mj_model=model, mjx_model=mjx_model, ids=lookup_ids(model))
 
 
 def warm_lanes(robot: Any, lanes: int, steps: int, seed: int = 0) -> tuple[Any, Any, np.ndarray]:
@@ -182,7 +184,7 @@ def stages(m: Any) -> list[tuple[str, Callable[[Any], Any]]]:
 
 def solver_parts(m: Any) -> list[tuple[str, Callable[[Any], Any]]]:
     """The solver's pieces, each on the solver's input: its setup (one cost and gradient evaluation, `Context`),
-    and the setup followed by one line search, or by one constraint and gradient update."""
+    the setup and one line search, and those and one constraint and gradient update (one CG iteration)."""
     from mujoco.mjx._src import solver
 
     def setup(d: Any) -> Any:
@@ -191,12 +193,12 @@ def solver_parts(m: Any) -> list[tuple[str, Callable[[Any], Any]]]:
     def linesearch(d: Any) -> Any:
         return solver._linesearch(m, d, solver.Context.create(m, d))
 
-    def update(d: Any) -> Any:
-        ctx = solver.Context.create(m, d)
+    def iteration(d: Any) -> Any:  # the update after a line search (on the same qacc XLA would share the setup's)
+        ctx = solver._linesearch(m, d, solver.Context.create(m, d))
         return solver._update_gradient(m, d, solver._update_constraint(m, d, ctx))
 
     return [("solver: setup (Context.create)", setup), ("solver: setup + line search", linesearch),
-            ("solver: setup + constraint, gradient update", update)]  # fmt: skip
+            ("solver: setup + line search + constraint, gradient update", iteration)]  # fmt: skip
 
 
 def _changed_only(fn: Callable[[Any], Any]) -> Callable[[Any], list[Any]]:
@@ -284,9 +286,9 @@ def case_stages(case: dict[str, Any]) -> dict[str, Any]:
         "efc_rows_by_type": _efc_rows(robot),
         "dtypes": sorted({str(x.dtype) for x in jax.tree.leaves(data) if hasattr(x, "dtype")}),
         "solver": {
-            "iterations": int(robot.mj_model.opt.iterations),
-            "ls_iterations": int(robot.mj_model.opt.ls_iterations),
-            "tolerance": float(robot.mj_model.opt.tolerance),
+            "iterations": int(robot.mjx_model.opt.iterations),
+            "ls_iterations": int(robot.mjx_model.opt.ls_iterations),
+            "tolerance": float(robot.mjx_model.opt.tolerance),
         },  # fmt: skip
     }
 
@@ -361,7 +363,7 @@ def case_levers(case: dict[str, Any]) -> dict[str, Any]:
     rows = []
     for label, v in variants.items():
         rate = lanes * N_SUBSTEPS / statistics.median(v["s"])
-        opt = v["robot"].mj_model.opt
+        opt = v["robot"].mjx_model.opt
         rows.append(
             {
                 "lever": label,

@@ -349,6 +349,59 @@ def headings(*payloads: dict[str, Any]) -> str:
     return table(["scenario", *(p["column"] for p in runs)], rows)
 
 
+def _lever_text(name: str, defined: dict[str, dict[str, Any]]) -> str:
+    """A lever as its option change, e.g. `ls_iterations=3`, `disable WARMSTART`."""
+    base, _, devices = name.partition("@")
+    change = defined.get(base, {})
+    said = [f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in change.items() if k != "disable"]
+    said += [f"disable {'|'.join(change['disable'])}"] if "disable" in change else []
+    text = f"`{', '.join(said)}`" if said else "the model's default"
+    return text + (", lanes split over 2 devices" if devices == "2" else "")
+
+
+def mjx_stages(p: dict[str, Any]) -> str:
+    """benchmarks.mjx_profile's stages: ms per call of each stage of mjx.step, one device and two."""
+    r = _one(p, part="stages")
+    rows = []
+    for s in r.get("stages", []):
+        share = [f"{100 * s[k]:.0f}%" if k in s else "" for k in ("share_1dev", "share_2dev")]
+        rows.append([s["stage"], number(s["ms_1dev"], 2), share[0], number(s["ms_2dev"], 2), share[1]])
+    header = ["stage (lanes vmapped, one jit each)", "ms, 1 device", "share", "ms, 2 devices", "share"]
+    efc = r.get("efc_rows_by_type", {})
+    notes = (
+        f"{r.get('lanes')} lanes after {r.get('warmup_steps')} steps ({r.get('contact_lanes')} in contact); sum of "
+        f"the stages {number(r.get('sum_of_stages_ms_1dev'), 1)} ms on 1 device, "
+        f"{number(r.get('sum_of_stages_ms_2dev'), 1)} ms on 2. Constraint rows MJX allocates per lane: "
+        f"{r.get('efc_rows')} ({efc.get('equality')} equality, {efc.get('limit')} limit, {efc.get('contact')} "
+        f"contact, {efc.get('friction_loss')} friction loss). Data dtypes: {', '.join(r.get('dtypes', []))}."
+    )
+    return table(header, rows) + "\n\n" + notes
+
+
+def mjx_levers(p: dict[str, Any]) -> str:
+    """benchmarks.mjx_profile's levers: each against the default and MuJoCo C's batch of the same child."""
+    defined = p.get("levers_defined", {})
+    rows = []
+    for r in p["results"]:
+        if r.get("part") not in ("levers", "newton"):
+            continue
+        if r.get("hang") or "levers" not in r:
+            what = f"hang ({r.get('hang_reason')})" if r.get("hang") else f"error: {r.get('error')}"
+            dev = ", lanes split over 2 devices" if r.get("devices") == 2 else ""
+            rows.append([f"`solver=NEWTON`{dev}", str(r["lanes"]), what, "-", "-", "-", "-"])
+            continue
+        c = r["c_batch_steps_per_s"]
+        for v in r["levers"]:
+            if r["part"] == "newton" and v["lever"].startswith("default"):
+                continue
+            rows.append([_lever_text(v["lever"], defined), str(r["lanes"]), number(v["steps_per_s"]),
+                         f"{v.get('ratio_to_default', 0):.2f}", number(c), f"{v['ratio_to_c_batch']:.3f}",
+                         number(v["nonfinite_lanes"])])  # fmt: skip
+    header = ["lever (alone)", "lanes", "MJX steps/s", "/ default", "MuJoCo C batch steps/s", "MJX / C",
+              "non-finite lanes"]  # fmt: skip
+    return table(header, rows)
+
+
 # table name -> (results files, renderer of their payloads)
 TABLES: dict[str, tuple[tuple[str, ...], Callable[..., str]]] = {
     "physics": (("physics",), physics),
@@ -359,6 +412,8 @@ TABLES: dict[str, tuple[tuple[str, ...], Callable[..., str]]] = {
     "scaling": (("scaling",), scaling),
     "peers": (("peers",), peers),
     "time_to_target": (("time_to_target",), time_to_target),
+    "mjx_stages": (("mjx_profile",), mjx_stages),
+    "mjx_levers": (("mjx_profile",), mjx_levers),
     "headline": (("train", "physics"), headline),
     "results": (EVALUATIONS, results),
     "headings": (EVALUATIONS, headings),

@@ -39,7 +39,8 @@ from benchmarks.physics import N_SUBSTEPS, _finite_lanes, contact_lanes, initial
 DEVICE_FLAG = "--xla_force_host_platform_device_count=2"
 LANES, QUICK_LANES = 1024, 256
 NEWTON_LANES, QUICK_NEWTON_LANES = (1024, 2048), (256,)
-WARMUP_STEPS = 300  # physics steps before measuring: the lanes land after ~105
+WARMUP_STEPS = 300  # physics steps before measuring: the lanes land after ~105-170
+EXTRA_LIFT = 0.1  # m, random per lane on top of the physics benchmark's lift, so that flight and stance mix
 STAGE_REPS, QUICK_STAGE_REPS = 15, 3  # timed samples per stage and device split
 STAGE_BURST = 5  # calls per sample, blocked once at the end (keeps dispatch out of the small stages)
 LEVER_ROUNDS, QUICK_LEVER_ROUNDS = 12, 3  # alternating rounds, one control period (5 substeps) per variant each
@@ -103,8 +104,8 @@ def lever_robot(lever: dict[str, Any]) -> Any:
 
 
 def warm_lanes(robot: Any, lanes: int, steps: int, seed: int = 0) -> tuple[Any, Any, np.ndarray]:
-    """(step, data, ctrl): the physics benchmark's lanes stepped `steps` physics steps under its random torques
-    with the default model; `ctrl` holds the torques of the calls after those."""
+    """(step, data, ctrl): the physics benchmark's lanes, each lifted up to EXTRA_LIFT more, stepped `steps` physics
+    steps under its random torques with the default model; `ctrl` holds the torques of the calls after those."""
     jax = _jax_setup()
     import jax.numpy as jnp
 
@@ -113,6 +114,7 @@ def warm_lanes(robot: Any, lanes: int, steps: int, seed: int = 0) -> tuple[Any, 
 
     step = make_physics_step(robot, n_substeps=N_SUBSTEPS)
     qpos, qvel = initial_states(robot.mj_model, lanes, seed)
+    qpos[:, 2] += np.random.default_rng(seed + 2).uniform(0.0, EXTRA_LIFT, lanes)  # lanes land, bounce out of step
     warm_calls = steps // N_SUBSTEPS
     ctrl = random_torques(robot, warm_calls + 1000, lanes, seed).astype(np.float32)
     template = mjx.make_data(robot.mjx_model)

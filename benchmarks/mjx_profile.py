@@ -39,7 +39,7 @@ from benchmarks.physics import N_SUBSTEPS, _finite_lanes, contact_lanes, initial
 DEVICE_FLAG = "--xla_force_host_platform_device_count=2"
 LANES, QUICK_LANES = 1024, 256
 NEWTON_LANES, QUICK_NEWTON_LANES = (1024, 2048), (256,)
-WARMUP_STEPS = 300  # physics steps before measuring: the lanes land after ~105-170
+WARMUP_STEPS = 200  # physics steps before measuring: the lanes land after ~105-170, stance lasts ~90 (at 300 all fly)
 EXTRA_LIFT = 0.1  # m, random per lane on top of the physics benchmark's lift, so that flight and stance mix
 STAGE_REPS, QUICK_STAGE_REPS = 15, 3  # timed samples per stage and device split
 STAGE_BURST = 5  # calls per sample, blocked once at the end (keeps dispatch out of the small stages)

@@ -78,6 +78,8 @@ OUT_OF_RANGE = [
     ("train", "env_steps_per_iter", 0),
     ("train", "seed", -1),
     ("train", "stop_at_survival", 1.5),
+    ("train", "stop_at_drift", -0.5),
+    ("env", "hop_speed_weight", 0.2),
 ]
 
 

@@ -187,8 +187,8 @@ def train(
                         result = validate(state.ddpg, done)
                         row.update(result.row())
                         if _better(result, best):
-                            best = {"iteration": done, "survival": result.survival, "time_up_s": result.time_up_s}
-                            best["drift_m"] = result.drift_m
+                            best = {"iteration": done, "survival": result.survival, "time_up_s": result.time_up_s,
+                                    "drift_m": result.drift_m}  # fmt: skip
                             export(run_dir / POLICY_FILE, {"validation": best})
                         drift_ok = cfg.train.stop_at_drift == 0 or result.drift_m <= cfg.train.stop_at_drift
                         if 0 < cfg.train.stop_at_survival <= result.survival and drift_ok:

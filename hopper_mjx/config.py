@@ -765,7 +765,8 @@ ROBUST_DISTURBANCES = DisturbanceConfig(
 )
 
 PRESETS: dict[str, Config] = {
-    # The README's first command: the paper's setting on MJX, within ~10 minutes on a 2-core CPU; leaves
+    # The README's first command: the paper's setting on MJX (~8 min on a 2-core CPU to its first 100% validation,
+    # up to ~20 min while it waits for one that also drifts <= 0.5 m: docs/learning.md, 8 and 16); leaves
     # checkpoints, metrics and the best-validated policy. 5-step returns held validation from iteration ~200-300
     # (one-step: ~400-500); a failed validation ends early and costs seconds, so it validates every 50 and
     # stops at the first that every seed survives while drifting <= 0.5 m (the drift falls with training).

@@ -764,6 +764,27 @@ ROBUST_DISTURBANCES = DisturbanceConfig(
     tilt_hop_max=12,
 )
 
+# policies/robust.npz: the paper's split of work trained with disturbances from scratch (starting from a paper
+# run's learner, --train.init-from runs/paper@best, collapsed first and did worse: docs/learning.md),
+# validated on 32 N pushes from 8 headings. 5-step returns and per-lane exploration scales; 1,024 lanes with
+# minibatches of 2,048 (as in Parallel Q-Learning and FastTD3) and a distributional critic (C51, 51 atoms):
+# each measured in docs/learning.md. 300 iterations = 6.1 M env steps, 17-23 min of training here.
+ROBUST = Config(
+    robot=C_ROBOT,
+    env=PURE_ENV,
+    ddpg=dataclasses.replace(
+        PURE_DDPG, n_step=5, noise_sigma_max=0.3, batch_size=2048, buffer_size=1_000_000, critic_atoms=51
+    ),
+    disturbances=ROBUST_DISTURBANCES,
+    train=TrainConfig(
+        lanes=1024,
+        iterations=300,
+        keep_checkpoints=12,
+        eval_scenario="push32_dirs",
+        **(VALIDATED | {"eval_every": 25, "checkpoint_every": 25, "log_every": 5}),
+    ),
+)
+
 PRESETS: dict[str, Config] = {
     # The README's first command: the paper's setting on MJX (~8 min on a 2-core CPU to its first 100% validation,
     # up to ~20 min while it waits for one that also drifts <= 0.5 m: docs/learning.md, 8 and 16); leaves
@@ -777,42 +798,28 @@ PRESETS: dict[str, Config] = {
             lanes=128, iterations=800, stop_at_survival=1.0, stop_at_drift=0.5, **(VALIDATED | {"eval_every": 50})
         ),
     ),
-    # policies/paper.npz: the paper's setting (no disturbances while training), on MuJoCo's C engine (the fastest
-    # backend on a CPU; --robot.physics mjx works too), with per-lane exploration scales and 5-step returns (with
-    # one-step returns no checkpoint of 600-1,200 drifted <= 0.5 m: docs/learning.md, 16); its checkpoint is then
-    # chosen on push_random's validation seeds (hopper_mjx.training.selection; docs/learning.md) among the last 13
-    # (600-1,200, every 50: a checkpoint's drift on flat ground swings between 0.4 and 2.5 m from one to the next).
+    # policies/paper.npz: the paper's setting (no disturbances while training) on MuJoCo's C engine (the fastest
+    # backend on a CPU; --robot.physics mjx works too) with quick's learner: 5-step returns and one exploration scale
+    # (per-lane scales, --ddpg.noise-sigma-max 0.3, and 1,200 iterations drifted 0.57 m at best, one-step returns
+    # 0.89 m: docs/learning.md, 16). Its checkpoint is then chosen on push_random's validation seeds
+    # (hopper_mjx.training.selection) among the last 8 (350-700, every 50), those that drift <= 0.5 m on flat
+    # ground: a checkpoint's drift swings between 0.4 and 2.5 m from one to the next. ~10 min of training here.
     "paper": Config(
         robot=C_ROBOT,
         env=PURE_ENV,
-        ddpg=dataclasses.replace(PURE_DDPG, n_step=5, noise_sigma_max=0.3),
+        ddpg=dataclasses.replace(PURE_DDPG, n_step=5),
         train=TrainConfig(
             lanes=128,
-            iterations=1200,
-            keep_checkpoints=13,
+            iterations=700,
+            keep_checkpoints=8,
             **(VALIDATED | {"eval_every": 50, "checkpoint_every": 50}),
         ),
     ),
-    # policies/robust.npz: the paper's split of work trained with disturbances from scratch (starting from a paper
-    # run's learner, --train.init-from runs/paper@best, collapsed first and did worse: docs/learning.md),
-    # validated on 32 N pushes from 8 headings. 5-step returns and per-lane exploration scales; 1,024 lanes with
-    # minibatches of 2,048 (as in Parallel Q-Learning and FastTD3) and a distributional critic (C51, 51 atoms):
-    # each measured in docs/learning.md. 300 iterations = 6.1 M env steps, ~6 min here.
-    "robust": Config(
-        robot=C_ROBOT,
-        env=PURE_ENV,
-        ddpg=dataclasses.replace(
-            PURE_DDPG, n_step=5, noise_sigma_max=0.3, batch_size=2048, buffer_size=1_000_000, critic_atoms=51
-        ),
-        disturbances=ROBUST_DISTURBANCES,
-        train=TrainConfig(
-            lanes=1024,
-            iterations=300,
-            keep_checkpoints=12,
-            eval_scenario="push32_dirs",
-            **(VALIDATED | {"eval_every": 25, "checkpoint_every": 25, "log_every": 5}),
-        ),
-    ),
+    "robust": ROBUST,
+    # policies/beyond.npz: the robust preset with a third output, up to 36 N*m added to the jump PD's thrust T1 in
+    # every phase (env.thrust_correction), learned from scratch by the same DDPG; the recipe chooses it on pushes at
+    # any moment of the hop (issue 45, item 3; docs/learning.md, 17).
+    "beyond": dataclasses.replace(ROBUST, env=dataclasses.replace(PURE_ENV, thrust_correction=36.0)),
 }
 
 

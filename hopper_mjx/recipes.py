@@ -108,6 +108,17 @@ RECIPES: dict[str, Recipe] = {
             "most push_random and push32_dirs validation seeds among those that hop in place",
             (_train("robust"), _select("push_random,push32_dirs", "--steps", "200,225,250,275,300"), EVALUATE),
         ),
+        Recipe(
+            "beyond",
+            "our extension: the robust recipe with a third output added to the jump PD's thrust, learned by the same "
+            "DDPG; the checkpoint held most push_any36, push_random and push32_dirs validation seeds among those "
+            "that hop in place",
+            (
+                _train("beyond"),
+                _select("push_any36,push_random,push32_dirs", "--steps", "200,225,250,275,300"),
+                EVALUATE,
+            ),
+        ),
     )
 }
 

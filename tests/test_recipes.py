@@ -95,7 +95,7 @@ def test_the_list_names_every_recipe_and_an_unknown_one_is_refused():
 
 
 COMMITTED = sorted((REPO / "policies").glob("*.npz"))
-NO_RECIPE_YET = {"beyond.npz", "beyond_cloned.npz", "paper.npz"}  # issue 45, open: not yet regenerated
+NO_RECIPE_YET = {"beyond.npz", "beyond_cloned.npz"}  # issue 45, open: not yet regenerated
 
 
 @pytest.mark.parametrize(

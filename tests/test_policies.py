@@ -1,10 +1,9 @@
 """The committed policies are what the README says they are: learned actors that set the flight arm torques
-themselves (paper, robust: the paper's split of work; beyond: also a correction added to the stance PD), never a
+themselves (paper, robust: the paper's split of work; beyond: also an output added to the jump PD's thrust), never a
 residual on a hand-written flight controller. And they load with NumPy alone and fit this env."""
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -16,19 +15,9 @@ from hopper_mjx.sim.robot import model_sha256
 from hopper_mjx.sim.signals import OBS_DIM, OBS_NAMES
 
 POLICIES = Path(__file__).resolve().parent.parent / "policies"
-ALL_PHASES = {"paper.npz": False, "robust.npz": False, "beyond.npz": False, "beyond_cloned.npz": False}
-STANCE_CORRECTION = {
-    "paper.npz": 0.0,
-    "robust.npz": 0.0,
-    "beyond.npz": 1.0,
-    "beyond_cloned.npz": 1.0,
-}  # share in stance
-THRUST = {
-    "paper.npz": 0.0,
-    "robust.npz": 0.0,
-    "beyond.npz": 36.0,
-    "beyond_cloned.npz": 0.0,
-}  # N*m, env.thrust_correction
+ALL_PHASES = {"paper.npz": False, "robust.npz": False, "beyond.npz": False}
+STANCE_CORRECTION = {"paper.npz": 0.0, "robust.npz": 0.0, "beyond.npz": 0.0}  # share in stance
+THRUST = {"paper.npz": 0.0, "robust.npz": 0.0, "beyond.npz": 36.0}  # N*m, env.thrust_correction
 
 
 @pytest.mark.parametrize("name", sorted(ALL_PHASES))
@@ -52,21 +41,10 @@ def test_committed_policy_is_pure_ddpg_on_this_model(name):
     assert action.shape == (3, outputs) and np.all(np.abs(action) <= 1.0)
 
 
-def test_the_beyond_policy_is_its_cloned_actor_with_a_thrust_output_trained_alone():
-    """beyond.npz's arm outputs are beyond_cloned.npz's, exactly; its thrust output was trained by DDPG with the arm
-    outputs frozen, from a policy whose own source is beyond_cloned.npz (its sha256 recorded)."""
-    beyond, cloned = NumpyPolicy.load(POLICIES / "beyond.npz"), NumpyPolicy.load(POLICIES / "beyond_cloned.npz")
-    obs = cloned.obs_mean + np.sqrt(cloned.obs_var) * np.random.default_rng(0).normal(size=(256, OBS_DIM))
-    np.testing.assert_array_equal(beyond(obs.astype(np.float32))[:, :2], cloned(obs.astype(np.float32)))
-    assert beyond.metadata["config"]["ddpg"]["train_outputs"] == "thrust"
-    cloned_sha = hashlib.sha256((POLICIES / "beyond_cloned.npz").read_bytes()).hexdigest()
-    assert beyond.metadata["source"]["source"]["sha256"] == cloned_sha
-
-
 @pytest.mark.parametrize("name", sorted(ALL_PHASES))
 def test_committed_policy_runs_under_its_own_config(name):
-    """eval.py and hopper_mjx.deploy read the policy's config (fields removed since it was trained, such as
-    beyond's ddpg.train_outputs, are dropped): its corrections, its outputs, without a note that it fell back."""
+    """eval.py and hopper_mjx.deploy read the policy's config (fields removed since it was trained are dropped): its
+    corrections, its outputs, without a note that it fell back."""
     from hopper_mjx.policy_config import trained_config
 
     policy, notes = NumpyPolicy.load(POLICIES / name), []

@@ -95,17 +95,9 @@ def test_the_list_names_every_recipe_and_an_unknown_one_is_refused():
 
 
 COMMITTED = sorted((REPO / "policies").glob("*.npz"))
-NO_RECIPE_YET = {"beyond.npz", "beyond_cloned.npz"}  # issue 45, open: not yet regenerated
 
 
-@pytest.mark.parametrize(
-    "path",
-    [
-        pytest.param(p, marks=pytest.mark.xfail(strict=True, reason="no recipe yet")) if p.name in NO_RECIPE_YET else p
-        for p in COMMITTED
-    ],
-    ids=lambda p: p.name,
-)
+@pytest.mark.parametrize("path", COMMITTED, ids=lambda p: p.name)
 def test_every_committed_policy_names_the_recipe_that_regenerates_it_from_the_repository(path):
     """policies/NAME.npz records `python -m hopper_mjx.recipes NAME`, whose every input is a tracked file that still
     has the sha256 it had when the policy was made, and whose stages are the recipe's own."""

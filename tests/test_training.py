@@ -558,10 +558,8 @@ def test_the_best_validation_survives_most_then_drifts_least():
 
 
 def _beyond_run_config(policy: Path) -> Config:
-    """The robust preset with beyond.npz's actor (96, 96 wide, three outputs) and env corrections, from `policy`."""
-    env = {"stance_correction": 1.0, "thrust_correction": 36.0}
-    ddpg = {"actor_hidden": (96, 96), "freeze_normalizer": True}
-    return replace(PRESETS["robust"], env=env, ddpg=ddpg, train={"init_policy": str(policy)})
+    """The beyond preset (beyond.npz's actor: 64, 64 wide, three outputs) started from `policy`."""
+    return replace(PRESETS["beyond"], ddpg={"freeze_normalizer": True}, train={"init_policy": str(policy)})
 
 
 def test_a_run_starts_its_actor_and_normalizer_from_a_policy_file(tmp_path):
@@ -584,9 +582,9 @@ def test_a_run_starts_its_actor_and_normalizer_from_a_policy_file(tmp_path):
         assert all(jax.tree.leaves(jax.tree.map(np.array_equal, copy, learner.actor_params)))
     assert all(jax.tree.leaves(jax.tree.map(np.array_equal, learner.critic_params, fresh.critic_params)))
     for changes, message in (
-        ({"ddpg": {"actor_hidden": (32, 32)}}, "hidden widths \\[96, 96\\]"),
+        ({"ddpg": {"actor_hidden": (32, 32)}}, "hidden widths \\[64, 64\\]"),
         ({"env": {"thrust_correction": 20.0}}, "action_scale"),
-        ({"env": {"stance_correction": 0.5}}, "was trained with env.stance_correction 1.0"),
+        ({"env": {"stance_correction": 0.5}}, "was trained with env.stance_correction 0.0"),
         ({"train": {"init_policy": str(tmp_path / "none.npz")}}, "no policy file"),
     ):
         other = replace(cfg, **changes)

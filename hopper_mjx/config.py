@@ -803,7 +803,7 @@ PRESETS: dict[str, Config] = {
     # (per-lane scales, --ddpg.noise-sigma-max 0.3, and 1,200 iterations drifted 0.57 m at best, one-step returns
     # 0.89 m: docs/learning.md, 16). Its checkpoint is then chosen on push_random's validation seeds
     # (hopper_mjx.training.selection) among the last 8 (350-700, every 50), those that drift <= 0.5 m on flat
-    # ground: a checkpoint's drift swings between 0.4 and 2.5 m from one to the next. ~10 min of training here.
+    # ground: a checkpoint's drift swings between 0.4 and 2.5 m from one to the next. 8.3 min of training here.
     "paper": Config(
         robot=C_ROBOT,
         env=PURE_ENV,

@@ -86,6 +86,7 @@ REWARDS = ("paper", "paper_fixed", "balance", "steady")
 # No time factor, every term but alive <= 0; the others are Eq. 6's 60 t [terms] Ts.
 STATIONARY_REWARDS = ("balance", "steady")
 OBS_FRAMES = ("world", "heading")
+FLIGHT_CONTROLLERS = ("policy", "baseline", "none")
 TOE_HEIGHTS = ("world", "ground")
 MAX_EPISODE_STEPS = 2**31 - 1  # control steps: the env counts them in int32
 MAX_GROUND_STEP = 0.20  # m: a ground drop or rise beyond the leg's length is not a disturbance but a cliff
@@ -190,12 +191,6 @@ class ControllerConfig:
     """Jump PD proportional gain after maximum compression (spring extending), N*m per unit e1 (80 x 12)."""
     takeoff_kd: float = 6.0
     """Jump PD derivative gain after maximum compression, N*m*s per unit e1 (0.5 x 12)."""
-    takeoff_alpha_offset: float = 0.0
-    """Ruling: shift of the take-off target angle, rad (0 = Eq. 1 as printed)."""
-    flight_return_kp: float = 0.0
-    """Ruling: optional weak PD returning alpha to pi/4 in flight, N*m/rad (0 = off, as in the paper)."""
-    flight_return_kd: float = 0.0
-    """Derivative gain of that flight return PD, N*m*s/rad."""
     arm_safe_kp: float = 6.0
     """Stance arm PD, safe gain set (Eq. 4-5), N*m/rad (0.5 x 12)."""
     arm_safe_kd: float = 1.2
@@ -229,7 +224,6 @@ class ControllerConfig:
         bounds |= {
             "leg_free_length": POSITIVE,
             "k2": POSITIVE,
-            "takeoff_alpha_offset": Bounds(-math.pi / 4, math.pi / 4),  # rad, around alpha0 = pi/4
             "risky_leg_angle": Bounds(0.0, math.pi / 2),
             "fourlink_torque_limit": POSITIVE,
             "arm_torque_limit": POSITIVE,
@@ -266,22 +260,6 @@ class DisturbanceConfig:
     """Push direction in the horizontal plane, deg from +x."""
     push_direction_max_deg: float = 360.0
     """Push direction upper bound, deg."""
-    push_axis_prob: float = 0.0
-    """Probability that a push's heading is turned to the nearest arm axis (a multiple of 90 deg), where one arm
-    alone must answer it (docs/learning.md: pushes between the arms' planes were survived)."""
-    push_touchdown_prob: float = 0.0
-    """Probability that a push is timed from a touchdown instead of the episode clock: it begins push_delay_min-max s
-    after touchdown push_touchdown_min-max (late flight, where every controller here falls most)."""
-    push_touchdown_min: int = 2
-    """Touchdown (from 1) a touchdown-timed push counts from."""
-    push_touchdown_max: int = 30
-    """Touchdown upper bound."""
-    push_delay_min: float = 0.3
-    """Delay from that touchdown to the push, s (a hop lasts ~0.47 s: stance ~0.2 s, then flight)."""
-    push_delay_max: float = 0.5
-    """Delay upper bound, s."""
-    push_every: int = 0
-    """A touchdown-timed push repeats, the same, every this many touchdowns after its first (0 = once)."""
     drop_prob: float = 0.0
     """Probability of a ground height change."""
     drop_min: float = 0.0
@@ -310,32 +288,27 @@ class DisturbanceConfig:
     """Hop upper bound."""
 
     def __post_init__(self) -> None:
-        fractions = ("push_prob", "push_axis_prob", "push_touchdown_prob", "drop_prob", "tilt_prob")
+        fractions = ("push_prob", "drop_prob", "tilt_prob")
         bounds = {name: FRACTION for name in fractions}
         non_negative = ("push_force_min", "push_force_max", "push_time_min", "push_time_max")
-        bounds |= {name: NON_NEGATIVE for name in (*non_negative, "push_delay_min", "push_delay_max")}
+        bounds |= {name: NON_NEGATIVE for name in non_negative}
         bounds |= {
             "push_duration": POSITIVE,
             "drop_min": Bounds(-MAX_GROUND_STEP, MAX_GROUND_STEP),
             "drop_max": Bounds(-MAX_GROUND_STEP, MAX_GROUND_STEP),
             "tilt_min_deg": Bounds(-MAX_TILT_DEG, MAX_TILT_DEG),
             "tilt_max_deg": Bounds(-MAX_TILT_DEG, MAX_TILT_DEG),
-            "push_touchdown_min": HOP,
-            "push_touchdown_max": HOP,
             "drop_hop_min": HOP,
             "drop_hop_max": HOP,
             "tilt_hop_min": HOP,
             "tilt_hop_max": HOP,
             "drop_second_hop": NON_NEGATIVE,
-            "push_every": NON_NEGATIVE,
         }
         validate_numbers(self, "disturbances", bounds)
         for prefix in (
             "push_force",
             "push_time",
             "push_direction",
-            "push_touchdown",
-            "push_delay",
             "drop",
             "drop_hop",
             "tilt",
@@ -371,21 +344,13 @@ class EnvConfig:
     ever seen (docs/learning.md)."""
     alive_bonus: float = 0.0
     """Ruling: added to every living step (inside Eq. 6's bracket, or to balance's alive term; 0 = as defined)."""
-    policy_in_all_phases: bool = False
-    """Let the policy drive the arms in stance too (default: the stance arm PD does, as in the paper)."""
-    stance_correction: float = 0.0
-    """Our extension: in stance the arm torques are the stance PD's (Eq. 4-5) plus this fraction of the action
-    (saturated at the arm limit), so the actor can also act between a late push and the next lift-off; 0 = the
-    paper's stance PD alone. Ignored with policy_in_all_phases (the action is then the whole torque) and when
-    no policy acts (flight_controller 'baseline' or 'none')."""
     thrust_correction: float = 0.0
     """Our extension: a third action, times this many N*m, is added to the jump PD's T1 (Eq. 1-3) in every phase
     (saturated at the four-link limit), so the actor can also change the leg's thrust and its swing after a push;
     0 = the two actions (T2, T3) of the paper. Ignored when no policy acts; the reward does not charge it."""
     flight_controller: str = "policy"
-    """Who sets T2, T3 in flight: 'policy' (the action, as in the paper), 'residual' (baseline + action),
-    'baseline' (the classical PD alone), or 'none' (zero torque). Under 'residual' the reward's torque terms
-    charge the action (what the policy adds), not the baseline's torque."""
+    """Who sets T2, T3 in flight: 'policy' (the action, as in the paper), 'baseline' (the classical PD alone,
+    hopper_mjx.control.baseline), or 'none' (zero torque)."""
     actuators_off: bool = False
     """T1 = T2 = T3 = 0 throughout: the passive robot of the paper's drop test (Fig. 8)."""
     action_scale: float = 1.0
@@ -455,12 +420,8 @@ class EnvConfig:
             f"env.obs_frame must be one of {', '.join(map(repr, OBS_FRAMES))}, got {self.obs_frame!r}",
         )
         _check(
-            self.flight_controller in ("policy", "residual", "baseline", "none"),
-            f"env.flight_controller must be 'policy', 'residual', 'baseline' or 'none', got {self.flight_controller!r}",
-        )
-        _check(
-            0.0 <= self.stance_correction <= 1.0,
-            f"env.stance_correction must be a fraction in [0, 1], got {self.stance_correction}",
+            self.flight_controller in FLIGHT_CONTROLLERS,
+            f"env.flight_controller must be one of {', '.join(map(repr, FLIGHT_CONTROLLERS))}, got {self.flight_controller!r}",
         )
         _check_range("env.drop_height_min/max", self.drop_height_min, self.drop_height_max)
 
@@ -514,16 +475,6 @@ class DDPGConfig:
     Q-Learning); the decay scales them all. 0 = every lane noise_sigma."""
     reward_scale: float = 1.0
     """Rewards are multiplied by this before learning (the env logs the unscaled ones)."""
-    action_l2: float = 0.0
-    """Weight of mean(action^2) added to the actor loss, in Q units (0 = plain DDPG; OpenAI's HER DDPG uses 1):
-    keeps the tanh off its rails where the critic's action gradient is noise."""
-    actor_start: int = 0
-    """Critic updates before the actor first moves (its targets then follow): the critic first learns the values of
-    a warm-started actor (train.init_from, train.init_policy) instead of steering it with a fresh critic's noise.
-    0 = from the start."""
-    freeze_normalizer: bool = False
-    """Keep the observation normalizer as training starts (after train.init_from or train.init_policy, one needed)
-    instead of merging every collected observation into it: a warm-started actor keeps seeing the inputs it learned on."""
     actor_average: float = 0.0
     """Polyak rate per update of a slow average of the actor, which is then what is validated and exported
     (0 = off: the online actor). DDPG's actor swings between updates; an average over ~1/rate updates does less."""
@@ -563,12 +514,10 @@ class DDPGConfig:
             "noise_sigma_min": NON_NEGATIVE,
             "noise_sigma_max": NON_NEGATIVE,
             "reward_scale": POSITIVE,
-            "action_l2": NON_NEGATIVE,
             "target_noise": NON_NEGATIVE,
             "target_noise_clip": NON_NEGATIVE,
             "policy_delay": AT_LEAST_ONE,
             "actor_average": FRACTION,
-            "actor_start": NON_NEGATIVE,
             "n_step": AT_LEAST_ONE,
             "critic_atoms": NON_NEGATIVE,
         }
@@ -627,14 +576,6 @@ class TrainConfig:
     stop_at_drift: float = 0.0
     """With train.stop_at_survival: stop only once that validation's drift (the torso's mean horizontal path over
     it, m; eval's distance_m) is also at most this, so the policy exported hops in place; 0 = no drift condition."""
-    init_from: str = ""
-    """Start the learner (networks, targets, optimizers, normalizer) from this run directory's newest
-    checkpoint, from RUN_DIR@STEP, or from RUN_DIR@best (the checkpoint it validated best) instead of fresh
-    weights: a curriculum (e.g. robust from paper)."""
-    init_policy: str = ""
-    """Start the actor and the observation normalizer from this exported policy (.npz; its layers must have
-    ddpg.actor_hidden's widths), the critics fresh: DDPG on top of a policy that did not come from a run of this
-    config (e.g. a committed policy such as policies/beyond.npz)."""
 
     def __post_init__(self) -> None:
         at_least_one = (
@@ -674,16 +615,6 @@ class Config:
             self.env.thrust_correction <= self.controller.fourlink_torque_limit,
             f"env.thrust_correction {self.env.thrust_correction:g} N*m exceeds controller.fourlink_torque_limit "
             f"{self.controller.fourlink_torque_limit:g} N*m (T1 is saturated there)",
-        )
-        warm = bool(self.train.init_from) or bool(self.train.init_policy)
-        _check(
-            not self.ddpg.freeze_normalizer or warm,
-            "ddpg.freeze_normalizer needs train.init_from or train.init_policy (else it would freeze an empty "
-            "normalizer)",
-        )
-        _check(
-            not (self.train.init_from and self.train.init_policy),
-            "train.init_from and train.init_policy both start the learner: give one",
         )
         _check(
             self.ddpg.n_step <= self.train.env_steps_per_iter,
@@ -765,7 +696,7 @@ ROBUST_DISTURBANCES = DisturbanceConfig(
 )
 
 # policies/robust.npz: the paper's split of work trained with disturbances from scratch (starting from a paper
-# run's learner, --train.init-from runs/paper@best, collapsed first and did worse: docs/learning.md),
+# run's learner collapsed first and did worse: docs/learning.md),
 # validated on 32 N pushes from 8 headings. 5-step returns and per-lane exploration scales; 1,024 lanes with
 # minibatches of 2,048 (as in Parallel Q-Learning and FastTD3) and a distributional critic (C51, 51 atoms):
 # each measured in docs/learning.md. 300 iterations = 6.1 M env steps, 17-23 min of training here.
@@ -828,37 +759,71 @@ def config_to_dict(cfg: Config) -> dict:
     return dataclasses.asdict(cfg)
 
 
-# Fields deleted with the research tools that alone used them (issue 45: no committed recipe ran them); the last
-# commit that has them, and the tools, is REMOVED_AFTER (e.g. `git show 659ac9b:hopper_mjx/training/imitation.py`).
-# Section -> field -> the value that leaves the feature off (None: a setting of a feature switched on elsewhere).
-REMOVED_AFTER = "659ac9b"
-REMOVED_FIELDS: dict[str, dict[str, object]] = {
-    "env": {"stance_correction_cost": 0.0},  # a reward charge for the stance correction
-    "ddpg": {"demo_weight": 0.0, "train_outputs": "all"},  # recordings in the actor loss; DDPG on the thrust alone
-    "train": {"clone_steps": 0, "clone_demos": "", "clone_demo_s": None, "clone_demo_share": None},  # cloning
+# Fields deleted with the research tools and experiments that alone used them (issue 45: no committed recipe ran
+# them), by the last commit that has them (e.g. `git show 659ac9b:hopper_mjx/training/imitation.py`):
+# commit -> section -> field -> the value that leaves the feature off (None: a setting of a feature switched on
+# elsewhere).
+REMOVED_AFTER: dict[str, dict[str, dict[str, object]]] = {
+    "659ac9b": {
+        "env": {"stance_correction_cost": 0.0},  # a reward charge for the stance correction
+        "ddpg": {"demo_weight": 0.0, "train_outputs": "all"},  # recordings in the actor loss; DDPG on the thrust alone
+        "train": {"clone_steps": 0, "clone_demos": "", "clone_demo_s": None, "clone_demo_share": None},  # cloning
+    },
+    "e3bbb13": {
+        "controller": {
+            "takeoff_alpha_offset": 0.0,
+            "flight_return_kp": 0.0,
+            "flight_return_kd": 0.0,
+        },  # rulings never on
+        "env": {"policy_in_all_phases": False, "stance_correction": 0.0},  # the actor in stance (docs/learning.md, 17)
+        "ddpg": {"action_l2": 0.0, "actor_start": 0, "freeze_normalizer": False},  # warm starts and their guards
+        "train": {"init_from": "", "init_policy": ""},  # a learner or an actor from another run or a policy file
+        "disturbances": {  # training pushes timed from a touchdown (late flight), repeated, turned to the arm axes
+            "push_axis_prob": 0.0,
+            "push_touchdown_prob": 0.0,
+            "push_touchdown_min": None,
+            "push_touchdown_max": None,
+            "push_delay_min": None,
+            "push_delay_max": None,
+            "push_every": 0,
+        },
+    },
+}
+# Removed fields that change how a policy acts, not only how it learned: a policy that used one is refused too.
+REMOVED_ACTING: dict[str, set[str]] = {
+    "controller": {"takeoff_alpha_offset", "flight_return_kp", "flight_return_kd"},
+    "env": {"policy_in_all_phases", "stance_correction"},
 }
 
 
+class RemovedFeatureError(ConfigError):
+    """A stored config uses a feature this version no longer has; the message names it and the commit that has it."""
+
+
 def _without_removed(section: str, given: dict, refuse: bool) -> dict:
-    """`given` (one stored section) less the REMOVED_FIELDS; with `refuse`, ConfigError if one of them was on."""
-    removed = REMOVED_FIELDS.get(section, {})
-    on = {k: v for k, v in given.items() if k in removed and removed[k] is not None and v != removed[k]}
-    if refuse and on:
-        used = ", ".join(f"{section}.{k}={v!r}" for k, v in on.items())
-        raise ConfigError(
-            f"the stored config uses {used}, removed from hopper_mjx after commit {REMOVED_AFTER} with the research "
-            f"tools that used it: train it at that commit (git checkout {REMOVED_AFTER})"
-        )
-    return {k: v for k, v in given.items() if k not in removed}
+    """`given` (one stored section) less the removed fields; RemovedFeatureError if one of them was on and `refuse`
+    (or it changes how a policy acts)."""
+    kept = dict(given)
+    for commit, sections in REMOVED_AFTER.items():
+        removed = sections.get(section, {})
+        on = {k: v for k, v in given.items() if k in removed and removed[k] is not None and v != removed[k]}
+        if on and (refuse or set(on) & REMOVED_ACTING.get(section, set())):
+            used = ", ".join(f"{section}.{k}={v!r}" for k, v in on.items())
+            raise RemovedFeatureError(
+                f"the stored config uses {used}, removed from hopper_mjx after commit {commit} with the research "
+                f"tools that used it: run it at that commit (git checkout {commit})"
+            )
+        kept = {k: v for k, v in kept.items() if k not in removed}
+    return kept
 
 
 def config_from_dict(values: dict, removed: str = "refuse") -> Config:
     """Rebuild a Config from `config_to_dict` output; unknown keys are an error (a sign of a foreign file).
 
-    Fields in REMOVED_FIELDS are dropped. One that was on (not its neutral value) is refused with `removed`
+    Fields in REMOVED_AFTER are dropped. One that was on (not its neutral value) is refused with `removed`
     'refuse' (a run to resume or start from: this version cannot train it) and dropped too with 'drop' (the
     config a policy was trained with, read to evaluate or deploy it: those fields only shaped how its weights
-    were made, never how it acts)."""
+    were made), unless it is one of REMOVED_ACTING, which change how the policy acts."""
     _check(removed in ("refuse", "drop"), f"removed must be 'refuse' or 'drop', got {removed!r}")
     sections = {}
     for f in dataclasses.fields(Config):

@@ -263,7 +263,7 @@ class HopperEnv:
     @property
     def _learned(self) -> bool:
         """The action sets (part of) the flight arm torques."""
-        return self.cfg.env.flight_controller in ("policy", "residual")
+        return self.cfg.env.flight_controller == "policy"
 
     def _arm_torques(self, s: Signals, seen: Signals, action: jax.Array, phase: jax.Array) -> jax.Array:
         """(T2, T3) of control.torques.arm_torques for this env's config (N*m)."""
@@ -281,19 +281,15 @@ class HopperEnv:
         self,
         s: Signals,
         torques: jax.Array,
-        action: jax.Array,
         phase: jax.Array,
         mean_toe_force: jax.Array,
         steps: jax.Array,
     ) -> tuple[jax.Array, dict]:
         """This control step's reward and its terms (env.reward), from the signals at its end."""
         ecfg = self.cfg.env
-        charged = torques  # the torque terms charge the learner for the torque it chose
-        if ecfg.flight_controller == "residual":  # ... which, on top of the baseline, is only its addition
-            charged = torques.at[1:].set(jnp.where(phase == ctl.FLIGHT, action, 0.0))
         terms = reward_terms(
             s,
-            charged,
+            torques,  # the torque terms charge the learner for the torque it chose
             mean_toe_force,
             self.body_weight,
             ecfg.reward,
@@ -323,12 +319,11 @@ class HopperEnv:
         start_time = lane.steps * cfg.env.control_dt
 
         def substep(carry: tuple, i: jax.Array) -> tuple:
-            data, phase, hops, ground_pos, ground_quat, torques, toe_force_sum, schedule = carry
+            data, phase, hops, ground_pos, ground_quat, torques, toe_force_sum = carry
             s = read_signals(ids, data)
             phase, touchdown, liftoff, torques = self.hybrid_torques(s, phase, action, thrust)
             hops = hops + touchdown.astype(jnp.int32)
             time = start_time + i * self.robot.cfg.timestep  # s
-            schedule = dist.start_push_at_touchdown(schedule, touchdown, hops, time)
             next_pos, next_quat = dist.ground_after_liftoff(
                 lane.schedule, hops + 1, s.toe_position, ground_pos, ground_quat
             )
@@ -336,19 +331,19 @@ class HopperEnv:
             ground_quat = jnp.where(liftoff, next_quat, ground_quat)
             actuators = jnp.asarray([ids.fourlink_act, ids.arm1_act, ids.arm2_act])
             ctrl = jnp.zeros(model.nu).at[actuators].set(torques)
-            push = dist.push_at(schedule, time)
+            push = dist.push_at(lane.schedule, time)
             data = apply_inputs(self.robot, data, ctrl, push, ground_pos, ground_quat)
             data = self._physics_step(data)
-            return (data, phase, hops, ground_pos, ground_quat, torques, toe_force_sum + s.toe_force, schedule), None
+            return (data, phase, hops, ground_pos, ground_quat, torques, toe_force_sum + s.toe_force), None
 
         carry = (lane.data, lane.phase, lane.hops, lane.ground_pos, lane.ground_quat, lane.torques, jnp.float32(0.0))
-        carry, _ = jax.lax.scan(substep, (*carry, lane.schedule), jnp.arange(self.n_substeps))
-        data, phase, hops, ground_pos, ground_quat, torques, toe_force_sum, schedule = carry
+        carry, _ = jax.lax.scan(substep, carry, jnp.arange(self.n_substeps))
+        data, phase, hops, ground_pos, ground_quat, torques, toe_force_sum = carry
 
         s = read_signals(ids, data)
         finite = lane_is_finite(data)
         steps = lane.steps + 1
-        reward, terms = self.step_reward(s, torques, action, phase, toe_force_sum / self.n_substeps, steps)
+        reward, terms = self.step_reward(s, torques, phase, toe_force_sum / self.n_substeps, steps)
         fell = self.has_fallen(s, ground_pos, ground_quat)
         # A non-finite lane ends as terminated with a zeroed observation and reward: never learned from.
         obs = self._observe(s, torques, ground_pos, ground_quat)
@@ -370,7 +365,6 @@ class HopperEnv:
             torques=torques,
             ground_pos=ground_pos,
             ground_quat=ground_quat,
-            schedule=schedule,
             episode_return=lane.episode_return + reward,
         )
         info = {f"reward/{k}": v for k, v in terms.items()}

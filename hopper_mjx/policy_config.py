@@ -7,19 +7,17 @@ import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 
-from hopper_mjx.config import Config, ConfigError, config_from_dict, replace
+from hopper_mjx.config import Config, ConfigError, RemovedFeatureError, config_from_dict, replace
 from hopper_mjx.numpy_policy import NumpyPolicy
 from hopper_mjx.sim.model import model_sha256
 from hopper_mjx.versions import installed_versions
 
-LEARNED = ("policy", "residual")  # flight controllers that use the policy's action (residual: baseline + action)
+LEARNED = ("policy",)  # the flight controllers that use the policy's action
 ENV_FIELDS_FROM_POLICY = (
     "control_dt",
     "reward",
     "obs_frame",
     "toe_height",
-    "policy_in_all_phases",
-    "stance_correction",
     "thrust_correction",
     "max_leg_tilt",
     "min_torso_height",
@@ -35,6 +33,8 @@ def trained_config(policy: NumpyPolicy, log: Callable[[str], None] = print) -> C
         return Config()
     try:
         trained = config_from_dict(stored, removed="drop")  # what only shaped its training is dropped
+    except RemovedFeatureError:
+        raise  # it acts through a feature this version lacks: no config here runs it as trained
     except (ConfigError, TypeError, ValueError) as error:
         log(f"note: the policy's training config does not apply here ({error}); evaluating with the default config")
         return Config()

@@ -113,27 +113,34 @@ def test_defaults_and_presets_are_valid():
 
 
 def test_a_stored_config_with_removed_fields_loads_and_refuses_to_train_one_that_used_them():
-    """Fields deleted with the research tools (config.REMOVED_FIELDS) are dropped when they hold their neutral
+    """Fields deleted with the research tools (config.REMOVED_AFTER) are dropped when they hold their neutral
     value; one that was on is refused for a run (naming it and the commit that still has it) and dropped for a
-    policy's config, so the committed policies trained with them still load; any other unknown field is refused."""
+    policy's config, so the committed policies trained with them still load, unless it changes how the policy acts
+    (config.REMOVED_ACTING): that is refused for a policy too; any other unknown field is refused."""
     stored = cf.config_to_dict(cf.PRESETS["robust"])
-    off = {
-        "env": stored["env"] | {"stance_correction_cost": 0.0},
-        "ddpg": stored["ddpg"] | {"demo_weight": 0.0, "train_outputs": "all"},
-        "train": stored["train"] | {"clone_steps": 0, "clone_demos": "", "clone_demo_s": 20.0, "clone_demo_share": 0.5},
-    }
-    assert cf.config_from_dict(stored | off) == cf.PRESETS["robust"]
-    for section, field, value in (
-        ("train", "clone_steps", 4000),
-        ("ddpg", "train_outputs", "thrust"),
-        ("ddpg", "demo_weight", 1.0),
-        ("env", "stance_correction_cost", 0.2),
+    off = {section: dict(stored[section]) for section in stored}
+    for sections in cf.REMOVED_AFTER.values():
+        for section, fields in sections.items():
+            off[section] |= {k: 20.0 if v is None else v for k, v in fields.items()}  # None: any value is off
+    assert cf.config_from_dict(off) == cf.PRESETS["robust"]
+    for commit, section, field, value in (
+        ("659ac9b", "train", "clone_steps", 4000),
+        ("659ac9b", "ddpg", "train_outputs", "thrust"),
+        ("659ac9b", "env", "stance_correction_cost", 0.2),
+        ("e3bbb13", "train", "init_policy", "policies/beyond.npz"),
+        ("e3bbb13", "ddpg", "actor_start", 4000),
+        ("e3bbb13", "env", "stance_correction", 1.0),
+        ("e3bbb13", "controller", "flight_return_kp", 1.5),
     ):
-        on = stored | off | {section: off[section] | {field: value}}
-        message = rf"uses {section}\.{field}={value!r}, removed from hopper_mjx after commit {cf.REMOVED_AFTER}"
-        with pytest.raises(cf.ConfigError, match=message):
+        on = off | {section: off[section] | {field: value}}
+        message = rf"uses {section}\.{field}={value!r}, removed from hopper_mjx after commit {commit}"
+        with pytest.raises(cf.RemovedFeatureError, match=message):
             cf.config_from_dict(on)
-        assert cf.config_from_dict(on, removed="drop") == cf.PRESETS["robust"]
+        if field in cf.REMOVED_ACTING.get(section, set()):
+            with pytest.raises(cf.RemovedFeatureError, match=message):
+                cf.config_from_dict(on, removed="drop")
+        else:
+            assert cf.config_from_dict(on, removed="drop") == cf.PRESETS["robust"]
     with pytest.raises(cf.ConfigError, match=r"unknown env fields in the stored config: \['stance_cost'\]"):
         cf.config_from_dict(stored | {"env": stored["env"] | {"stance_cost": 0.0}}, removed="drop")
 

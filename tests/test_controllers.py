@@ -34,11 +34,6 @@ def test_jump_gains_switch_at_the_phase_boundaries():
     assert float(ctl.jump_torque(jnp.int32(ctl.LANDING), *args)) == pytest.approx(-(2.0 * e1 + 0.1 * e1_rate), rel=1e-5)
     assert float(ctl.jump_torque(jnp.int32(ctl.TAKEOFF), *args)) == pytest.approx(-(7.0 * e1 + 0.3 * e1_rate), rel=1e-5)
     assert float(ctl.jump_torque(jnp.int32(ctl.FLIGHT), *args)) == 0.0  # T1 = 0 in flight (paper)
-    returning = ControllerConfig(flight_return_kp=1.5, flight_return_kd=0.1)
-    flight = ctl.jump_torque(
-        jnp.int32(ctl.FLIGHT), jnp.float32(0.9), jnp.float32(0.2), jnp.float32(0), jnp.float32(0), returning
-    )
-    assert float(flight) == pytest.approx(-(1.5 * (0.9 - math.pi / 4) + 0.1 * 0.2), rel=1e-5)
 
 
 def test_phase_detector_has_hysteresis_and_latches_takeoff():

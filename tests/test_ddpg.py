@@ -417,30 +417,6 @@ def test_actor_average_trails_the_actor_and_is_what_is_deployed():
     jax.tree.map(np.testing.assert_array_equal, plain.average_actor_params, state.average_actor_params)
 
 
-def test_actor_start_holds_the_actor_while_the_critic_and_its_target_learn():
-    """ddpg.actor_start = 2: the first two updates leave the actor and its target as they were but move the critic
-    and the critic's target by tau; the third moves the actor."""
-    cfg = dataclasses.replace(SMALL_CFG, actor_start=2)
-    ddpg = make_ddpg(OBS_DIM, ACTION_DIM, cfg)
-    update = jax.jit(ddpg.update)
-    states = [ddpg.init(jax.random.key(0))]
-    for k in range(3):
-        states.append(update(states[-1], _random_batch(jax.random.key(k + 1), 8))[0])
-    same = lambda a, b: all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))  # noqa: E731
-    for before, after in zip(states[:2], states[1:3], strict=True):
-        assert same(before.actor_params, after.actor_params) and same(
-            before.target_actor_params, after.target_actor_params
-        )
-        assert not same(before.critic_params, after.critic_params)
-        expected = jax.tree.map(
-            lambda t, o: (1 - cfg.tau) * t + cfg.tau * o, before.target_critic_params, after.critic_params
-        )
-        jax.tree.map(
-            lambda e, n: np.testing.assert_allclose(n, e, rtol=1e-5, atol=1e-7), expected, after.target_critic_params
-        )
-    assert not same(states[2].actor_params, states[3].actor_params)
-
-
 def test_td3_options_take_the_smaller_target_and_delay_the_actor():
     cfg = DDPGConfig(
         actor_hidden=(16,),
@@ -563,23 +539,3 @@ def test_distributional_critic_learns_the_returns_and_the_actor_follows_its_mean
 def test_distributional_critic_settings_are_checked(changes: dict, message: str):
     with pytest.raises(ConfigError, match=message):
         DDPGConfig(**changes)
-
-
-def test_action_l2_adds_the_mean_squared_action_to_the_actor_loss():
-    # Hand computation: actor loss = -mean Q(s, mu(s)) [with the updated critic] + action_l2 * mean |mu(s)|^2.
-    plain = dataclasses.replace(SMALL_CFG, action_l2=0.0)
-    weighted = dataclasses.replace(SMALL_CFG, action_l2=3.0)
-    ddpg_plain, ddpg_weighted = make_ddpg(OBS_DIM, ACTION_DIM, plain), make_ddpg(OBS_DIM, ACTION_DIM, weighted)
-    state = ddpg_plain.init(jax.random.key(0))
-    # Large final-layer weights so the actions are far from 0 and the penalty is visible.
-    params = state.actor_params["params"]
-    last = sorted(params, key=lambda n: int(n.rsplit("_", 1)[1]))[-1]
-    big = jax.tree.map(lambda w: 50.0 * w, params[last])
-    state = state.replace(actor_params={"params": {**params, last: big}})
-    batch = _random_batch(jax.random.key(1), 8)
-    _, m_plain = ddpg_plain.update(state, batch)
-    _, m_weighted = ddpg_weighted.update(state, batch)
-    actions = ddpg_plain.actor.apply(state.actor_params, normalize(state.normalizer, batch.obs))
-    penalty = float(jnp.mean(jnp.sum(jnp.square(actions), axis=-1)))
-    assert penalty > 1e-3
-    np.testing.assert_allclose(float(m_weighted["actor_loss"]) - float(m_plain["actor_loss"]), 3.0 * penalty, rtol=1e-4)

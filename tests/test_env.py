@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -184,81 +182,6 @@ def test_push_changes_momentum_by_force_times_duration(baseline_env, baseline_st
         assert np.linalg.norm(change - expected) < 0.02 * np.linalg.norm(expected), change
 
 
-def test_a_push_timed_from_a_touchdown_begins_its_delay_after_that_touchdown(baseline_env, baseline_step):
-    """disturbances.push_touchdown_*: the push waits for its lane's touchdown k, then acts for its duration from
-    `delay` s after it (the touchdown's substep time + delay), on that lane only; with push_every e it comes
-    again after touchdowns k + e, k + 2e, ..."""
-    hop_of_lane, every, delay, dt = np.array([1, 2, 1, 0]), np.array([0, 0, 2, 0]), 0.3, baseline_env.cfg.env.control_dt
-    one = dist.fixed_schedule(ENV_LANES, push_force=10.0, push_duration=0.1)
-    schedule = one.replace(
-        push_start=jnp.where(hop_of_lane > 0, dist.NEVER, one.push_start),
-        push_hop=jnp.asarray(hop_of_lane, jnp.int32),
-        push_delay=jnp.full(ENV_LANES, delay, jnp.float32),
-        push_every=jnp.asarray(every, jnp.int32),
-        push_force=jnp.where(hop_of_lane[:, None] > 0, one.push_force, 0.0),
-    )
-    state = baseline_env.reset(jax.random.PRNGKey(11), ENV_LANES, schedule=schedule)
-    torso = baseline_env.robot.ids.torso_body
-    steps = 300
-    state, records = rollout(
-        baseline_step,
-        state,
-        steps,
-        lambda s: (s.lanes.hops, s.lanes.schedule.push_start, s.lanes.data.xfrc_applied[:, torso, 0]),
-    )
-    hops, start, force = (np.stack(x) for x in zip(*records, strict=True))
-    assert np.all(np.asarray(state.lanes.steps) == steps), "a lane fell or was reset"
-    for lane, k in enumerate(hop_of_lane):
-        if k == 0:
-            assert np.all(force[:, lane] == 0.0)
-            continue
-        touchdowns = range(k, int(hops[-1, lane]) + 1, every[lane]) if every[lane] else [k]
-        at = [int(np.argmax(hops[:, lane] >= j)) for j in touchdowns]  # the steps those touchdowns happened in
-        assert np.all(start[: at[0], lane] == dist.NEVER), "set before its touchdown"
-        for n, step_j in enumerate(at):
-            assert step_j * dt + delay - 1e-6 <= start[step_j, lane] <= (step_j + 1) * dt + delay, start[step_j, lane]
-            until = at[n + 1] if n + 1 < len(at) else steps
-            assert np.all(start[step_j:until, lane] == start[step_j, lane]), "another touchdown moved it"
-        pushed = np.flatnonzero(force[:, lane])  # steps whose last substep was pushed
-        ended = sum(start[step_j, lane] + 0.1 <= steps * dt for step_j in at)
-        assert len(pushed) == 10 * ended and np.all(force[pushed, lane] == pytest.approx(10.0)), pushed
-        assert len(at) >= (3 if every[lane] else 1) and ended >= 1
-        first = start[at[0], lane]
-        assert first <= (pushed[0] + 1) * dt < first + 0.1 + 1e-6
-
-
-def test_sampled_pushes_timed_from_touchdowns_and_turned_to_the_arm_axes() -> None:
-    """push_touchdown_prob / push_axis_prob at 1: every push waits for a touchdown in range with a delay on the
-    physics grid, every heading is a multiple of 90 deg, the magnitudes are the same; at 0 every push is timed by
-    the clock."""
-    cfg = DisturbanceConfig(push_prob=1.0, push_force_min=20.0, push_force_max=30.0, push_time_min=1.0)
-    aimed = dataclasses.replace(
-        cfg, push_touchdown_prob=1.0, push_touchdown_min=3, push_touchdown_max=5, push_axis_prob=1.0, push_every=4
-    )
-    keys = jax.random.split(jax.random.PRNGKey(3), 256)
-    draw = lambda c: jax.vmap(lambda k: dist.sample_schedule(k, dist.ranges_from_config(c), 0.002))(keys)  # noqa: E731
-    plain, turned = draw(cfg), draw(aimed)
-    assert np.all(np.asarray(plain.push_hop) == dist.NO_HOP)
-    assert np.all(np.asarray(plain.push_start) < 3.0 + 1e-6)
-    assert set(np.asarray(turned.push_hop).tolist()) == {3, 4, 5}
-    assert np.all(np.asarray(turned.push_start) == dist.NEVER) and np.all(np.asarray(turned.push_every) == 4)
-    delay = np.asarray(turned.push_delay)
-    assert np.all((delay >= 0.3 - 1e-6) & (delay <= 0.5 + 1e-6))
-    np.testing.assert_allclose(delay / 0.002, np.round(delay / 0.002), atol=1e-3)
-    heading = np.rad2deg(np.arctan2(turned.push_force[:, 1], turned.push_force[:, 0])) % 360.0
-    np.testing.assert_allclose(np.minimum(heading % 90.0, 90.0 - heading % 90.0), 0.0, atol=1e-3)
-    assert set((np.round(heading).astype(int) % 360).tolist()) == {0, 90, 180, 270}
-    np.testing.assert_allclose(
-        np.linalg.norm(turned.push_force, axis=1), np.linalg.norm(plain.push_force, axis=1), rtol=1e-6
-    )
-    with pytest.raises(ConfigError, match="push_touchdown_min/max"):
-        DisturbanceConfig(push_touchdown_min=4, push_touchdown_max=3)
-    with pytest.raises(ConfigError, match="push_axis_prob"):
-        DisturbanceConfig(push_axis_prob=1.5)
-    with pytest.raises(ConfigError, match="push_every"):
-        DisturbanceConfig(push_every=-1)
-
-
 def test_toe_height_is_read_above_the_lanes_own_ground(baseline_env, fresh_data):
     """env.toe_height='ground': P_t_z is the toe's height above this lane's ground plane (the same number as
     'world' on the flat ground at z = 0; 3 cm more on a ground 3 cm lower; on a 4 deg tilt about y, the
@@ -353,25 +276,6 @@ def test_bad_env_inputs(baseline_env, baseline_step):
         HopperEnv(replace(Config(), controller={"arm_torque_limit": 2.0}), baseline_env.robot)
 
 
-def test_residual_charges_the_policy_only_for_what_it_adds():
-    """flight_controller='residual': the reward's arm torque terms see the action in flight, never the baseline's."""
-    cfg = replace(Config(), robot={"physics": "mujoco-c"}, env={"flight_controller": "residual", "action_scale": 0.3})
-    env = HopperEnv(cfg, load_robot(cfg.robot))
-    state = env.reset(jax.random.PRNGKey(7), 2)
-    step = jax.jit(jax.vmap(env.step_lane))
-    lanes, action = state.lanes, jnp.full((2, 2), 0.5)  # 0.5 x 0.3 = 0.15 N*m added to the baseline
-    flight_terms, stance_terms = [], []
-    for _ in range(60):  # 0.6 s: the first fall from the drop height, a stance, a flight
-        lanes, info = step(lanes, action)
-        flying = np.asarray(lanes.phase) == FLIGHT
-        for lane in range(2):
-            (flight_terms if flying[lane] else stance_terms).append(float(info["reward/torque2"][lane]))
-    limit = cfg.controller.arm_torque_limit
-    assert flight_terms and stance_terms
-    np.testing.assert_allclose(flight_terms, -0.1 * 0.15 / limit, rtol=1e-5)
-    np.testing.assert_allclose(stance_terms, 0.0)
-
-
 def test_the_env_refuses_mjx_warp_with_a_clear_error() -> None:
     """mujoco 4.1's make_data for warp needs the MjModel and an all-lanes contact buffer: not built yet."""
     with pytest.raises(ConfigError, match="HopperEnv does not run MJX-Warp yet"):
@@ -413,25 +317,6 @@ def test_resetting_only_the_ended_lanes_equals_one_pass_over_all_lanes() -> None
         else:
             np.testing.assert_array_equal(a, b)
     assert np.all(finals[chunk].steps[others] == 1) and np.all(finals[chunk].steps[[3, 7]] == 3)
-
-
-def test_stance_correction_adds_a_fraction_of_the_action_to_the_stance_pd_only(baseline_env):
-    """env.stance_correction: stance arm torques = saturate(Eq. 4-5 PD + fraction x action); flight: the action."""
-    cfg = replace(baseline_env.cfg, env={"flight_controller": "policy"})
-    env = HopperEnv(cfg, baseline_env.robot)  # the shared robot: nothing new to load
-    corrected = HopperEnv(replace(cfg, env={"stance_correction": 0.5}), env.robot)
-    lane = jax.tree.map(lambda x: x[0], baseline_env.reset(jax.random.PRNGKey(3), ENV_LANES).lanes)
-    s = read_signals(env.robot.ids, lane.data)
-    limit = cfg.controller.arm_torque_limit
-    action = jnp.array([0.8 * limit, -0.3 * limit])  # N*m, as step_lane passes it on
-    for phase in (FLIGHT + 1, FLIGHT + 2):  # landing and take-off: the stance PD's phases
-        pd = np.asarray(env._arm_torques(s, s, action, jnp.int32(phase)))
-        both = np.asarray(corrected._arm_torques(s, s, action, jnp.int32(phase)))
-        np.testing.assert_allclose(both, np.clip(pd + 0.5 * np.asarray(action), -limit, limit), rtol=1e-6)
-        assert not np.allclose(both, pd)
-    np.testing.assert_allclose(corrected._arm_torques(s, s, action, jnp.int32(FLIGHT)), action)
-    with pytest.raises(ConfigError, match="stance_correction"):
-        replace(cfg, env={"stance_correction": 1.5})
 
 
 def test_thrust_correction_adds_the_third_action_to_the_jump_pd_in_every_phase(baseline_env):
@@ -550,7 +435,7 @@ def test_the_whole_reward_of_a_step_by_hand(baseline_env, baseline_step):
 
     def reward(variant: str, bonus: float, steps: int) -> float:
         env = HopperEnv(replace(baseline_env.cfg, env={"reward": variant, "alive_bonus": bonus}), baseline_env.robot)
-        return float(env.step_reward(s, torques, torques[1:], jnp.int32(FLIGHT), force, jnp.int32(steps))[0])
+        return float(env.step_reward(s, torques, jnp.int32(FLIGHT), force, jnp.int32(steps))[0])
 
     legs_arms = (0.6 - 0.05) + (0.6 - 0.3) - 0.3 - 0.2  # Eq. 6's leg and arm joint terms
     paper = legs_arms + 0.3 * 10.0 + (0.35 - 5 * 0.5) + (0.35 - 5 * 0.4) + 8 * (0.1 + 0.2)  # Fn in N, +8|level|

@@ -442,7 +442,7 @@ def test_a_three_output_policy_whose_config_takes_two_actions_is_refused(tmp_pat
     weights whose config says env.thrust_correction 0 (two actions) are refused, though the shape alone fits."""
     beyond = ev.load_policy(REPO / "policies" / "beyond.npz")
     cfg = ev.config_from_policy(beyond, log=lambda _: None)
-    assert cfg.env.action_dim == 3 and cfg.env.thrust_correction == 36.0 and cfg.env.stance_correction == 0.0
+    assert cfg.env.action_dim == 3 and cfg.env.thrust_correction == 36.0
     with np.load(REPO / "policies" / "beyond.npz") as npz:
         arrays = dict(npz)
     metadata = json.loads(str(arrays["metadata"]))

@@ -15,18 +15,15 @@ from hopper_mjx.sim.robot import model_sha256
 from hopper_mjx.sim.signals import OBS_DIM, OBS_NAMES
 
 POLICIES = Path(__file__).resolve().parent.parent / "policies"
-ALL_PHASES = {"paper.npz": False, "robust.npz": False, "beyond.npz": False}
-STANCE_CORRECTION = {"paper.npz": 0.0, "robust.npz": 0.0, "beyond.npz": 0.0}  # share in stance
 THRUST = {"paper.npz": 0.0, "robust.npz": 0.0, "beyond.npz": 36.0}  # N*m, env.thrust_correction
 
 
-@pytest.mark.parametrize("name", sorted(ALL_PHASES))
+@pytest.mark.parametrize("name", sorted(THRUST))
 def test_committed_policy_is_pure_ddpg_on_this_model(name):
     policy = NumpyPolicy.load(POLICIES / name)
     env = policy.metadata["config"]["env"]
     assert env["flight_controller"] == "policy", "a committed policy sets the flight torques itself"
-    assert env["policy_in_all_phases"] is ALL_PHASES[name]
-    assert env["stance_correction"] == STANCE_CORRECTION[name]
+    assert not env["policy_in_all_phases"] and env["stance_correction"] == 0.0  # the stance PD alone in stance
     assert env.get("thrust_correction", 0.0) == THRUST[name]  # written before the field existed: none
     outputs = 3 if THRUST[name] else 2  # the arm torques, and the addition to T1 where there is one
     assert policy.obs_dim == OBS_DIM and tuple(policy.obs_names) == OBS_NAMES and policy.action_dim == outputs
@@ -41,7 +38,7 @@ def test_committed_policy_is_pure_ddpg_on_this_model(name):
     assert action.shape == (3, outputs) and np.all(np.abs(action) <= 1.0)
 
 
-@pytest.mark.parametrize("name", sorted(ALL_PHASES))
+@pytest.mark.parametrize("name", sorted(THRUST))
 def test_committed_policy_runs_under_its_own_config(name):
     """eval.py and hopper_mjx.deploy read the policy's config (fields removed since it was trained are dropped): its
     corrections, its outputs, without a note that it fell back."""
@@ -50,5 +47,5 @@ def test_committed_policy_runs_under_its_own_config(name):
     policy, notes = NumpyPolicy.load(POLICIES / name), []
     cfg = trained_config(policy, log=notes.append)
     assert not any("does not apply" in note for note in notes), notes
-    assert (cfg.env.stance_correction, cfg.env.thrust_correction) == (STANCE_CORRECTION[name], THRUST[name])
+    assert cfg.env.thrust_correction == THRUST[name]
     assert cfg.env.action_dim == policy.action_dim and cfg.env.flight_controller == "policy"

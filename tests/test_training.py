@@ -23,7 +23,7 @@ from hopper_mjx import evaluation
 from hopper_mjx.config import MODEL_PATH, PRESETS, Config, ConfigError, replace
 from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError
 from hopper_mjx.training import checkpoint, make_train, selection
-from hopper_mjx.training.run import MetricsLog, _learner_from
+from hopper_mjx.training.run import MetricsLog
 from hopper_mjx.versions import installed_versions
 
 REPO = Path(__file__).resolve().parent.parent
@@ -161,7 +161,6 @@ def test_bad_command_lines_fail_in_one_line(tmp_path):
         (["--controller.landing-kp=-inf"], "controller.landing_kp must be a finite number"),
         (["--train.lanes", "100000000"], "GiB free"),
         (["--ddpg.critic-atoms", "100000"], "100000 critic atoms would need"),
-        (["--ddpg.freeze-normalizer", "true"], "ddpg.freeze_normalizer needs train.init_from or train.init_policy"),
         (["--ddpg.n-step", "30"], "ddpg.n_step 30 must be <= train.env_steps_per_iter 20"),
     ):
         run_dir = tmp_path / "run"
@@ -256,8 +255,7 @@ def test_killed_while_saving_leaves_the_previous_checkpoint(tmp_path):
 
 
 def test_iteration_is_traced_once_and_collects_real_transitions(tmp_path):
-    """Five iterations, one trace; a state saved and restored (what --resume does), or a learner taken from
-    another run (--train.init-from), runs the same program."""
+    """Five iterations, one trace; a state saved and restored (what --resume does) runs the same program."""
     cfg = tiny_config()
     trainer = make_train(cfg)
     state = trainer.init(jax.random.PRNGKey(1))
@@ -281,11 +279,6 @@ def test_iteration_is_traced_once_and_collects_real_transitions(tmp_path):
     state, _ = trainer.iteration(state)
     jax.block_until_ready(state)
     assert traces == [], f"the restored state compiled the iteration again: {traces}"
-    checkpoint.save_config(tmp_path, cfg, "test")  # --train.init-from reads a run directory
-    learner = _learner_from(cfg, str(tmp_path), state.ddpg, None)
-    traces.clear()
-    jax.block_until_ready(trainer.iteration(state.replace(ddpg=learner)))
-    assert traces == [], f"a learner from --train.init-from compiled the iteration again: {traces}"
 
 
 def test_numpy_policy_matches_the_flax_actor(straight_run, tmp_path):
@@ -445,33 +438,6 @@ def test_truncation_bootstraps_and_termination_does_not(tiny_trainer):
     assert np.abs(end_noise[[poisoned, falling]]).min() > 0 and np.all(end_noise[[0, 3, 4, 5, 6, 7]] == 0)
 
 
-@pytest.mark.slow  # a second training run in a subprocess (~140 s cold, on 2 cores shared with a training run)
-def test_init_from_starts_the_learner_from_another_run(straight_run, tmp_path):
-    """--train.init-from RUN@STEP: networks and targets come from that checkpoint (warm-up: no update yet)."""
-    run_dir = tmp_path / "curriculum"
-    result = train_cli(
-        "--run-dir", str(run_dir), "--train.iterations", "1", *TINY, "--train.init-from", f"{straight_run}@3"
-    )
-    assert result.returncode == 0, result.stderr[-3000:]
-    assert "learner initialized from" in result.stdout
-    source, _ = restored(straight_run, 3)
-    started, _ = restored(run_dir, 1)
-    for name in ("actor_params", "critic_params", "target_actor_params", "target_critic_params"):
-        jax.tree.map(np.testing.assert_array_equal, getattr(started.ddpg, name), getattr(source.ddpg, name))
-    fresh, _ = restored(straight_run, 1)  # a fresh start with the same seed differs
-    assert not np.array_equal(jax.tree.leaves(fresh.ddpg.actor_params)[0], jax.tree.leaves(source.ddpg.actor_params)[0])
-    for bad, message in (
-        (f"{straight_run}@x", "must be an integer"),
-        (str(tmp_path / "none"), "not a hopper_mjx run"),
-        (f"{straight_run}@best", "records no validation"),  # trained without --train.eval-every
-    ):
-        result = train_cli(
-            "--run-dir", str(tmp_path / "bad"), "--train.iterations", "1", *TINY, "--train.init-from", bad
-        )
-        lines = [line for line in result.stderr.splitlines() if line.strip()]
-        assert result.returncode == 2 and len(lines) == 1 and message in lines[0], result.stderr
-
-
 @pytest.mark.slow  # a training run with its validation rollout (~310 s cold, on 2 cores shared with a training run)
 def test_validation_during_training_exports_the_best_policy(tmp_path):
     """--train.eval-every: validation columns in metrics.csv at those iterations, policy.npz is the best validated
@@ -557,44 +523,6 @@ def test_the_best_validation_survives_most_then_drifts_least():
     assert _better(val(0.75, 3.0), {"survival": 0.5, "drift_m": 0.1})
 
 
-def _beyond_run_config(policy: Path) -> Config:
-    """The beyond preset (beyond.npz's actor: 64, 64 wide, three outputs) started from `policy`."""
-    return replace(PRESETS["beyond"], ddpg={"freeze_normalizer": True}, train={"init_policy": str(policy)})
-
-
-def test_a_run_starts_its_actor_and_normalizer_from_a_policy_file(tmp_path):
-    """train.init_policy: the learner's actor computes the file's actions (and its target and average are it);
-    the critics stay fresh. Widths, scales or phases that differ from the config's are refused by name, and so
-    is train.init_from beside it."""
-    from hopper_mjx.ddpg import make_ddpg
-    from hopper_mjx.sim.signals import OBS_DIM
-    from hopper_mjx.training.run import _learner_from_policy
-
-    path = REPO / "policies" / "beyond.npz"
-    policy, cfg = NumpyPolicy.load(path), _beyond_run_config(path)
-    ddpg = make_ddpg(OBS_DIM, 3, cfg.ddpg)
-    fresh = ddpg.init(jax.random.key(0))
-    learner = _learner_from_policy(cfg, str(path), fresh)
-    rng = np.random.default_rng(2)
-    obs = (policy.obs_mean + np.sqrt(policy.obs_var) * rng.normal(size=(128, OBS_DIM))).astype(np.float32)
-    np.testing.assert_allclose(np.asarray(ddpg.act(learner, obs)), policy(obs), atol=1e-6)
-    for copy in (learner.target_actor_params, learner.average_actor_params):
-        assert all(jax.tree.leaves(jax.tree.map(np.array_equal, copy, learner.actor_params)))
-    assert all(jax.tree.leaves(jax.tree.map(np.array_equal, learner.critic_params, fresh.critic_params)))
-    for changes, message in (
-        ({"ddpg": {"actor_hidden": (32, 32)}}, "hidden widths \\[64, 64\\]"),
-        ({"env": {"thrust_correction": 20.0}}, "action_scale"),
-        ({"env": {"stance_correction": 0.5}}, "was trained with env.stance_correction 0.0"),
-        ({"train": {"init_policy": str(tmp_path / "none.npz")}}, "no policy file"),
-    ):
-        other = replace(cfg, **changes)
-        fresh = make_ddpg(OBS_DIM, 3, other.ddpg).init(jax.random.key(0))
-        with pytest.raises(ConfigError, match=message):
-            _learner_from_policy(other, other.train.init_policy, fresh)
-    with pytest.raises(ConfigError, match="both start the learner"):
-        replace(cfg, train={"init_from": "runs/x"})
-
-
 @pytest.mark.slow  # compiles a training iteration of its own (~50 s on 2 cores)
 def test_n_step_returns_reach_the_replay():
     """ddpg.n_step 3 over K = 5 collected steps, against the one-step run of the same lanes (the first iteration
@@ -617,20 +545,6 @@ def test_n_step_returns_reach_the_replay():
             np.testing.assert_allclose(three.reward[t, lane], expected, rtol=1e-5)
             np.testing.assert_array_equal(three.next_obs[t, lane], one.next_obs[t + m - 1, lane])
     np.testing.assert_array_equal(three.obs, one.obs)
-
-
-@pytest.mark.slow  # compiles two training iterations of its own (~100 s on 2 cores)
-def test_a_frozen_normalizer_stays_as_training_starts():
-    """ddpg.freeze_normalizer: an iteration leaves the normalizer as it was; without it, the iteration's
-    observations are merged in."""
-    for frozen in (True, False):
-        # init_from only to pass the config's check: make_train does not load it (training/run.py does)
-        trainer = make_train(replace(tiny_config(), ddpg={"freeze_normalizer": frozen}, train={"init_from": "x"}))
-        state = trainer.init(jax.random.PRNGKey(0))
-        before = jax.device_get(state.ddpg.normalizer)  # the iteration donates its input's buffers
-        after, _ = trainer.iteration(state)
-        same = jax.tree.map(np.array_equal, before, jax.device_get(after.ddpg.normalizer))
-        assert all(jax.tree.leaves(same)) == frozen
 
 
 def test_selection_with_a_drift_bound_chooses_among_the_checkpoints_that_hop_in_place():

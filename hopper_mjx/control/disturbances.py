@@ -21,8 +21,6 @@ from hopper_mjx.sim.ground import (  # noqa: F401
     horizontal,
 )
 
-NEVER = 1e9  # s: the start of a push that is waiting for its touchdown
-
 
 @struct.dataclass
 class DisturbanceRanges:
@@ -33,11 +31,6 @@ class DisturbanceRanges:
     push_duration: jax.Array  # s
     push_time: jax.Array  # (2,) s
     push_direction: jax.Array  # (2,) rad
-    push_axis_prob: jax.Array
-    push_touchdown_prob: jax.Array
-    push_touchdown: jax.Array  # (2,) touchdown index
-    push_delay: jax.Array  # (2,) s
-    push_every: jax.Array  # touchdowns between repeats of a touchdown-timed push, 0 = once
     drop_prob: jax.Array
     drop: jax.Array  # (2,) m
     drop_hop: jax.Array  # (2,) touchdown index
@@ -57,11 +50,6 @@ def ranges_from_config(cfg: DisturbanceConfig) -> DisturbanceRanges:
         push_duration=f(cfg.push_duration),
         push_time=f(cfg.push_time_min, cfg.push_time_max),
         push_direction=jnp.deg2rad(f(cfg.push_direction_min_deg, cfg.push_direction_max_deg)),
-        push_axis_prob=f(cfg.push_axis_prob),
-        push_touchdown_prob=f(cfg.push_touchdown_prob),
-        push_touchdown=f(cfg.push_touchdown_min, cfg.push_touchdown_max),
-        push_delay=f(cfg.push_delay_min, cfg.push_delay_max),
-        push_every=f(cfg.push_every),
         drop_prob=f(cfg.drop_prob),
         drop=f(cfg.drop_min, cfg.drop_max),
         drop_hop=f(cfg.drop_hop_min, cfg.drop_hop_max),
@@ -78,11 +66,8 @@ class Schedule:
     """One lane's disturbances for one episode."""
 
     push_force: jax.Array  # (3,) N, horizontal; zero for no push
-    push_start: jax.Array  # s into the episode (NEVER until touchdown push_hop sets it)
+    push_start: jax.Array  # s into the episode
     push_duration: jax.Array  # s
-    push_hop: jax.Array  # int32 touchdown the push is timed from, 0 = timed by push_start alone
-    push_delay: jax.Array  # s from touchdown push_hop to the push
-    push_every: jax.Array  # int32: the push repeats at touchdown push_hop + push_every, ... (0 = once)
     drop: jax.Array  # m the ground is lowered (negative raises it)
     drop_hop: jax.Array  # int32 touchdown whose ground is lowered, 0 = none
     drop_second_hop: jax.Array  # int32 touchdown where the same drop repeats, 0 = none
@@ -102,24 +87,17 @@ def _hop(key: jax.Array, bounds: jax.Array) -> jax.Array:
 def sample_schedule(key: jax.Array, ranges: DisturbanceRanges, timestep: float) -> Schedule:
     """Draw one lane's schedule. Push start times and delays are rounded to the physics grid so F*duration is exact."""
     keys = jax.random.split(key, 11)
-    aim = jax.random.split(jax.random.fold_in(key, 1), 4)  # the touchdown and axis draws, added later: keys unchanged
     has_push = jax.random.uniform(keys[0]) < ranges.push_prob
     has_drop = jax.random.uniform(keys[1]) < ranges.drop_prob
     has_tilt = jax.random.uniform(keys[2]) < ranges.tilt_prob
     heading = _uniform(keys[4], ranges.push_direction)
-    on_axis = jax.random.uniform(aim[0]) < ranges.push_axis_prob
-    heading = jnp.where(on_axis, jnp.round(heading / (jnp.pi / 2)) * (jnp.pi / 2), heading)
     force = _uniform(keys[3], ranges.push_force) * horizontal(heading)
     on_grid = lambda seconds: jnp.round(seconds / timestep) * timestep  # noqa: E731
-    from_touchdown = has_push & (jax.random.uniform(aim[1]) < ranges.push_touchdown_prob)
     drop_hop = jnp.where(has_drop, _hop(keys[7], ranges.drop_hop), NO_HOP)
     return Schedule(
         push_force=jnp.where(has_push, force, 0.0),
-        push_start=jnp.where(from_touchdown, NEVER, on_grid(_uniform(keys[5], ranges.push_time))),
+        push_start=on_grid(_uniform(keys[5], ranges.push_time)),
         push_duration=ranges.push_duration,
-        push_hop=jnp.where(from_touchdown, _hop(aim[2], ranges.push_touchdown), NO_HOP),
-        push_delay=on_grid(_uniform(aim[3], ranges.push_delay)),
-        push_every=ranges.push_every.astype(jnp.int32),
         drop=jnp.where(has_drop, _uniform(keys[6], ranges.drop), 0.0),
         drop_hop=drop_hop,
         drop_second_hop=jnp.where(has_drop, ranges.drop_second_hop.astype(jnp.int32), NO_HOP),
@@ -155,9 +133,6 @@ def fixed_schedule(
         push_force=push_force * horizontal(jnp.deg2rad(jnp.float32(push_direction_deg))),
         push_start=jnp.float32(push_start),
         push_duration=jnp.float32(push_duration),
-        push_hop=jnp.int32(NO_HOP),
-        push_delay=jnp.float32(0.0),
-        push_every=jnp.int32(0),
         drop=jnp.float32(drop),
         drop_hop=jnp.int32(drop_hop),
         drop_second_hop=jnp.int32(drop_second_hop),
@@ -166,14 +141,3 @@ def fixed_schedule(
         tilt_hop=jnp.int32(tilt_hop),
     )
     return jax.tree.map(lambda x: jnp.broadcast_to(x, (lanes, *jnp.shape(x))), one)
-
-
-def start_push_at_touchdown(schedule: Schedule, touchdown: jax.Array, hops: jax.Array, time: jax.Array) -> Schedule:
-    """The schedule after this substep's touchdown (hops counts it): a push timed from it now has its start time,
-    and a repeating one waits for its next touchdown."""
-    starts = touchdown & (hops == schedule.push_hop) & (schedule.push_hop != NO_HOP)
-    repeats = starts & (schedule.push_every > 0)
-    return schedule.replace(
-        push_start=jnp.where(starts, time + schedule.push_delay, schedule.push_start),
-        push_hop=jnp.where(repeats, schedule.push_hop + schedule.push_every, schedule.push_hop),
-    )

@@ -56,15 +56,13 @@ def jump_torque(
     """Eq. 3: T1 = -(kp e1 + kd de1/dt) with the landing or the take-off gains; 0 in flight (N*m).
 
     The minus sign makes a positive gain drive e1 to zero (a positive torque opens alpha, raising e1).
-    The optional flight return PD (off by default, a ruling) brings alpha back to pi/4 before touchdown.
     """
     xp = namespace(phase, alpha, alpha_rate, spring_d, spring_rate)
     error = jump_error(alpha, spring_d, cfg)
     error_rate = cfg.k1 * alpha_rate - cfg.k2 * spring_rate
     landing = -(cfg.landing_kp * error + cfg.landing_kd * error_rate)
-    takeoff = -(cfg.takeoff_kp * (error - cfg.k1 * cfg.takeoff_alpha_offset) + cfg.takeoff_kd * error_rate)
-    flight = -(cfg.flight_return_kp * (alpha - ALPHA0) + cfg.flight_return_kd * alpha_rate)
-    torque = xp.select([phase == LANDING, phase == TAKEOFF], [landing, takeoff], flight)
+    takeoff = -(cfg.takeoff_kp * error + cfg.takeoff_kd * error_rate)
+    torque = xp.select([phase == LANDING, phase == TAKEOFF], [landing, takeoff], xp.zeros_like(landing))
     return saturate(torque, cfg.fourlink_torque_limit)
 
 

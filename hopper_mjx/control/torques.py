@@ -14,15 +14,6 @@ from hopper_mjx.control.baseline import baseline_flight_torques
 from hopper_mjx.control.hybrid import FLIGHT, Array, arm_torque, detect_phase, jump_torque, saturate
 from hopper_mjx.sim.signals import Signals, in_obs_frame
 
-LEARNED = ("policy", "residual")  # flight controllers that use the action
-
-
-def corrects_stance(cfg: Config) -> bool:
-    """The action also adds env.stance_correction of itself to the stance PD's arm torques (a learned flight
-    controller that does not act in every phase): the one rule the env and the deployed controller share."""
-    ecfg = cfg.env
-    return ecfg.flight_controller in LEARNED and ecfg.stance_correction > 0.0 and not ecfg.policy_in_all_phases
-
 
 def action_torques(cfg: Config, action: Array) -> tuple[Array, Array | float]:
     """The policy's action in [-1, 1] as torques: (T2, T3) N*m for the flight controller, and the thrust added
@@ -41,21 +32,14 @@ def arm_torques(cfg: Config, s: Signals, seen: Signals, action: Array, phase: Ar
     the frame the policy observes and the stance PD's risky-landing test reads its leg angles in."""
     ccfg, ecfg = cfg.controller, cfg.env
     xp = namespace(s.leg_angles, action)
-    learned = ecfg.flight_controller in LEARNED
     if ecfg.flight_controller == "none":
         flight = xp.zeros(2, dtype=s.leg_angles.dtype)
     elif ecfg.flight_controller == "policy":
         flight = action
-    else:  # 'baseline', or 'residual' on top of it
+    else:  # 'baseline'
         flight = baseline_flight_torques(s.leg_angles, s.leg_rates, s.body_velocity, ccfg, s.yaw)
-        if ecfg.flight_controller == "residual":
-            flight = saturate(flight + action, ccfg.arm_torque_limit)
-    if ecfg.policy_in_all_phases and learned:
-        return flight
     # arm 1 turns about y (pairs with the leg angle about y), arm 2 about x.
     stance = arm_torque(seen.arm_world_angles, seen.arm_world_rates, seen.leg_angles[::-1], ccfg)
-    if corrects_stance(cfg):
-        stance = saturate(stance + ecfg.stance_correction * action, ccfg.arm_torque_limit)
     return xp.where(phase == FLIGHT, flight, stance)
 
 
@@ -72,7 +56,7 @@ def hybrid_torques(
     touchdown = (phase == FLIGHT) & (new_phase != FLIGHT)
     liftoff = (phase != FLIGHT) & (new_phase == FLIGHT)
     t1 = jump_torque(new_phase, s.alpha, s.alpha_rate, s.spring_d, s.spring_rate, ccfg)
-    if cfg.env.flight_controller in LEARNED and cfg.env.action_dim == 3:  # two actions compile as they did before
+    if cfg.env.flight_controller == "policy" and cfg.env.action_dim == 3:  # two actions compile as they did before
         t1 = saturate(t1 + thrust, ccfg.fourlink_torque_limit)
     arms = arm_torques(cfg, s, in_obs_frame(s, cfg.env.obs_frame), action, new_phase)
     torques = xp.concatenate([xp.reshape(t1, (1,)), arms]) * (0.0 if cfg.env.actuators_off else 1.0)

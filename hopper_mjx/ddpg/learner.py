@@ -219,10 +219,7 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
         def actor_loss_fn(params: Params) -> jax.Array:
             action = actor.apply(params, obs)
             first_critic = critic_params[0] if cfg.twin_critics else critic_params  # TD3: the actor follows Q1 only
-            loss = -jnp.mean(mean_q(critic.apply(first_critic, obs, action)))
-            if cfg.action_l2 > 0:  # static choice
-                loss = loss + cfg.action_l2 * jnp.mean(jnp.sum(jnp.square(action), axis=-1))
-            return loss
+            return -jnp.mean(mean_q(critic.apply(first_critic, obs, action)))
 
         # The actor's gradient is computed only on the updates that apply it: with ddpg.policy_delay 2 that is half
         # of them, and the actor loss's pass through the critic is about a quarter of an update's time on a CPU.
@@ -240,22 +237,15 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
 
         not_computed = (jnp.float32(jnp.nan),) * 2
 
-        def move_critic_target_only() -> tuple:  # while the actor waits (ddpg.actor_start)
-            critic_target = soft_update(state.target_critic_params, critic_params, cfg.tau)
-            return (state.actor_params, state.actor_opt_state, state.target_actor_params, critic_target), not_computed
-
         def hold() -> tuple:
             moved = (state.actor_params, state.actor_opt_state, state.target_actor_params, state.target_critic_params)
             return moved, not_computed
 
-        if cfg.policy_delay == 1 and cfg.actor_start == 0:  # static: plain DDPG moves everything every update
+        if cfg.policy_delay == 1:  # static: plain DDPG moves everything every update
             moved, (actor_loss, actor_grad_norm) = move_actor_and_targets()
         else:
-            branch = jnp.where(
-                state.update_count % cfg.policy_delay != 0, 0, jnp.where(state.update_count < cfg.actor_start, 1, 2)
-            )
-            moved, (actor_loss, actor_grad_norm) = jax.lax.switch(
-                branch, (hold, move_critic_target_only, move_actor_and_targets)
+            moved, (actor_loss, actor_grad_norm) = jax.lax.cond(
+                state.update_count % cfg.policy_delay != 0, hold, move_actor_and_targets
             )
         actor_params, actor_opt_state, target_actor_params, target_critic_params = moved
 
@@ -279,7 +269,7 @@ def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
             "target_q_mean": jnp.mean(y),
             "critic_grad_norm": optax.tree.norm(critic_grads),  # before clipping
             "actor_grad_norm": actor_grad_norm,  # before clipping
-        }  # the actor's are NaN on updates that leave the actor alone (ddpg.policy_delay, ddpg.actor_start)
+        }  # the actor's are NaN on updates that leave the actor alone (ddpg.policy_delay)
         return new_state, metrics
 
     return DDPG(init=init, act=act, update=update, actor=actor, critic=critic)

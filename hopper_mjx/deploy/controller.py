@@ -26,9 +26,9 @@ import numpy as np
 from hopper_mjx.arrays import Vec, scalar_jit
 from hopper_mjx.config import MODEL_PATH, Config, ConfigError, replace
 from hopper_mjx.control.hybrid import FLIGHT
-from hopper_mjx.control.torques import LEARNED, action_torques, hybrid_torques
+from hopper_mjx.control.torques import action_torques, hybrid_torques
 from hopper_mjx.numpy_policy import NumpyPolicy
-from hopper_mjx.policy_config import trained_config
+from hopper_mjx.policy_config import LEARNED, trained_config
 from hopper_mjx.sim.model import RobotIds, lookup_ids, model_sha256
 from hopper_mjx.sim.signals import OBS_FRAMES, OBS_NAMES, Signals, policy_observation, read_signals
 

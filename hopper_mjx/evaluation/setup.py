@@ -123,7 +123,7 @@ def check_action_width(policy: NumpyPolicy, cfg: Config) -> None:
 
 
 def learned_controller(cfg: Config) -> str:
-    """How a policy's action drives the arms in flight: as trained ('policy' or 'residual'), else 'policy'."""
+    """How a policy's action drives the arms in flight: as trained (LEARNED), else 'policy'."""
     return cfg.env.flight_controller if cfg.env.flight_controller in LEARNED else "policy"
 
 

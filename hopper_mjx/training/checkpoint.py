@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -152,30 +151,6 @@ def _git_commit() -> str:
         return out.stdout.strip() or "unknown"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
-
-
-def source_record(path: str | Path, metadata: dict) -> dict:
-    """What a policy made from the policy file at `path` (its metadata `metadata`) records of it: the file, its
-    sha256, the command and config that made it, and its own source, where it was made from another."""
-    path = Path(path)
-    return {
-        "policy": str(path),
-        "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
-        "command": metadata.get("command"),
-        "config": metadata.get("config"),
-        "source": metadata.get("source"),
-    }
-
-
-def origin_record(cfg: Config) -> dict:
-    """What an export records of the policy file its run started from (train.init_policy), if it started from one:
-    {"source": source_record(...)}, or the path alone if the file is gone since; {} for a run from fresh weights."""
-    if not cfg.train.init_policy:
-        return {}
-    path = Path(cfg.train.init_policy)
-    if not path.is_file():
-        return {"source": {"policy": str(path)}}
-    return {"source": source_record(path, NumpyPolicy.load(path).metadata)}
 
 
 def export_policy(

@@ -148,9 +148,7 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
             transitions, valid = n_step_transitions(transitions, done, valid, dcfg.gamma, dcfg.n_step)
         flat = jax.tree.map(lambda x: x.reshape((-1, *x.shape[2:])), transitions)
         flat_valid = valid.reshape(-1)
-        learner = state.ddpg
-        if not dcfg.freeze_normalizer:
-            learner = learner.replace(normalizer=normalizer_update(learner.normalizer, flat.obs))
+        learner = state.ddpg.replace(normalizer=normalizer_update(state.ddpg.normalizer, flat.obs))
         replay = replay_insert(state.replay, flat, valid=flat_valid)
         if tcfg.updates_per_iter > 0:
             shapes = jax.eval_shape(learn, learner, replay, k_learn)[1]

@@ -9,14 +9,11 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
-from hopper_mjx.config import Config, ConfigError
-from hopper_mjx.ddpg import copy_tree, deployed_actor
-from hopper_mjx.ddpg.normalizer import OBS_CLIP
-from hopper_mjx.env import action_scale
+from hopper_mjx.config import Config
+from hopper_mjx.ddpg import deployed_actor
 from hopper_mjx.numpy_policy import NumpyPolicy
 from hopper_mjx.training import TrainState, checkpoint, make_train, parallel
 
@@ -140,15 +137,6 @@ def train(
             print(f"resumed {run_dir} at iteration {step}")
     else:
         state = trainer.init(jax.random.PRNGKey(cfg.train.seed))
-        if cfg.train.init_from:
-            state = state.replace(ddpg=_learner_from(cfg, cfg.train.init_from, state.ddpg, _learner_shardings(trainer)))
-            if is_writer:
-                print(f"learner initialized from {cfg.train.init_from}")
-        if cfg.train.init_policy:
-            learner = _learner_from_policy(cfg, cfg.train.init_policy, state.ddpg)
-            state = state.replace(ddpg=parallel.place(learner, _learner_shardings(trainer)))
-            if is_writer:
-                print(f"actor and observation normalizer from {cfg.train.init_policy}; critics fresh")
         if is_writer:
             checkpoint.save_config(run_dir, cfg, command)
     start = int(state.iteration)
@@ -162,10 +150,8 @@ def train(
     progress = _progress(show_progress and is_writer)
     stop = None  # (iteration, survival, drift m) of the validation that reached train.stop_at_survival (and drift)
 
-    origin = checkpoint.origin_record(cfg)
-
     def export(path: Path, extra: dict) -> Path:
-        counters = {"iterations": int(state.iteration), "env_steps": int(state.env_steps)} | origin
+        counters = {"iterations": int(state.iteration), "env_steps": int(state.env_steps)}
         args = (deployed_actor(state.ddpg, cfg.ddpg), state.ddpg.normalizer, cfg, path, command)
         return checkpoint.export_policy(*args, counters | extra)
 
@@ -265,90 +251,6 @@ def _best_validation(policy: Path) -> dict | None:
     return record if isinstance(record, dict) and "survival" in record else None
 
 
-def _learner_shardings(trainer: Any) -> Any | None:
-    """Where the trainer puts a fresh learner state: its mesh shardings, or None on one device."""
-    return None if trainer.shardings is None else trainer.shardings.ddpg
-
-
-def _learner_from(cfg: Config, source: str, fresh: Any, shardings: Any | None) -> Any:
-    """The learner state of another run's checkpoint (RUN_DIR, RUN_DIR@STEP, or RUN_DIR@best: the checkpoint
-    that run validated best, as its policy.npz records), with `fresh`'s update count, placed as the trainer
-    places a fresh learner (`shardings`, None on one device)."""
-    run_dir, _, step = source.partition("@")
-    if step == "best":
-        record = _best_validation(Path(run_dir) / POLICY_FILE)
-        if record is None:
-            raise ConfigError(f"train.init_from {source!r}: {run_dir}/{POLICY_FILE} records no validation")
-        step = str(record["iteration"])
-    if step and not step.isdigit():
-        raise ConfigError(f"train.init_from {source!r}: the step after '@' must be an integer or 'best'")
-    other, other_learner, _ = checkpoint.restore_learner(run_dir, int(step) if step else None)
-    if (other.ddpg.actor_hidden, other.ddpg.critic_hidden, other.ddpg.twin_critics) != (
-        cfg.ddpg.actor_hidden,
-        cfg.ddpg.critic_hidden,
-        cfg.ddpg.twin_critics,
-    ):
-        raise ConfigError(f"train.init_from {source!r}: its networks differ from this config's ddpg sizes")
-    learner = other_learner.replace(update_count=fresh.update_count)
-    return parallel.place(learner, shardings)
-
-
-POLICY_ENV_FIELDS = ("obs_frame", "toe_height", "flight_controller", "policy_in_all_phases", "stance_correction")
-"""What a policy's env must share with the run that goes on from it: what it observes and where its actions act."""
-
-
-def _learner_from_policy(cfg: Config, path: str, fresh: Any) -> Any:
-    """`fresh` with the actor (and its target and average) and the observation normalizer of an exported policy.
-
-    The policy must have this config's actor widths and action scale and act in the same phases; its normalizer
-    count is set large, so that an unfrozen normalizer moves as slowly as the policy's own had come to."""
-    from hopper_mjx.evaluation.setup import EvalError, check_policy, config_from_policy
-    from hopper_mjx.numpy_policy import PolicyFileError
-
-    try:
-        policy = check_policy(NumpyPolicy.load(path), f"train.init_policy {path!r}")
-        config_from_policy(policy, log=lambda _: None)  # refuses outputs its own config does not take
-    except (PolicyFileError, EvalError) as error:
-        raise ConfigError(f"train.init_policy: {error}") from None
-    widths = [int(k.shape[1]) for k in policy.kernels[:-1]]
-    if widths != list(cfg.ddpg.actor_hidden) or policy.action_dim != cfg.env.action_dim:
-        raise ConfigError(
-            f"train.init_policy {path!r}: its actor has hidden widths {widths} and {policy.action_dim} outputs; this "
-            f"config has ddpg.actor_hidden {list(cfg.ddpg.actor_hidden)} and {cfg.env.action_dim} "
-            "(env.thrust_correction > 0 gives 3)"
-        )
-    if not np.allclose(policy.action_scale, action_scale(cfg)) or policy.obs_clip != OBS_CLIP:
-        raise ConfigError(
-            f"train.init_policy {path!r}: action_scale {policy.action_scale.tolist()} and obs_clip {policy.obs_clip:g}; "
-            f"this config has {list(action_scale(cfg))} and {OBS_CLIP:g}"
-        )
-    metadata = policy.metadata if isinstance(policy.metadata, dict) else {}
-    stored = (metadata.get("config") or {}).get("env") or {}
-    differ = [
-        f"env.{k} {stored[k]!r} (this config: {getattr(cfg.env, k)!r})"
-        for k in POLICY_ENV_FIELDS
-        if k in stored and stored[k] != getattr(cfg.env, k)
-    ]
-    if differ:
-        raise ConfigError(f"train.init_policy {path!r} was trained with " + ", ".join(differ))
-    layers = {
-        f"Dense_{i}": {"kernel": jnp.asarray(k), "bias": jnp.asarray(b)}
-        for i, (k, b) in enumerate(zip(policy.kernels, policy.biases, strict=True))
-    }
-    actor = {"params": layers}  # the widths checked above: the structure of fresh.actor_params
-    normalizer = fresh.normalizer.replace(
-        mean=jnp.asarray(policy.obs_mean, jnp.float32),
-        var=jnp.asarray(policy.obs_var, jnp.float32),
-        count=jnp.float32(metadata.get("env_steps") or 1e6),
-    )
-    return fresh.replace(
-        actor_params=actor,
-        target_actor_params=copy_tree(actor),
-        average_actor_params=copy_tree(actor),
-        normalizer=normalizer,
-    )
-
-
 def export_from_checkpoint(run_dir: str | Path, out: str | Path | None, command: str) -> Path:
     """`train.py --export RUN_DIR`: write the newest checkpoint's policy to policy.npz."""
     cfg, state, step = checkpoint.restore_run(run_dir)
@@ -359,7 +261,7 @@ def export_from_checkpoint(run_dir: str | Path, out: str | Path | None, command:
         cfg,
         out,
         command,
-        {"iterations": step, "env_steps": int(state.env_steps)} | checkpoint.origin_record(cfg),
+        {"iterations": step, "env_steps": int(state.env_steps)},
     )
 
 

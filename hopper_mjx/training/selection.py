@@ -177,8 +177,7 @@ def main(argv: list[str] | None = None) -> int:
                 cfg,
                 args.export,
                 " ".join(["python -m hopper_mjx.training.selection", *(argv if argv is not None else sys.argv[1:])]),
-                {"iterations": step, "selection": selection, "training_command": trained_by}
-                | checkpoint.origin_record(cfg),
+                {"iterations": step, "selection": selection, "training_command": trained_by},
             )
             print(f"exported checkpoint {step} -> {path}")
     except (ConfigError, checkpoint.CheckpointError, OSError) as error:

@@ -770,12 +770,8 @@ REMOVED_AFTER: dict[str, dict[str, dict[str, object]]] = {
         "train": {"clone_steps": 0, "clone_demos": "", "clone_demo_s": None, "clone_demo_share": None},  # cloning
     },
     "e3bbb13": {
-        "controller": {
-            "takeoff_alpha_offset": 0.0,
-            "flight_return_kp": 0.0,
-            "flight_return_kd": 0.0,
-        },  # rulings never on
-        "env": {"policy_in_all_phases": False, "stance_correction": 0.0},  # the actor in stance (docs/learning.md, 17)
+        "controller": {"takeoff_alpha_offset": 0.0, "flight_return_kp": 0.0, "flight_return_kd": 0.0},  # never on
+        "env": {"policy_in_all_phases": False, "stance_correction": 0.0},  # the actor in stance (learning.md, 18)
         "ddpg": {"action_l2": 0.0, "actor_start": 0, "freeze_normalizer": False},  # warm starts and their guards
         "train": {"init_from": "", "init_policy": ""},  # a learner or an actor from another run or a policy file
         "disturbances": {  # training pushes timed from a touchdown (late flight), repeated, turned to the arm axes

@@ -1,7 +1,7 @@
 """A classical flight controller (not the paper's): Raibert-style arm torques in the torso's heading frame.
 
-The reference the learned flight policy is measured against (`env.flight_controller="baseline"`). Sign conventions as in hopper_mjx.control.hybrid; like it, written once for
-NumPy and JAX (the namespace of its inputs).
+The reference the learned flight policy is measured against (`env.flight_controller="baseline"`). Sign
+conventions as in hopper_mjx.control.hybrid; like it, written once for NumPy and JAX (the namespace of its inputs).
 """
 
 from __future__ import annotations

@@ -3,6 +3,7 @@ one-line errors for what does not fit."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -106,6 +107,10 @@ def test_a_policy_for_another_mjcf_or_frame_is_refused_naming_both(paper, tmp_pa
     assert "\n" not in str(error.value)
     with pytest.raises(DeployError, match=r"'heading' frame, but this controller observes in 'world'"):
         controller_config(policy, obs_frame="world")
+    config = policy.metadata["config"]
+    in_stance = {**config, "env": {**config["env"], "stance_correction": 1.0}}  # acted in stance: since removed
+    with pytest.raises(DeployError, match=r"env\.stance_correction=1\.0, removed from hopper_mjx after commit e3bbb13"):
+        controller_config(dataclasses.replace(policy, metadata={**policy.metadata, "config": in_stance}))
 
 
 @pytest.mark.parametrize("text", ["25", "25N@0.8", "25@soon", "-5@1", "25@0.8:east", "nan@1"])

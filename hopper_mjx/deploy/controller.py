@@ -64,7 +64,10 @@ def controller_config(
                 f"the policy was trained on the MJCF with sha256 {trained_sha[:12]}..., but {xml_path} has "
                 f"{str(here_sha)[:12]}...: run it on its own model"
             )
-        cfg = trained_config(policy, log=lambda _: None)
+        try:
+            cfg = trained_config(policy, log=lambda _: None)
+        except ConfigError as error:  # it acts through a feature this version no longer has
+            raise DeployError(str(error)) from None
         trained_frame = cfg.env.obs_frame
         if obs_frame is not None and obs_frame != trained_frame:
             raise DeployError(

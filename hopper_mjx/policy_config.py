@@ -50,8 +50,6 @@ def trained_config(policy: NumpyPolicy, log: Callable[[str], None] = print) -> C
         now = ", ".join(f"{k} {v}" for k, v in installed_versions().items())
         then = ", ".join(f"{k} {v}" for k, v in trained_engine.items())
         log(f"note: the policy learned on {then}; this is {now}; its results may not hold")
-    env = {k: getattr(trained.env, k) for k in ENV_FIELDS_FROM_POLICY}
-    if trained.env.flight_controller in LEARNED:
-        env["flight_controller"] = trained.env.flight_controller
+    env = {k: getattr(trained.env, k) for k in ENV_FIELDS_FROM_POLICY}  # the default's flight controller: 'policy'
     robot = dataclasses.replace(trained.robot, xml_path=xml)
     return replace(dataclasses.replace(default, robot=robot, controller=trained.controller), env=env)

@@ -23,7 +23,8 @@ def test_committed_policy_is_pure_ddpg_on_this_model(name):
     policy = NumpyPolicy.load(POLICIES / name)
     env = policy.metadata["config"]["env"]
     assert env["flight_controller"] == "policy", "a committed policy sets the flight torques itself"
-    assert not env["policy_in_all_phases"] and env["stance_correction"] == 0.0  # the stance PD alone in stance
+    in_stance = (env.get("policy_in_all_phases", False), env.get("stance_correction", 0.0))  # fields since removed
+    assert in_stance == (False, 0.0), "a committed policy leaves stance to the stance PD"
     assert env.get("thrust_correction", 0.0) == THRUST[name]  # written before the field existed: none
     outputs = 3 if THRUST[name] else 2  # the arm torques, and the addition to T1 where there is one
     assert policy.obs_dim == OBS_DIM and tuple(policy.obs_names) == OBS_NAMES and policy.action_dim == outputs

@@ -74,8 +74,7 @@ def controller_config(
                 f"the policy was trained with observations in the {trained_frame!r} frame, but this controller "
                 f"observes in {obs_frame!r}: use --obs-frame {trained_frame} (or none)"
             )
-        learned = cfg.env.flight_controller if cfg.env.flight_controller in LEARNED else "policy"
-        flight = {"flight_controller": learned, "actuators_off": False}
+        flight = {"flight_controller": "policy", "actuators_off": False}
         if policy.action_dim != cfg.env.action_dim:
             raise DeployError(f"the policy outputs {policy.action_dim} actions; its config takes {cfg.env.action_dim}")
     if obs_frame is not None and obs_frame not in OBS_FRAMES:

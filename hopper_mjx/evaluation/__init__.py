@@ -25,7 +25,6 @@ from hopper_mjx.evaluation.setup import (
     config_from_policy,
     enable_compilation_cache,
     eval_config,
-    learned_controller,
     load_policy,
     policy_params,
 )
@@ -50,7 +49,6 @@ __all__ = [
     "format_table",
     "get_rollout",
     "lanes_that_fit",
-    "learned_controller",
     "load_policy",
     "outcome",
     "policy_params",

@@ -122,11 +122,6 @@ def check_action_width(policy: NumpyPolicy, cfg: Config) -> None:
         )
 
 
-def learned_controller(cfg: Config) -> str:
-    """How a policy's action drives the arms in flight: as trained (LEARNED), else 'policy'."""
-    return cfg.env.flight_controller if cfg.env.flight_controller in LEARNED else "policy"
-
-
 def policy_params(policy: NumpyPolicy | None) -> tuple | None:
     """The actor as a pytree of arrays: an argument of the jitted rollout, so new weights do not recompile."""
     if policy is None:

@@ -59,7 +59,7 @@ class Validator:
     def __init__(self, cfg: Config) -> None:
         tcfg = cfg.train
         try:
-            eval_cfg = ev.eval_config(ev.learned_controller(cfg), tcfg.eval_duration_s, cfg)
+            eval_cfg = ev.eval_config("policy", tcfg.eval_duration_s, cfg)
             ev.check_seeds(VALIDATION_SEED, tcfg.eval_seeds)
         except ev.EvalError as error:
             raise ConfigError(f"validation (train.eval_*): {error}") from None

@@ -6,7 +6,9 @@ Every backend steps the same lanes (the robot's rest pose lifted 0.2 m, small ra
 angles) under the same bounded random torques (|T1| <= 3 N*m, |T2|, |T3| <= 1 N*m, new each call), one
 call = one control period of `n_substeps` physics steps. Reported: physics steps per second over all
 lanes, simulated lane-seconds per wall second, compile time, peak RSS, and lanes that went non-finite
-(for MuJoCo C also the lanes its instability check silently reset).
+(for MuJoCo C also the lanes its instability check silently reset). Each backend runs in its own process, one
+after another; the `mjx-jax|mujoco-c` case times MJX and MuJoCo's C batch in one process, a call of each in
+turn from the same lanes, so that its ratio (the median of the rounds' ratios) does not see this machine's drift.
 
     python -m benchmarks.physics --quick --json /tmp/p.json     # smoke run, ~2 minutes on 2 cores
     python -m benchmarks.physics                                # N = 256, 1024, 4096
@@ -24,6 +26,7 @@ import argparse
 import math
 import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -121,15 +124,15 @@ def _rates(result: dict[str, Any], lanes: int, calls: int, seconds: float, dt: f
 # ----- child cases -----
 
 
-def case_mjx(case: dict[str, Any]) -> dict[str, Any]:
-    """`make_physics_step` over N lanes, `calls` consecutive calls after compiling."""
+def _mjx_stepper(case: dict[str, Any]) -> tuple[Any, Callable[[Any, int], Any], Any]:
+    """(robot, call, data): `make_physics_step` on the case's backend over its lanes; call(data, i) is call i."""
     enable_compilation_cache()
     import jax
     import jax.numpy as jnp
     from mujoco import mjx
 
     from hopper_mjx.config import RobotConfig
-    from hopper_mjx.sim.physics import lane_is_finite, make_physics_step
+    from hopper_mjx.sim.physics import make_physics_step
     from hopper_mjx.sim.robot import load_robot
 
     lanes, calls, impl, warmup = case["lanes"], case["calls"], case["impl"], case.get("warmup", 0)
@@ -162,6 +165,16 @@ def case_mjx(case: dict[str, Any]) -> dict[str, Any]:
     def call(d: Any, i: int) -> Any:
         return step(d, ctrl[i], push, ground_pos, ground_quat)
 
+    return robot, call, data
+
+
+def case_mjx(case: dict[str, Any]) -> dict[str, Any]:
+    """`make_physics_step` over N lanes, `calls` consecutive calls after compiling."""
+    from hopper_mjx.sim.physics import lane_is_finite
+
+    lanes, calls, warmup = case["lanes"], case["calls"], case.get("warmup", 0)
+    robot, call, data = _mjx_stepper(case)
+    model = robot.mj_model
     data, timing = time_calls(call, data, calls, budget_s=case.get("budget_s"), warmup=warmup)
     done = len(timing.call_s)
     finite = np.asarray(lane_is_finite(data))
@@ -180,9 +193,44 @@ def case_mjx(case: dict[str, Any]) -> dict[str, Any]:
     return _rates(result, lanes, done, timing.total_s, model.opt.timestep)
 
 
+def _c_batch_stepper(
+    robot: Any, batch: Any, qpos0: np.ndarray, qvel0: np.ndarray, ctrl: np.ndarray
+) -> tuple[Callable[[int], None], Callable[[int], dict[str, Any]]]:
+    """(call, health) of a `mujoco.batch.Batch` set to (qpos0, qvel0): call(i) steps N_SUBSTEPS under ctrl[i];
+    health(calls) after that many calls: the lanes that went bad (non-finite, reset by MuJoCo, or in an error)
+    and where the toes are."""
+    import mujoco
+
+    qpos, qvel, ctl, sim_time = batch.bind("qpos"), batch.bind("qvel"), batch.bind("ctrl"), batch.bind("time")
+    qpos[:] = qpos0
+    qvel[:] = qvel0
+    errors: set[int] = set()
+    timestep = robot.mj_model.opt.timestep
+
+    def call(i: int) -> None:
+        ctl[:] = ctrl[i]
+        try:
+            batch.step(nstep=N_SUBSTEPS)
+        except mujoco.batch.SimulationError as error:  # those lanes keep their state; count them
+            errors.update(int(k) for k in error.ids)
+
+    def health(calls: int) -> dict[str, Any]:
+        # mj_step's instability check resets a diverging simulation (time back to 0) instead of leaving NaN.
+        reset = np.asarray(sim_time) < calls * N_SUBSTEPS * timestep - 0.5 * timestep
+        bad = ~_finite_lanes(np.asarray(qpos), np.asarray(qvel)) | reset
+        bad[list(errors)] = True
+        return {
+            "nonfinite_lanes": int(bad.sum()),
+            "reset_lanes": int(reset.sum()),
+            "error_lanes": len(errors),
+            **_quality(robot, np.asarray(batch.bind("sensordata"))),
+        }
+
+    return call, health
+
+
 def case_c_batch(case: dict[str, Any]) -> dict[str, Any]:
     """MuJoCo's C stepping over N simulations on a thread pool (`mujoco.batch.Batch`, else `mujoco.rollout`)."""
-    import mujoco
 
     from hopper_mjx.sim.robot import load_robot
 
@@ -197,20 +245,7 @@ def case_c_batch(case: dict[str, Any]) -> dict[str, Any]:
         return _c_rollout(case, robot, qpos0, qvel0, ctrl[warmup:])
 
     start = time.perf_counter()
-    batch = Batch(model, nsim=lanes, nthread=nthread)
-    qpos, qvel, ctl, sim_time = batch.bind("qpos"), batch.bind("qvel"), batch.bind("ctrl"), batch.bind("time")
-    sensordata = batch.bind("sensordata")
-    qpos[:] = qpos0
-    qvel[:] = qvel0
-    errors: set[int] = set()
-
-    def call(i: int) -> None:
-        ctl[:] = ctrl[i]
-        try:
-            batch.step(nstep=N_SUBSTEPS)
-        except mujoco.batch.SimulationError as error:  # those lanes keep their state; count them
-            errors.update(int(k) for k in error.ids)
-
+    call, health = _c_batch_stepper(robot, Batch(model, nsim=lanes, nthread=nthread), qpos0, qvel0, ctrl)
     call(0)
     setup_s = time.perf_counter() - start
     progress(0, calls)
@@ -222,11 +257,6 @@ def case_c_batch(case: dict[str, Any]) -> dict[str, Any]:
         call(i)
         times.append(time.perf_counter() - start)
         progress(i - warmup, calls)
-    expected = (warmup + calls + 1) * N_SUBSTEPS * model.opt.timestep
-    # mj_step's instability check resets a diverging simulation (time back to 0) instead of leaving NaN.
-    reset = np.asarray(sim_time) < expected - 0.5 * model.opt.timestep
-    bad = ~_finite_lanes(np.asarray(qpos), np.asarray(qvel)) | reset
-    bad[list(errors)] = True
     result = {
         "api": "mujoco.batch.Batch",
         "nthread": nthread,
@@ -234,15 +264,60 @@ def case_c_batch(case: dict[str, Any]) -> dict[str, Any]:
         "calls": calls,
         "total_s": round(sum(times), 4),
         "median_call_s": round(float(np.median(times)), 5),
-        "nonfinite_lanes": int(bad.sum()),
-        "reset_lanes": int(reset.sum()),
-        "error_lanes": len(errors),
-        **_quality(robot, np.asarray(sensordata)),
+        **health(warmup + calls + 1),
         "warmup_calls": warmup,
         "solver_iterations": int(model.opt.iterations),
         "ls_iterations": int(model.opt.ls_iterations),
     }
     return _rates(result, lanes, calls, sum(times), model.opt.timestep)
+
+
+def case_paired(case: dict[str, Any]) -> dict[str, Any]:
+    """MJX and MuJoCo C's batch from the same lanes under the same torques, one call each in turn, in one process.
+
+    Timed in separate processes one after another, the two see this machine at different speeds (C's own speed
+    here moved 2x between runs); each round's pair sees the same machine, so the median of the rounds' ratios is
+    the figure to quote (issue 47)."""
+    import jax
+    from mujoco.batch import Batch
+
+    from hopper_mjx.sim.physics import lane_is_finite
+
+    lanes, calls, warmup, nthread = case["lanes"], case["calls"], case.get("warmup", 0), case["nthread"]
+    robot, mjx_call, data = _mjx_stepper(case)
+    qpos0, qvel0 = initial_states(robot.mj_model, lanes, case["seed"])
+    ctrl = random_torques(robot, warmup + calls + 1, lanes, case["seed"])  # the torques _mjx_stepper applies
+    c_call, c_health = _c_batch_stepper(robot, Batch(robot.mj_model, nsim=lanes, nthread=nthread), qpos0, qvel0, ctrl)
+    start = time.perf_counter()
+    data = jax.block_until_ready(mjx_call(data, 0))
+    compile_s = time.perf_counter() - start
+    c_call(0)
+    progress(0, calls)
+    for i in range(1, warmup + 1):
+        data = jax.block_until_ready(mjx_call(data, i))
+        c_call(i)
+    mjx_s, c_s = [], []
+    for i in range(warmup + 1, warmup + calls + 1):
+        start = time.perf_counter()
+        data = jax.block_until_ready(mjx_call(data, i))
+        mjx_s.append(time.perf_counter() - start)
+        start = time.perf_counter()
+        c_call(i)
+        c_s.append(time.perf_counter() - start)
+        progress(i - warmup, calls)
+    c = c_health(warmup + calls + 1)
+    return {
+        "compile_s": round(compile_s, 3),
+        "calls": calls,
+        "warmup_calls": warmup,
+        "nthread": nthread,
+        "steps_per_s": round(lanes * N_SUBSTEPS / float(np.median(mjx_s)), 1),  # MJX's, from its median call
+        "c_batch_steps_per_s": round(lanes * N_SUBSTEPS / float(np.median(c_s)), 1),
+        "ratio_paired": round(float(np.median(np.array(c_s) / np.array(mjx_s))), 3),  # MJX / C, round by round
+        "nonfinite_lanes": int(lanes - np.asarray(lane_is_finite(data)).sum()),
+        "c_batch_nonfinite_lanes": c["nonfinite_lanes"],
+        "contact_lanes_end": c["contact_lanes_end"],
+    }
 
 
 def _c_rollout(
@@ -319,7 +394,7 @@ def case_c_single(case: dict[str, Any]) -> dict[str, Any]:
     return _rates(result, 1, calls, seconds, model.opt.timestep)
 
 
-CASES = {"mjx": case_mjx, "c_batch": case_c_batch, "c_single": case_c_single}
+CASES = {"mjx": case_mjx, "c_batch": case_c_batch, "c_single": case_c_single, "paired": case_paired}
 
 
 def measure(case: dict[str, Any]) -> dict[str, Any]:
@@ -374,6 +449,8 @@ def plan(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Plan:
             spec = {"kind": "mjx", "impl": "jax", "physics": "mujoco-c", "c_bridge": bridge, **base}
             cases.append(physics_case(spec, label))
         cases.append(c_batch_case(lanes, calls, args.warmup_calls))
+        spec = {"kind": "paired", "impl": "jax", "nthread": 2, **base}  # MJX and C in turn, in one process
+        cases.append(physics_case(spec, {"backend": "mjx-jax|mujoco-c", "lanes": lanes}))
     single = SINGLE_CALLS_QUICK if args.quick else SINGLE_CALLS_FULL
     cases.append(
         physics_case({"kind": "c_single", "calls": single, "seed": 0}, {"backend": "mujoco-c-single", "lanes": 1})
@@ -390,7 +467,9 @@ def finish(results: list[dict[str, Any]], args: argparse.Namespace) -> dict[str,
     """Each backend's ratio to MuJoCo's C batch stepping at the same lanes (measured in this run)."""
     c_rate = {r["lanes"]: r.get("steps_per_s") for r in results if r.get("backend") == "mujoco-c"}
     for r in results:
-        if r.get("steps_per_s") and c_rate.get(r["lanes"]):
+        if "ratio_paired" in r:  # timed beside its own C batch: that is its ratio
+            r["ratio_to_c_batch"] = r["ratio_paired"]
+        elif r.get("steps_per_s") and c_rate.get(r["lanes"]):
             r["ratio_to_c_batch"] = round(r["steps_per_s"] / c_rate[r["lanes"]], 3)
     return {}
 

@@ -82,7 +82,8 @@ def physics(p: dict[str, Any]) -> str:
     header = ["lanes", 'MJX `impl="jax"`'] + (['MJX `impl="warp"`'] if warp else [])
     callback = any(r["backend"] == "jax+mujoco-c-callback" for r in p["results"])
     jitted = ['`physics="mujoco-c"` (jitted, FFI)'] + (["(jitted, callback)"] if callback else [])
-    header += [*jitted, "MuJoCo C `mujoco.batch`, 2 threads", "MJX / C"]
+    paired = any(r["backend"] == "mjx-jax|mujoco-c" for r in p["results"])
+    header += [*jitted, "MuJoCo C `mujoco.batch`, 2 threads", "MJX / C"] + (["MJX / C, paired"] if paired else [])
     header += (["MJX-Warp / C"] if warp else []) + ["jitted C / C"] + (["callback / C"] if callback else [])
     rows = []
     for n in lanes:
@@ -93,6 +94,8 @@ def physics(p: dict[str, Any]) -> str:
         rate += [number(jc.get("steps_per_s"))] + ([number(cb.get("steps_per_s"))] if callback else [])
         rate += [number(c.get("steps_per_s"))]
         ratios = [_ratio(mjx.get("steps_per_s"), c.get("steps_per_s"))]
+        both = _one(p, backend="mjx-jax|mujoco-c", lanes=n).get("ratio_paired")
+        ratios += [f"{both:.2f}" if both else "-"] if paired else []
         ratios += [_ratio(wrp.get("steps_per_s"), c.get("steps_per_s"))] if warp else []
         ratios += [_ratio(jc.get("steps_per_s"), c.get("steps_per_s"))]
         ratios += [_ratio(cb.get("steps_per_s"), c.get("steps_per_s"))] if callback else []

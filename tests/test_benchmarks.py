@@ -78,6 +78,27 @@ def test_the_physics_table_divides_by_the_c_batch_of_the_same_run(tmp_path) -> N
     assert "MJCF sha256 abababababab..." in text and "commit abc1234" in text
 
 
+def test_the_paired_ratio_is_its_own_run_not_the_separate_c_batch(tmp_path) -> None:
+    payload = _physics_payload()
+    payload["results"].append({"backend": "mjx-jax|mujoco-c", "lanes": 1024, "steps_per_s": 40_000.0,
+                               "c_batch_steps_per_s": 100_000.0, "ratio_paired": 0.41})  # fmt: skip
+    (tmp_path / "physics.json").write_text(json.dumps(payload))
+    text = render.render_table("physics", tmp_path)
+    assert "| MJX / C | MJX / C, paired |" in text
+    assert "| 1024 | 50,000 | 150,000 | 100,000 | 200,000 | 0.25 | 0.41 | 0.75 | 0.50 |" in text
+
+
+def test_the_paired_case_steps_mjx_and_c_from_the_same_lanes_in_turn() -> None:
+    """A real child's measurement at 8 lanes: both engines stepped every call, their ratio from the same rounds."""
+    from benchmarks import physics
+
+    r = physics.measure({"kind": "paired", "impl": "jax", "nthread": 1, "lanes": 8, "calls": 3, "seed": 0})
+    assert r["calls"] == 3 and r["steps_per_s"] > 0 and r["c_batch_steps_per_s"] > 0
+    assert r["nonfinite_lanes"] == 0 and r["c_batch_nonfinite_lanes"] == 0
+    medians = r["steps_per_s"] / r["c_batch_steps_per_s"]  # MJX / C from each engine's median call
+    assert 0.5 < r["ratio_paired"] / medians < 2.0  # the median of the rounds' ratios: near it, not inverted
+
+
 def test_a_table_block_is_rewritten_in_place_and_only_there(tmp_path) -> None:
     (tmp_path / "physics.json").write_text(json.dumps(_physics_payload()))
     page = "intro\n<!-- table:physics -->\nstale figures\n<!-- /table -->\nprose after\n"

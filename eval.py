@@ -112,6 +112,17 @@ def load_checkpoint_policy(directory: Path, step: int | None = None) -> object:
     return ev.check_policy(policy, str(directory))
 
 
+def evaluation_config(args: argparse.Namespace, policy: object | None) -> object:
+    """The config the scenarios run under: a policy's own (its robot, controllers and actions, acting in flight),
+    else the default one with --controller; --physics replaces the engine."""
+    from hopper_mjx import evaluation as ev
+    from hopper_mjx.config import replace
+
+    base = ev.config_from_policy(policy) if policy is not None else None
+    cfg = ev.eval_config("policy" if policy is not None else args.controller, args.duration_s, base)
+    return replace(cfg, robot={"physics": args.physics}) if args.physics else cfg
+
+
 def run(args: argparse.Namespace) -> int:
     """Load the controller, run the scenarios, print the table, write the reports."""
     from hopper_mjx import evaluation as ev
@@ -128,12 +139,7 @@ def run(args: argparse.Namespace) -> int:
     elif args.checkpoint is not None:
         policy = load_checkpoint_policy(args.checkpoint, args.step)
         tags = {"checkpoint": str(args.checkpoint)} | ({} if args.step is None else {"step": args.step})
-    base = ev.config_from_policy(policy) if policy is not None else None
-    cfg = ev.eval_config(ev.learned_controller(base) if policy is not None else args.controller, args.duration_s, base)
-    if args.physics:
-        from hopper_mjx.config import replace
-
-        cfg = replace(cfg, robot={"physics": args.physics})
+    cfg = evaluation_config(args, policy)
     evaluator = ev.Evaluator(cfg, args.seeds, policy, batch=args.batch, progress=True)
     results, _ = ev.evaluate(chosen, evaluator, args.seed, args.out, figures=not args.no_figures, tags=tags)
     print()

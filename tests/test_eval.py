@@ -3,6 +3,7 @@ asked, clear errors. Tiny runs (4 seeds x 3 s) share two compiled rollouts (base
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import json
 import math
@@ -435,6 +436,21 @@ def test_heading_scenarios_report_where_in_the_hop_the_push_began():
     assert not any(
         "after a touchdown" in line for line in ev.format_table([{**row, "params": {"kind": "fixed"}}]).splitlines()
     )
+
+
+@pytest.mark.parametrize("name", ["paper", "robust", "beyond"])
+def test_eval_py_runs_a_committed_policy_under_its_own_config_acting_in_flight(name):
+    """eval.py's config for `--policy policies/NAME.npz` (what every recipe's test-seed stage runs): the policy's
+    robot and actions, its actor in flight, the scenario's duration; --physics swaps only the engine."""
+    args = eval_cli.build_parser().parse_args(["--policy", str(REPO / "policies" / f"{name}.npz"), *SMALL])
+    policy = ev.load_policy(args.policy)
+    cfg = eval_cli.evaluation_config(args, policy)
+    trained = ev.config_from_policy(policy, log=lambda _: None)
+    assert cfg.env.flight_controller == "policy" and cfg.env.episode_s == DURATION
+    assert cfg.env.action_dim == policy.action_dim == trained.env.action_dim
+    assert cfg.robot == trained.robot and cfg.controller == trained.controller
+    args.physics = "mjx"
+    assert eval_cli.evaluation_config(args, policy).robot == dataclasses.replace(trained.robot, physics="mjx")
 
 
 def test_a_three_output_policy_whose_config_takes_two_actions_is_refused(tmp_path):

@@ -15,6 +15,11 @@ import argparse
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # imported lazily below, so that --help and bad flags answer before JAX loads
+    from hopper_mjx.config import Config
+    from hopper_mjx.numpy_policy import NumpyPolicy
 
 REPO = Path(__file__).resolve().parent
 PARAMETRIC_OPTIONS = {
@@ -98,7 +103,7 @@ def parametric_scenario(args: argparse.Namespace) -> list:
     return [getattr(scenarios, args.scenario)(**values)]
 
 
-def load_checkpoint_policy(directory: Path, step: int | None = None) -> object:
+def load_checkpoint_policy(directory: Path, step: int | None = None) -> NumpyPolicy:
     """The newest (or the given) checkpoint's policy (a NumpyPolicy), checked like an exported one."""
     from hopper_mjx import evaluation as ev
     from hopper_mjx.training.checkpoint import CheckpointError, load_policy_from_checkpoint
@@ -112,7 +117,7 @@ def load_checkpoint_policy(directory: Path, step: int | None = None) -> object:
     return ev.check_policy(policy, str(directory))
 
 
-def evaluation_config(args: argparse.Namespace, policy: object | None) -> object:
+def evaluation_config(args: argparse.Namespace, policy: NumpyPolicy | None) -> Config:
     """The config the scenarios run under: a policy's own (its robot, controllers and actions, acting in flight),
     else the default one with --controller; --physics replaces the engine."""
     from hopper_mjx import evaluation as ev

@@ -127,13 +127,13 @@ def case_ddpg(spec: dict[str, Any]) -> dict[str, Any]:
         train_s += time.perf_counter() - start
         iteration += 1
         if iteration % every == 0:
-            if check(learner_policy_params(state.ddpg, cfg.ddpg), iteration * per_iter, train_s):
+            if check(learner_policy_params(state.ddpg, cfg), iteration * per_iter, train_s):
                 break
     return _summary(spec["agent"], curve, spec, started, physics=physics, iterations=iteration, preset="quick")
 
 
 def _brax_params_to_rollout(normalizer: Any, policy: Any, action_dim: int) -> tuple:
-    """Brax's deterministic tanh-normal actor as the rollout's (layers, obs mean, obs var, obs clip).
+    """Brax's deterministic tanh-normal actor as the rollout's (layers, obs mean, obs var, obs clip, no mirrors).
 
     Host copies first: Brax's arrays come out of pmap with another sharding at each evaluation, and the
     validation rollout would compile again for every new sharding."""
@@ -151,7 +151,7 @@ def _brax_params_to_rollout(normalizer: Any, policy: Any, action_dim: int) -> tu
     layers[-1] = (kernel[:, :action_dim], bias[:action_dim])  # the loc half; the mode is tanh(loc)
     var = np.maximum(np.asarray(std, np.float32) ** 2 - NORMALIZER_EPS, 0.0)  # sqrt(var + eps) = Brax's std
     layers_j = tuple((jnp.asarray(k), jnp.asarray(b)) for k, b in layers)
-    return layers_j, jnp.asarray(mean, jnp.float32), jnp.asarray(var, jnp.float32), jnp.float32(OBS_CLIP)
+    return layers_j, jnp.asarray(mean, jnp.float32), jnp.asarray(var, jnp.float32), jnp.float32(OBS_CLIP), None
 
 
 def _conversion_error(make_policy: Any, params: tuple, converted: tuple, obs_dim: int) -> float:
@@ -163,7 +163,7 @@ def _conversion_error(make_policy: Any, params: tuple, converted: tuple, obs_dim
 
     obs = jax.random.normal(jax.random.PRNGKey(7), (256, obs_dim)) * 3.0
     theirs = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(0))[0]
-    layers, mean, var, clip = converted
+    layers, mean, var, clip, _ = converted
     ours = mlp_forward(layers, mean, var, float(clip), obs, jax.numpy)
     return float(np.max(np.abs(np.asarray(theirs) - np.asarray(ours))))
 

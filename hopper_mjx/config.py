@@ -496,6 +496,10 @@ class DDPGConfig:
     largest return exceeds critic_v_max is refused)."""
     critic_v_max: float = 110.0
     """Largest return the distributional critic represents."""
+    mirror_actor: bool = False
+    """The actor as the mean of itself over the robot's mirror images (x -> -x, y -> -y in the torso's frame:
+    sim.signals.MIRROR_FLIPS), so it prefers no direction and the drift of a learned foot-placement bias cannot
+    arise (docs/learning.md, 19); the normalizer sees every observation's mirror images too. False = the plain MLP."""
 
     def __post_init__(self) -> None:
         bounds = {
@@ -717,14 +721,14 @@ ROBUST = Config(
 )
 
 PRESETS: dict[str, Config] = {
-    # The README's first command: the paper's setting on MJX (~8 min on a 2-core CPU to its first 100% validation,
-    # up to ~20 min while it waits for one that also drifts <= 0.5 m: docs/learning.md, 8 and 16); leaves
-    # checkpoints, metrics and the best-validated policy. 5-step returns held validation from iteration ~200-300
-    # (one-step: ~400-500); a failed validation ends early and costs seconds, so it validates every 50 and
-    # stops at the first that every seed survives while drifting <= 0.5 m (the drift falls with training).
+    # The README's first command: the paper's setting on MJX; leaves checkpoints, metrics and the best-validated
+    # policy. 5-step returns held validation from iteration ~200-300 (one-step: ~400-500), and the mirrored actor
+    # (ddpg.mirror_actor) from ~100, drifting 0.1-0.3 m where the plain one drifted 0.4-5 m (docs/learning.md, 8, 16
+    # and 19); a failed validation ends early and costs seconds, so it validates every 50 and stops at the first
+    # that every seed survives while drifting <= 0.5 m.
     "quick": Config(
         env=PURE_ENV,
-        ddpg=dataclasses.replace(PURE_DDPG, n_step=5),
+        ddpg=dataclasses.replace(PURE_DDPG, n_step=5, mirror_actor=True),
         train=TrainConfig(
             lanes=128, iterations=800, stop_at_survival=1.0, stop_at_drift=0.5, **(VALIDATED | {"eval_every": 50})
         ),

@@ -13,6 +13,7 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from hopper_mjx import control as ctl
@@ -25,7 +26,16 @@ from hopper_mjx.sim.c_physics import CData, LaneData
 from hopper_mjx.sim.engine import mjx, mujoco
 from hopper_mjx.sim.physics import apply_inputs, check_lanes, lane_is_finite, lane_step
 from hopper_mjx.sim.robot import Robot, load_robot
-from hopper_mjx.sim.signals import OBS_DIM, Signals, has_fallen, in_obs_frame, policy_observation, read_signals
+from hopper_mjx.sim.signals import (
+    OBS_DIM,
+    OBS_NAMES,
+    Signals,
+    has_fallen,
+    in_obs_frame,
+    mirror_signs,
+    policy_observation,
+    read_signals,
+)
 
 ACTION_DIM = 2  # (T2, T3), each in [-1, 1], times env.action_scale N*m; env.thrust_correction adds a third (T1)
 IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
@@ -87,6 +97,19 @@ def action_scale(cfg: Config) -> tuple[float, ...]:
     the arm torque limit, and with env.thrust_correction the addition to T1."""
     arms = min(cfg.env.action_scale, cfg.controller.arm_torque_limit)
     return (arms, arms) + ((cfg.env.thrust_correction,) if cfg.env.action_dim == 3 else ())
+
+
+def action_names(cfg: Config) -> tuple[str, ...]:
+    """What each action sets, named as Table 1 names the torque it drives: T_2, T_3 and the addition to T_1."""
+    return ("T_2", "T_3") + (("T_1",) if cfg.env.action_dim == 3 else ())
+
+
+def actor_mirrors(cfg: Config) -> tuple[np.ndarray, np.ndarray] | None:
+    """With ddpg.mirror_actor, the (observation, action) signs of the robot's mirror images, (4, 24) and
+    (4, action_dim), that the actor averages over (signals.MIRROR_FLIPS); else None."""
+    if not cfg.ddpg.mirror_actor:
+        return None
+    return mirror_signs(OBS_NAMES), mirror_signs(action_names(cfg))
 
 
 class HopperEnv:

@@ -5,6 +5,8 @@ File format (read with allow_pickle=False):
     obs_mean, obs_var (obs_dim,), obs_clip ()         the running normalizer: clip((obs - mean) / sqrt(var + 1e-8))
     action_scale (action_dim,)                        N*m per unit action (torque = action * action_scale)
     obs_names (obs_dim,) str                          the observation order (Table 1)
+    mirror_obs (G, obs_dim), mirror_action (G, action_dim)   optional: a mirrored actor's sign tables; the action is
+                                                      the mean over the G images of signs_a * mlp(signs_o * x)
     metadata () str                                   JSON: config, command, git commit, MJCF sha256, training counters
 """
 
@@ -37,6 +39,7 @@ class NumpyPolicy:
     action_scale: np.ndarray
     obs_names: tuple[str, ...]
     metadata: dict[str, Any]
+    mirrors: tuple[np.ndarray, np.ndarray] | None = None  # (mirror_obs, mirror_action): a mirrored actor's signs
 
     @property
     def obs_dim(self) -> int:
@@ -62,6 +65,7 @@ class NumpyPolicy:
             raise PolicyFileError(f"{str(path)!r} is not a readable .npz policy: {first_line}") from None
         try:
             layers = sum(1 for k in arrays if k.startswith("kernel_"))
+            mirrored = "mirror_obs" in arrays or "mirror_action" in arrays
             kernels = tuple(arrays[f"kernel_{i}"].astype(np.float32) for i in range(layers))
             biases = tuple(arrays[f"bias_{i}"].astype(np.float32) for i in range(layers))
             policy = cls(
@@ -73,6 +77,9 @@ class NumpyPolicy:
                 action_scale=arrays["action_scale"].astype(np.float32),
                 obs_names=tuple(str(n) for n in arrays["obs_names"]),
                 metadata=json.loads(str(arrays["metadata"])),
+                mirrors=(arrays["mirror_obs"].astype(np.float32), arrays["mirror_action"].astype(np.float32))
+                if mirrored
+                else None,
             )
         except (KeyError, ValueError) as error:
             raise PolicyFileError(f"{str(path)!r} is not a hopper_mjx policy (missing or bad entry: {error})") from None
@@ -97,6 +104,16 @@ class NumpyPolicy:
         ):
             if vector.shape != (size,):
                 raise PolicyFileError(f"{str(path)!r}: {name} has shape {vector.shape}, expected ({size},)")
+        if self.mirrors is not None:
+            obs_signs, action_signs = self.mirrors
+            images = obs_signs.shape[0] if obs_signs.ndim == 2 else -1
+            if obs_signs.shape != (images, self.obs_dim) or action_signs.shape != (images, self.action_dim):
+                raise PolicyFileError(
+                    f"{str(path)!r}: mirror_obs {obs_signs.shape} and mirror_action {action_signs.shape} must be "
+                    f"(G, {self.obs_dim}) and (G, {self.action_dim}) for one G"
+                )
+            if not np.all(np.abs(obs_signs) == 1.0) or not np.all(np.abs(action_signs) == 1.0):
+                raise PolicyFileError(f"{str(path)!r}: the mirror tables must hold signs (+1 or -1) only")
         if len(self.obs_names) != self.obs_dim:
             raise PolicyFileError(f"{str(path)!r}: {len(self.obs_names)} observation names for {self.obs_dim} inputs")
 
@@ -107,7 +124,7 @@ class NumpyPolicy:
             raise ValueError(
                 f"observation must have shape ({self.obs_dim},) or (batch, {self.obs_dim}), got {obs.shape}"
             )
-        return mlp_forward(self.layers, self.obs_mean, self.obs_var, self.obs_clip, obs, np)
+        return mlp_forward(self.layers, self.obs_mean, self.obs_var, self.obs_clip, obs, np, self.mirrors)
 
     @property
     def layers(self) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
@@ -115,11 +132,21 @@ class NumpyPolicy:
 
 
 def mlp_forward(
-    layers: tuple[tuple[Any, Any], ...], obs_mean: Any, obs_var: Any, obs_clip: float, obs: Any, xp: Any
+    layers: tuple[tuple[Any, Any], ...],
+    obs_mean: Any,
+    obs_var: Any,
+    obs_clip: float,
+    obs: Any,
+    xp: Any,
+    mirrors: tuple[Any, Any] | None = None,
 ) -> Any:
-    """The actor's forward pass with array module `xp` (numpy here; jax.numpy inside a jitted evaluation)."""
+    """The actor's forward pass with array module `xp` (numpy here; jax.numpy inside a jitted evaluation); with
+    `mirrors` (observation signs [G, obs_dim], action signs [G, action_dim]), the mean over the mirror images,
+    as ddpg.networks.Actor computes it in training."""
     x = xp.clip((obs - obs_mean) / xp.sqrt(obs_var + NORMALIZER_EPS), -obs_clip, obs_clip)
+    if mirrors is not None:
+        x = x[..., None, :] * mirrors[0]  # [..., G, obs_dim]
     for i, (kernel, bias) in enumerate(layers):
         x = x @ kernel + bias
         x = xp.tanh(x) if i == len(layers) - 1 else xp.maximum(x, 0.0)
-    return x
+    return x if mirrors is None else xp.mean(x * mirrors[1], axis=-2)

@@ -288,6 +288,39 @@ def test_act_shapes_range_and_normalization():
     np.testing.assert_allclose(ddpg.act(state, obs), expected, rtol=1e-6)
 
 
+def test_a_mirrored_actor_mirrors_its_action_and_the_numpy_forward_computes_it():
+    """ddpg.mirror_actor: with the hopper's sign tables, mirroring a raw observation mirrors the action exactly, for
+    each of the 4 images, after the normalizer has merged mirrored data (a flipped feature's mean is 0); a plain
+    actor with the same weights does not; and NumPy's mlp_forward, which deploy and eval run, gives the same action."""
+    from hopper_mjx.ddpg.networks import actor_layers
+    from hopper_mjx.ddpg.normalizer import OBS_CLIP
+    from hopper_mjx.numpy_policy import mlp_forward
+    from hopper_mjx.sim.signals import OBS_DIM as HOPPER_OBS
+    from hopper_mjx.sim.signals import OBS_NAMES, mirror_signs
+
+    obs_signs, action_signs = mirror_signs(OBS_NAMES), mirror_signs(("T_2", "T_3"))
+    mirrored = make_ddpg(HOPPER_OBS, 2, SMALL_CFG, (obs_signs, action_signs))
+    plain = make_ddpg(HOPPER_OBS, 2, SMALL_CFG)
+    state = mirrored.init(jax.random.key(0))
+    # a random actor acting at full scale (the init's small last layer would hide a broken mirror in rounding)
+    params = jax.tree.map(lambda p: 3.0 * jax.random.normal(jax.random.key(4), p.shape), state.actor_params)
+    data = 1.0 + 2.0 * jax.random.normal(jax.random.key(1), (500, HOPPER_OBS))  # every feature off zero
+    state = state.replace(actor_params=params, normalizer=normalizer_update(state.normalizer, data, obs_signs))
+    flipped = np.asarray(obs_signs).min(axis=0) < 0
+    np.testing.assert_allclose(np.asarray(state.normalizer.mean)[flipped], 0.0, atol=1e-5)
+    obs = data[:16]
+    action = np.asarray(mirrored.act(state, obs))
+    assert np.abs(action).max() > 0.3
+    for g in range(4):
+        np.testing.assert_allclose(mirrored.act(state, obs * obs_signs[g]), action * action_signs[g], atol=1e-5)
+    assert np.abs(np.asarray(plain.act(state, obs * obs_signs[1])) - action * action_signs[1]).max() > 1e-2
+    layers, n, mirrors = actor_layers(jax.device_get(params)), state.normalizer, (obs_signs, action_signs)
+    numpy_action = mlp_forward(layers, n.mean, n.var, OBS_CLIP, np.asarray(obs), np, mirrors)
+    np.testing.assert_allclose(numpy_action, action, atol=1e-5)
+    one = mlp_forward(layers, n.mean, n.var, OBS_CLIP, np.asarray(obs[0]), np, mirrors)  # one observation
+    np.testing.assert_allclose(one, action[0], atol=1e-5)
+
+
 def test_critic_target_bootstraps_unless_terminated():
     # Hand computation: y = reward_scale * r + gamma * (1 - terminated) * next_q.
     y = critic_target(

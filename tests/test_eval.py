@@ -335,7 +335,7 @@ def test_the_rollouts_policy_inside_jax_is_the_numpy_policy(tmp_path):
     policy = ev.load_policy(path)
     params = ev.policy_params(policy)
     obs = rng.normal(0.0, 4.0, (64, OBS_DIM)).astype(np.float32)  # some past the clip of 5 standard deviations
-    inside = jax.jit(lambda p, o: mlp_forward(*p, o, jnp))(params, jnp.asarray(obs))
+    inside = jax.jit(lambda p, o: mlp_forward(*p[:4], o, jnp, p[4]))(params, jnp.asarray(obs))
     np.testing.assert_allclose(np.asarray(inside), policy(obs), atol=1e-5)  # float32 sums in another order
     assert np.abs(policy(obs)).max() > 0.5  # a policy that acts, not one near zero
 

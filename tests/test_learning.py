@@ -1,10 +1,10 @@
 """The main command learns: `python train.py` (the default preset, exactly as the quick start runs it) ends with a
 pure-DDPG policy (the actor alone sets the flight arm torques) that holds flat ground for 40 s in >= 90% of 32
-seeds that neither training nor its validation used.
+seeds that neither training nor its validation used, and hops in place there (the torso's path <= 0.5 m).
 
-Slow: the whole default run (7-9 minutes on 2 cores with a warm compilation cache on 2026-12-18, more on slower
-days: it stops at the first validation that every seed survives), then eval.py on 32 test seeds (>= 1,000,000) for
-40 s. The assertion is the survival rate, not a time.
+Slow: the whole default run (2.5 min on 2 cores from an empty compilation cache on 2026-12-24: it stops at the
+first validation that every seed survives within 0.5 m), then eval.py on 32 test seeds (>= 1,000,000) for 40 s.
+The assertions are the survival rate and the drift, not a time.
 """
 
 from __future__ import annotations
@@ -37,6 +37,9 @@ def test_the_default_preset_learns_to_hold_flat_ground(tmp_path: Path) -> None:
     out = tmp_path / "eval"
     _run("eval.py", "--policy", str(policy), "--scenario", "flat", "--seeds", "32", "--no-figures", "--out", str(out))
     (result,) = json.loads((out / "results.json").read_text())
-    print(f"default preset: flat ground 40 s, {result['survival_rate']:.0%} of 32 test seeds")
+    print(
+        f"default preset: flat ground 40 s, {result['survival_rate']:.0%} of 32 test seeds, {result['distance_m']:.2f} m"
+    )
     assert result["duration_s"] == 40.0 and result["seeds"] == 32
     assert result["survival_rate"] >= 0.9, result["per_lane"]
+    assert result["distance_m"] <= 0.5, f"the policy drifts {result['distance_m']:.2f} m over 40 s"

@@ -286,3 +286,65 @@ def test_4096_lanes_do_not_hang():
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-2000:]
     assert result.stdout.split()[-2:] == ["ok", "0"]
+
+
+def _mirrored_state(data: mujoco.MjData, ids, axis: str) -> tuple[np.ndarray, np.ndarray]:
+    """qpos, qvel of the robot mirrored through the world's y-z plane (axis 'x') or x-z plane ('y'): the position's
+    component along the axis flips, a rotation keeps its angle about the axis and reverses it about the other
+    two (quaternion (w, x, -y, -z) for 'x'), and the arm hinged about the other horizontal axis turns the other way."""
+    qpos, qvel = data.qpos.copy(), data.qvel.copy()
+    flip = 0 if axis == "x" else 1
+    others = [i for i in range(3) if i != flip]
+    qpos[flip] *= -1.0
+    qvel[flip] *= -1.0
+    qpos[[4 + i for i in others]] *= -1.0  # quaternion vector part
+    qvel[[3 + i for i in others]] *= -1.0  # body angular velocity
+    arm_qpos, arm_dof = (ids.arm1_qpos, ids.arm1_dof) if axis == "x" else (ids.arm2_qpos, ids.arm2_dof)
+    qpos[arm_qpos] *= -1.0
+    qvel[arm_dof] *= -1.0
+    return qpos, qvel
+
+
+def test_the_mirror_sign_table_matches_mujoco_c():
+    """signals.MIRROR_FLIPS against the C engine: the observation of a mirrored state (turned, tilted, moving, the
+    arms off centre) is the observation with the table's signs, under both mirrors; and stepping the mirrored state
+    under mirrored torques stays the mirror image through flight and a landing under the y mirror (the MJCF is
+    symmetric in y), while under the x mirror it parts within a step (the rhombus closes by joint equalities on
+    link 3's side), which is why MIRROR_FLIPS calls that one near."""
+    from hopper_mjx.sim.signals import OBS_NAMES, mirror_signs, policy_observation, read_signals
+
+    model = build_mj_model(RobotConfig(physics="mujoco-c"))
+    ids = lookup_ids(model)
+    start = mujoco.MjData(model)
+    quat = np.zeros(4)
+    mujoco.mju_euler2Quat(quat, np.array([0.05, -0.03, 0.7]), "xyz")
+    start.qpos[:7] = [0.1, -0.2, 0.4, *quat]
+    start.qvel[:6] = [0.3, -0.2, -0.5, 0.4, -0.6, 0.8]
+    start.qpos[[ids.arm1_qpos, ids.arm2_qpos]] = 0.3, -0.2
+    start.qvel[[ids.arm1_dof, ids.arm2_dof]] = 1.0, -0.5
+    ctrl = np.array([0.0, 0.4, -0.7])  # T1, T2, T3 N*m
+    signs = dict(zip("xy", mirror_signs(OBS_NAMES)[1:3], strict=True))
+    torque_signs = dict(zip("xy", mirror_signs(("T_1", "T_2", "T_3"))[1:3], strict=True))
+
+    def observe(data: mujoco.MjData) -> np.ndarray:
+        mujoco.mj_forward(model, data)
+        s = read_signals(ids, data)
+        return policy_observation(s, data.ctrl.copy(), np.zeros(3), np.array([1.0, 0, 0, 0]), "heading", "ground")
+
+    for axis in "xy":
+        original, mirrored = mujoco.MjData(model), mujoco.MjData(model)
+        original.qpos[:], original.qvel[:], original.ctrl[:] = start.qpos, start.qvel, ctrl
+        mirrored.qpos[:], mirrored.qvel[:] = _mirrored_state(original, ids, axis)
+        mirrored.ctrl[:] = ctrl * torque_signs[axis]
+        np.testing.assert_allclose(observe(mirrored), signs[axis] * observe(original), atol=1e-9)
+        worst, contacts = [], 0
+        for _ in range(150):  # 0.3 s: flight, the landing (~0.2 s) and stance
+            mujoco.mj_step(model, original)
+            mujoco.mj_step(model, mirrored)
+            contacts += original.ncon
+            worst.append(np.abs(observe(mirrored) - signs[axis] * observe(original)).max())
+        assert contacts > 0, "the episode must include a landing"
+        if axis == "y":  # exact in flight; the landing only amplifies float64 rounding (2e-5 by 0.3 s here)
+            assert max(worst[:20]) < 1e-12 and max(worst) < 1e-3, f"the y mirror parted: {max(worst):.2e}"
+        else:  # 8e-5 rad/s of the rhombus's rate after one step, ~7 after the landing
+            assert worst[0] > 1e-5, "the x mirror is exact: MIRROR_FLIPS's note is out of date"

@@ -291,6 +291,16 @@ def test_numpy_policy_matches_the_flax_actor(straight_run, tmp_path):
     policy = NumpyPolicy.load(path)
     assert np.abs(policy(np.asarray(obs)) - flax_actions).max() < 1e-5
     assert np.abs(policy(np.asarray(obs[0])) - flax_actions[0]).max() < 1e-5
+    assert cfg.ddpg.mirror_actor and policy.mirrors is not None  # the quick preset's actor, mirrored in the file too
+    obs_signs, action_signs = policy.mirrors
+    np.testing.assert_allclose(
+        policy(np.asarray(obs) * obs_signs[2]), policy(np.asarray(obs)) * action_signs[2], atol=1e-6
+    )
+    arrays = dict(np.load(path, allow_pickle=False))
+    for broken in ({"mirror_action": arrays["mirror_action"][:, :1]}, {"mirror_obs": 2.0 * arrays["mirror_obs"]}):
+        np.savez(tmp_path / "broken.npz", **(arrays | broken))
+        with pytest.raises(PolicyFileError, match="mirror"):
+            NumpyPolicy.load(tmp_path / "broken.npz")
     with pytest.raises(ValueError, match=r"observation must have shape \(24,\)"):
         policy(np.zeros(23))
     np.load(path, allow_pickle=False)  # nothing in the file needs pickle

@@ -20,7 +20,7 @@ import optax
 from flax import struct
 
 from hopper_mjx.config import DDPGConfig
-from hopper_mjx.ddpg.networks import Actor, Critic
+from hopper_mjx.ddpg.networks import Actor, Critic, static_mirrors
 from hopper_mjx.ddpg.normalizer import NormalizerState, normalize, normalizer_init
 
 Params = Any  # a flax parameter pytree
@@ -122,9 +122,11 @@ def copy_tree(tree: Params) -> Params:
     return jax.tree.map(jnp.array, tree)
 
 
-def ddpg_init(key: jax.Array, obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPGState:
+def ddpg_init(
+    key: jax.Array, obs_dim: int, action_dim: int, cfg: DDPGConfig, mirrors: tuple | None = None
+) -> DDPGState:
     """Fresh networks, targets equal to (copies of) them, zeroed optimizer state, empty normalizer."""
-    actor = Actor(hidden=tuple(cfg.actor_hidden), action_dim=action_dim)
+    actor = Actor(hidden=tuple(cfg.actor_hidden), action_dim=action_dim, mirrors=static_mirrors(mirrors))
     critic = Critic(hidden=tuple(cfg.critic_hidden), atoms=max(cfg.critic_atoms, 1))
     actor_key, critic_key = jax.random.split(key)
     dummy_obs = jnp.zeros((1, obs_dim), jnp.float32)
@@ -148,16 +150,17 @@ def ddpg_init(key: jax.Array, obs_dim: int, action_dim: int, cfg: DDPGConfig) ->
     )
 
 
-def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig) -> DDPG:
-    """Build init / act / update for these dimensions and hyper-parameters (all pure and jit-able)."""
-    actor = Actor(hidden=tuple(cfg.actor_hidden), action_dim=action_dim)
+def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig, mirrors: tuple | None = None) -> DDPG:
+    """Build init / act / update for these dimensions and hyper-parameters (all pure and jit-able); `mirrors`,
+    the (observation, action) sign tables of a mirrored actor (networks.Actor.mirrors), or None."""
+    actor = Actor(hidden=tuple(cfg.actor_hidden), action_dim=action_dim, mirrors=static_mirrors(mirrors))
     critic = Critic(hidden=tuple(cfg.critic_hidden), atoms=max(cfg.critic_atoms, 1))
     actor_opt, critic_opt = _optimizers(cfg)
     distributional = cfg.critic_atoms > 0
     support = jnp.linspace(cfg.critic_v_min, cfg.critic_v_max, max(cfg.critic_atoms, 2))  # [atoms] returns
 
     def init(key: jax.Array) -> DDPGState:
-        return ddpg_init(key, obs_dim, action_dim, cfg)
+        return ddpg_init(key, obs_dim, action_dim, cfg, mirrors)
 
     def act(state: DDPGState, obs: jax.Array) -> jax.Array:
         """Deterministic action mu(normalize(obs)); obs [obs_dim] or [B, obs_dim] -> [action_dim] or [B, action_dim]."""

@@ -13,6 +13,8 @@ import jax
 import jax.numpy as jnp
 from flax import linen as nn
 
+Mirrors = tuple[tuple[tuple[float, ...], ...], tuple[tuple[float, ...], ...]]  # static (hashable) sign tables
+
 FINAL_INIT_SCALE = 3e-3
 """Final-layer weights and biases are drawn from U(-3e-3, 3e-3) so the first actions and Q values are near 0."""
 
@@ -31,16 +33,19 @@ class Actor(nn.Module):
 
     hidden: tuple[int, ...]
     action_dim: int
+    mirrors: Mirrors | None = None
+    """(observation signs [G, obs_dim], action signs [G, action_dim]) of G mirror images: the action is the mean of
+    the MLP's over them, each mapped back, so mirroring the observation mirrors the action (ddpg.mirror_actor)."""
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
         """obs [..., obs_dim] (normalized) -> action [..., action_dim] in [-1, 1]."""
-        x = obs
+        x = obs if self.mirrors is None else obs[..., None, :] * jnp.asarray(self.mirrors[0])  # [..., G, obs_dim]
         for width in self.hidden:
             x = nn.relu(nn.Dense(width)(x))
         init = symmetric_uniform(FINAL_INIT_SCALE)
-        x = nn.Dense(self.action_dim, kernel_init=init, bias_init=init)(x)
-        return jnp.tanh(x)
+        x = jnp.tanh(nn.Dense(self.action_dim, kernel_init=init, bias_init=init)(x))
+        return x if self.mirrors is None else jnp.mean(x * jnp.asarray(self.mirrors[1]), axis=-2)
 
 
 class Critic(nn.Module):
@@ -61,6 +66,14 @@ class Critic(nn.Module):
         init = symmetric_uniform(FINAL_INIT_SCALE)
         q = nn.Dense(self.atoms, kernel_init=init, bias_init=init)(x)
         return q[..., 0] if self.atoms == 1 else q
+
+
+def static_mirrors(mirrors: tuple | None) -> Mirrors | None:
+    """Sign arrays as nested tuples, the hashable form a Flax module's field needs."""
+    if mirrors is None:
+        return None
+    obs_signs, action_signs = (tuple(tuple(float(v) for v in row) for row in signs) for signs in mirrors)
+    return obs_signs, action_signs
 
 
 def actor_layers(actor_params: dict) -> list[tuple[jax.Array, jax.Array]]:

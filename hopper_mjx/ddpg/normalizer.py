@@ -31,13 +31,19 @@ def normalizer_init(obs_dim: int) -> NormalizerState:
     )
 
 
-def normalizer_update(state: NormalizerState, batch: jax.Array) -> NormalizerState:
+def normalizer_update(
+    state: NormalizerState, batch: jax.Array, mirror_signs: jax.Array | None = None
+) -> NormalizerState:
     """Merge a batch [..., obs_dim] (any leading dims, at least one row) into the running statistics.
 
-    Exact: after any sequence of updates, mean/var equal those of all rows seen, up to rounding.
+    Exact: after any sequence of updates, mean/var equal those of all rows seen, up to rounding. With
+    `mirror_signs` [G, obs_dim] every row is merged with its G sign-flipped images, so a flipped feature's mean
+    is 0 and normalizing commutes with the flips (what a mirrored actor needs: networks.Actor.mirrors).
     """
     obs_dim = state.mean.shape[-1]
     rows = jnp.reshape(batch, (-1, obs_dim)).astype(jnp.float32)
+    if mirror_signs is not None:
+        rows = jnp.reshape(rows[None] * jnp.asarray(mirror_signs, jnp.float32)[:, None, :], (-1, obs_dim))
     n_batch = rows.shape[0]
     if n_batch == 0:  # static shape, not a traced value
         raise ValueError("normalizer_update needs at least one observation")

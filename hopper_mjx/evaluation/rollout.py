@@ -75,8 +75,8 @@ def get_rollout(cfg: Config, lanes: int, record: int = RECORD_LANES) -> Rollout:
     def act(params: tuple | None, obs: jax.Array) -> jax.Array:
         if params is None:  # 'none' / 'baseline': the env ignores the action
             return jnp.zeros((lanes, env.action_dim))
-        layers, mean, var, clip = params
-        return mlp_forward(layers, mean, var, clip, obs, jnp)
+        layers, mean, var, clip, mirrors = params
+        return mlp_forward(layers, mean, var, clip, obs, jnp, mirrors)
 
     def reset(seeds: jax.Array, schedule: dist.Schedule) -> tuple:
         keys = jax.vmap(jax.random.PRNGKey)(seeds)

@@ -127,4 +127,5 @@ def policy_params(policy: NumpyPolicy | None) -> tuple | None:
     if policy is None:
         return None
     layers = tuple((jnp.asarray(k), jnp.asarray(b)) for k, b in policy.layers)
-    return layers, jnp.asarray(policy.obs_mean), jnp.asarray(policy.obs_var), jnp.float32(policy.obs_clip)
+    mirrors = None if policy.mirrors is None else tuple(jnp.asarray(signs) for signs in policy.mirrors)
+    return layers, jnp.asarray(policy.obs_mean), jnp.asarray(policy.obs_var), jnp.float32(policy.obs_clip), mirrors

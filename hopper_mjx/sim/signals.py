@@ -10,6 +10,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+import numpy as np
+
 from hopper_mjx.arrays import namespace
 from hopper_mjx.sim.ground import height_above_ground
 from hopper_mjx.sim.model import RobotIds
@@ -49,6 +51,22 @@ OBSERVATIONS: tuple[tuple[str, str, str], ...] = (
 OBS_NAMES: tuple[str, ...] = tuple(name for name, _, _ in OBSERVATIONS)
 OBS_UNITS: tuple[str, ...] = tuple(unit for _, unit, _ in OBSERVATIONS)
 OBS_DIM = len(OBSERVATIONS)
+
+# What changes sign when the robot is mirrored through the torso's y-z plane (x -> -x) or its x-z plane (y -> -y):
+# velocities along the mirrored axis, and angles and rates about the other horizontal axis and about z (rotations
+# are axial vectors); the torques are named as observed (T_1 four-link, T_2 arm 1 about y, T_3 arm 2 about x). The
+# MJCF is exactly symmetric under the y mirror; under the x mirror only nearly, since the rhombus closes by joint
+# equalities with the shank hanging from link 3's side (tests/test_model.py measures both).
+MIRROR_FLIPS: dict[str, tuple[str, ...]] = {
+    "x": ("V_b_x", "V_t_x", "W_b_z", "A_l_y", "W_l_y", "A_a1_y", "T_2", "A_a1"),
+    "y": ("V_b_y", "V_t_y", "W_b_z", "A_l_x", "W_l_x", "A_a2_x", "T_3", "A_a2"),
+}
+
+
+def mirror_signs(names: tuple[str, ...]) -> np.ndarray:
+    """(4, len(names)) float32 signs of the named signals under the mirror group: no mirror, x, y, both."""
+    flips = {axis: np.array([-1.0 if n in MIRROR_FLIPS[axis] else 1.0 for n in names]) for axis in "xy"}
+    return np.stack([np.ones(len(names)), flips["x"], flips["y"], flips["x"] * flips["y"]]).astype(np.float32)
 
 
 @dataclasses.dataclass(frozen=True)

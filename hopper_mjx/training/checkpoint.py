@@ -17,7 +17,7 @@ from hopper_mjx.config import Config, ConfigError, config_to_dict, load_run_conf
 from hopper_mjx.ddpg.learner import deployed_actor
 from hopper_mjx.ddpg.networks import actor_layers
 from hopper_mjx.ddpg.normalizer import OBS_CLIP, NormalizerState
-from hopper_mjx.env import action_scale
+from hopper_mjx.env import action_scale, actor_mirrors
 from hopper_mjx.numpy_policy import NumpyPolicy
 from hopper_mjx.sim.robot import model_sha256
 from hopper_mjx.sim.signals import OBS_NAMES
@@ -183,6 +183,9 @@ def export_policy(
         obs_names=np.asarray(OBS_NAMES),
         metadata=np.asarray(json.dumps(metadata)),
     )
+    mirrors = actor_mirrors(cfg)
+    if mirrors is not None:
+        arrays.update(mirror_obs=mirrors[0], mirror_action=mirrors[1])
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp.npz")

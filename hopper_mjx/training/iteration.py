@@ -38,7 +38,7 @@ from hopper_mjx.ddpg import (
     replay_insert,
     replay_sample,
 )
-from hopper_mjx.env import EnvState, HopperEnv
+from hopper_mjx.env import EnvState, HopperEnv, actor_mirrors
 from hopper_mjx.memory import check_fits, tree_bytes
 from hopper_mjx.training import parallel
 
@@ -82,7 +82,8 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
             "train it on one device (--devices 1)"
         )
     env = env or HopperEnv(cfg)
-    ddpg = make_ddpg(env.obs_dim, env.action_dim, cfg.ddpg)
+    mirrors = actor_mirrors(cfg)
+    ddpg = make_ddpg(env.obs_dim, env.action_dim, cfg.ddpg, mirrors)
     tcfg, dcfg = cfg.train, cfg.ddpg
     lanes = tcfg.lanes
     capacity = max(dcfg.buffer_size, lanes * tcfg.env_steps_per_iter)
@@ -148,7 +149,9 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
             transitions, valid = n_step_transitions(transitions, done, valid, dcfg.gamma, dcfg.n_step)
         flat = jax.tree.map(lambda x: x.reshape((-1, *x.shape[2:])), transitions)
         flat_valid = valid.reshape(-1)
-        learner = state.ddpg.replace(normalizer=normalizer_update(state.ddpg.normalizer, flat.obs))
+        learner = state.ddpg.replace(
+            normalizer=normalizer_update(state.ddpg.normalizer, flat.obs, None if mirrors is None else mirrors[0])
+        )
         replay = replay_insert(state.replay, flat, valid=flat_valid)
         if tcfg.updates_per_iter > 0:
             shapes = jax.eval_shape(learn, learner, replay, k_learn)[1]

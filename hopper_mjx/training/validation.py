@@ -17,9 +17,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from hopper_mjx import evaluation as ev
-from hopper_mjx.config import Config, ConfigError, DDPGConfig
+from hopper_mjx.config import Config, ConfigError
 from hopper_mjx.ddpg import DDPGState, actor_layers, deployed_actor
 from hopper_mjx.ddpg.normalizer import OBS_CLIP
+from hopper_mjx.env import actor_mirrors
 from hopper_mjx.evaluation.scenarios import SCENARIOS
 
 VALIDATION_SEED = 2_000_000  # validation seeds: never training's (0 up) nor the test tables' (1,000,000 up)
@@ -46,11 +47,13 @@ class Validation:
         }
 
 
-def learner_policy_params(learner: DDPGState, cfg: DDPGConfig) -> tuple:
+def learner_policy_params(learner: DDPGState, cfg: Config) -> tuple:
     """The deployed actor and the normalizer of a learner as the rollout's policy parameters (host copies)."""
-    host = jax.device_get((deployed_actor(learner, cfg), learner.normalizer))
+    host = jax.device_get((deployed_actor(learner, cfg.ddpg), learner.normalizer))
     layers = tuple((jnp.asarray(k), jnp.asarray(b)) for k, b in actor_layers(host[0]))
-    return layers, jnp.asarray(host[1].mean), jnp.asarray(host[1].var), jnp.float32(OBS_CLIP)
+    mirrors = actor_mirrors(cfg)
+    mirrors = None if mirrors is None else tuple(jnp.asarray(signs) for signs in mirrors)
+    return layers, jnp.asarray(host[1].mean), jnp.asarray(host[1].var), jnp.float32(OBS_CLIP), mirrors
 
 
 class Validator:
@@ -63,7 +66,7 @@ class Validator:
             ev.check_seeds(VALIDATION_SEED, tcfg.eval_seeds)
         except ev.EvalError as error:
             raise ConfigError(f"validation (train.eval_*): {error}") from None
-        self.cfg, self.ddpg = eval_cfg, cfg.ddpg
+        self.cfg, self.trained = eval_cfg, cfg
         self.seeds = tcfg.eval_seeds
         self.scenario = SCENARIOS.get(tcfg.eval_scenario)
         sweeps = ("sweep", "random_sweep")  # many rollouts and a force, not one survival rate
@@ -72,10 +75,11 @@ class Validator:
             raise ConfigError(f"train.eval_scenario must be one of {choices}, got {tcfg.eval_scenario!r}")
 
     def __call__(self, learner: DDPGState, iteration: int) -> Validation:
-        return self.run(learner_policy_params(learner, self.ddpg), iteration)
+        return self.run(learner_policy_params(learner, self.trained), iteration)
 
     def run(self, params: tuple, iteration: int) -> Validation:
-        """Validate any actor given as the rollout's policy parameters (layers, obs mean, obs var, obs clip):
+        """Validate any actor given as the rollout's policy parameters (layers, obs mean, obs var, obs clip,
+        mirrors or None):
         benchmarks/time_to_target.py validates Brax's PPO and SAC actors with the same seeds and rollout."""
         start = time.perf_counter()
         evaluator = ev.Evaluator(self.cfg, self.seeds, params, record=1, batch=self.seeds)  # compiles once

@@ -318,21 +318,27 @@ def test_policy_runs_inside_jax_like_the_numpy_policy(tmp_path, capsys):
     np.testing.assert_allclose(trace.torques[0, flight, 1:], expected, atol=1e-4)
 
 
-def test_the_rollouts_policy_inside_jax_is_the_numpy_policy(tmp_path):
+@pytest.mark.parametrize("mirrored", [False, True])
+def test_the_rollouts_policy_inside_jax_is_the_numpy_policy(tmp_path, mirrored):
     """What the compiled rollout evaluates for a policy (its weights as `policy_params`, through mlp_forward in
-    jax.numpy under jit) equals NumpyPolicy on the same observations, clipped ones included. Fast stand-in for the
-    slow test_policy_runs_inside_jax_like_the_numpy_policy, which runs it through eval.py."""
+    jax.numpy under jit) equals NumpyPolicy on the same observations, clipped ones included, for a plain and a
+    mirrored actor (sign tables in the file). Fast stand-in for the slow
+    test_policy_runs_inside_jax_like_the_numpy_policy, which runs it through eval.py."""
     import jax
     import jax.numpy as jnp
 
     from hopper_mjx.numpy_policy import mlp_forward
+    from hopper_mjx.sim.signals import mirror_signs
 
     path, rng = write_policy(tmp_path / "policy.npz", hidden=16, seed=3), np.random.default_rng(5)
     arrays = dict(np.load(path, allow_pickle=False))
     arrays["obs_mean"] = rng.normal(0.0, 1.0, OBS_DIM).astype(np.float32)  # a normalizer that is not the identity
     arrays["obs_var"] = rng.uniform(0.2, 4.0, OBS_DIM).astype(np.float32)
+    if mirrored:
+        arrays |= {"mirror_obs": mirror_signs(OBS_NAMES), "mirror_action": mirror_signs(("T_2", "T_3"))}
     np.savez(path, **arrays)
     policy = ev.load_policy(path)
+    assert (policy.mirrors is not None) == mirrored
     params = ev.policy_params(policy)
     obs = rng.normal(0.0, 4.0, (64, OBS_DIM)).astype(np.float32)  # some past the clip of 5 standard deviations
     inside = jax.jit(lambda p, o: mlp_forward(*p[:4], o, jnp, p[4]))(params, jnp.asarray(obs))

@@ -752,9 +752,13 @@ PRESETS: dict[str, Config] = {
     ),
     "robust": ROBUST,
     # policies/beyond.npz: the robust preset with a third output, up to 36 N*m added to the jump PD's thrust T1 in
-    # every phase (env.thrust_correction), learned from scratch by the same DDPG; the recipe chooses it on pushes at
-    # any moment of the hop (issue 45, item 3; docs/learning.md, 17).
-    "beyond": dataclasses.replace(ROBUST, env=dataclasses.replace(PURE_ENV, thrust_correction=36.0)),
+    # every phase (env.thrust_correction), learned from scratch by the same DDPG with the mirrored actor; the recipe
+    # chooses it on pushes at any moment of the hop (issue 45, item 3; docs/learning.md, 17 and 19).
+    "beyond": dataclasses.replace(
+        ROBUST,
+        env=dataclasses.replace(PURE_ENV, thrust_correction=36.0),
+        ddpg=dataclasses.replace(ROBUST.ddpg, mirror_actor=True),
+    ),
 }
 
 

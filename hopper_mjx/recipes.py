@@ -115,7 +115,7 @@ RECIPES: dict[str, Recipe] = {
             "that hop in place",
             (
                 _train("beyond"),
-                _select("push_any36,push_random,push32_dirs", "--steps", "200,225,250,275,300"),
+                _select("push_any36,push_random,push32_dirs", "--steps", "100,125,150,175,200,225,250,275,300"),
                 EVALUATE,
             ),
         ),

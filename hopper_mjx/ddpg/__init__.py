@@ -1,7 +1,6 @@
 """DDPG for the hopper: networks, observation normalizer, device replay buffer, n-step returns, exploration noise,
 learner."""
 
-import hopper_mjx.threefry  # noqa: F401 -- random draws lowered without a loop on the CPU, the same bits
 from hopper_mjx.ddpg.learner import (
     DDPG,
     DDPGState,

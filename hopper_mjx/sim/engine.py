@@ -9,7 +9,6 @@ from __future__ import annotations
 import contextlib
 import io
 
-import hopper_mjx.threefry  # noqa: F401 -- random draws lowered without a loop on the CPU, the same bits
 from hopper_mjx.versions import check_versions
 
 VERSIONS = check_versions()  # raises hopper_mjx.versions.EngineVersionError on a mismatched pair

@@ -16,6 +16,8 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import os
+import platform
 import subprocess
 import sys
 import time
@@ -27,6 +29,11 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 MODEL = "models/hopper.xml"
+# XLA compiles for the host's CPU, so its instruction set changes how floats round and, over a training run, the
+# weights: on one host, capping it at AVX (below this machine's AVX2) changed 131 of 164 leaves of the robust
+# recipe's learner after 25 iterations. The recipes pin it to AVX2 (what x86 CPUs of the last decade have), so a
+# host with AVX-512 compiles the same instructions as one without (not measured on such a host here).
+ISA_FLAG = "--xla_cpu_max_isa=AVX2"
 
 
 class RecipeError(RuntimeError):
@@ -123,6 +130,29 @@ RECIPES: dict[str, Recipe] = {
 }
 
 
+def stage_env(environ: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment a stage runs in: this one, with XLA's CPU instruction set pinned (ISA_FLAG) on x86.
+
+    A max_isa the user set in XLA_FLAGS is refused: the committed policies were made under the pin."""
+    environ = dict(os.environ if environ is None else environ)
+    flags = environ.get("XLA_FLAGS", "")
+    if "--xla_cpu_max_isa" in flags and ISA_FLAG not in flags.split():
+        raise RecipeError(f"XLA_FLAGS sets --xla_cpu_max_isa; the recipes pin {ISA_FLAG} (unset yours to run one)")
+    if platform.machine().lower() in ("x86_64", "amd64") and ISA_FLAG not in flags.split():
+        environ["XLA_FLAGS"] = f"{flags} {ISA_FLAG}".strip()
+    return environ
+
+
+def machine() -> dict[str, str]:
+    """The host a policy was made on: bit-for-bit regeneration holds for the same instruction set (ISA_FLAG)."""
+    cpu = ""
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file():
+        cpu = next((line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines()
+                    if line.startswith("model name")), "")  # fmt: skip
+    return {"arch": platform.machine(), "cpu": cpu, "xla_flags": stage_env().get("XLA_FLAGS", "")}
+
+
 def sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -134,6 +164,7 @@ def record(recipe: Recipe, run: Path) -> dict:
         "command": recipe.command,
         "stages": {s.name: s.shown(run) for s in recipe.stages},
         "inputs": {path: sha256(REPO / path) for path in recipe.inputs},
+        "machine": machine(),
     }
 
 
@@ -153,6 +184,7 @@ def run(recipe: Recipe, run_dir: Path, log: Callable[[str], None] = print) -> di
     missing = [p for p in ("train.py", "eval.py", *recipe.inputs) if not (REPO / p).is_file()]
     if missing:
         raise RecipeError(f"recipes run from a clone of the repository; {', '.join(missing)} not found in {REPO}")
+    env = stage_env()
     run_dir.mkdir(parents=True, exist_ok=True)
     times: dict[str, float] = {}
     for n, stage in enumerate(recipe.stages, 1):
@@ -164,7 +196,7 @@ def run(recipe: Recipe, run_dir: Path, log: Callable[[str], None] = print) -> di
         interrupted = bool(stage.started) and (run_dir / stage.started).exists()
         log(f"{head}{' (resuming)' if interrupted else ''}: {stage.shown(run_dir)}")
         start = time.perf_counter()
-        code = subprocess.run(stage.argv(run_dir, interrupted), cwd=REPO).returncode
+        code = subprocess.run(stage.argv(run_dir, interrupted), cwd=REPO, env=env).returncode
         times[stage.name] = time.perf_counter() - start
         if code != 0 or not (run_dir / stage.done).exists():
             raise RecipeError(

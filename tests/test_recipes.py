@@ -94,6 +94,23 @@ def test_the_list_names_every_recipe_and_an_unknown_one_is_refused():
     assert json.loads(json.dumps(recipes.record(recipes.RECIPES["paper"], REPO / "runs")))["name"] == "paper"
 
 
+def test_the_stages_run_with_xlas_cpu_instruction_set_pinned_and_a_conflicting_pin_is_refused(monkeypatch, tmp_path):
+    monkeypatch.setattr(recipes.platform, "machine", lambda: "x86_64")
+    env = recipes.stage_env({"XLA_FLAGS": "--xla_force_host_platform_device_count=2", "HOME": "/h"})
+    assert env["XLA_FLAGS"] == f"--xla_force_host_platform_device_count=2 {recipes.ISA_FLAG}" and env["HOME"] == "/h"
+    assert recipes.stage_env({"XLA_FLAGS": recipes.ISA_FLAG})["XLA_FLAGS"] == recipes.ISA_FLAG  # not twice
+    with pytest.raises(recipes.RecipeError, match="XLA_FLAGS sets --xla_cpu_max_isa"):
+        recipes.stage_env({"XLA_FLAGS": "--xla_cpu_max_isa=AVX512F"})
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    code = "import os, sys; open(sys.argv[1], 'w').write(os.environ['XLA_FLAGS'])"
+    shows = recipes.Recipe("toy", "a toy", (recipes.Stage("train", ("-c", code, "{run}/flags"), done="flags"),))
+    recipes.run(shows, tmp_path, lambda line: None)
+    assert (tmp_path / "flags").read_text() == recipes.ISA_FLAG  # what a stage's own process sees
+    assert recipes.machine()["xla_flags"] == recipes.ISA_FLAG
+    monkeypatch.setattr(recipes.platform, "machine", lambda: "arm64")  # the flag's values are x86's
+    assert "XLA_FLAGS" not in recipes.stage_env({})
+
+
 COMMITTED = sorted((REPO / "policies").glob("*.npz"))
 
 
@@ -110,6 +127,7 @@ def test_every_committed_policy_names_the_recipe_that_regenerates_it_from_the_re
     for file, digest in meta["recipe"]["inputs"].items():
         assert file in tracked and recipes.sha256(REPO / file) == digest, file
     assert meta["model_sha256"] == recipes.sha256(REPO / recipes.MODEL)
+    assert recipes.ISA_FLAG in meta["recipe"]["machine"]["xla_flags"].split()  # made under the pin
 
 
 @pytest.mark.slow  # compiles a tiny paper-preset training step in a subprocess (~2-4 min on 2 cores)
@@ -136,3 +154,22 @@ def test_a_recipes_first_stage_runs_from_an_empty_directory_and_resumes(tmp_path
     (run_dir / "train" / "policy.npz").unlink()
     recipes.run(recipe, run_dir, lines.append)
     assert "(resuming)" in lines[-2] and (run_dir / "train" / "policy.npz").is_file()
+
+
+@pytest.mark.slow  # trains each recipe to its chosen checkpoint: ~4 (paper), ~9 (robust), ~5 (beyond) min on 2 cores
+@pytest.mark.parametrize("path", COMMITTED, ids=lambda p: p.name)
+def test_the_recipes_training_retraces_the_committed_policy_bit_for_bit(path, tmp_path):
+    """The committed file is its recipe's output: the training stage as committed, run to the checkpoint the
+    selection chose (validation off: it reads the learner, never changes it), exports the same arrays to the
+    last bit. Code that only moves float rounding fails this, as does another instruction set (recipes.ISA_FLAG)."""
+    meta = NumpyPolicy.load(path).metadata
+    train = recipes.RECIPES[path.stem].stages[0]
+    step = meta["selection"]["iteration"]
+    args = [*train.argv(tmp_path, False), "--train.iterations", str(step), "--train.eval-every", "0", "--no-progress"]
+    done = subprocess.run(args, cwd=REPO, env=recipes.stage_env(), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    made, committed = np.load(tmp_path / "train" / "policy.npz"), np.load(path)
+    assert set(made.files) == set(committed.files)
+    differ = [k for k in committed.files if k != "metadata" and not np.array_equal(made[k], committed[k])]
+    here, there = recipes.machine(), meta["recipe"].get("machine")
+    assert not differ, f"{path.name}: {differ} differ from its recipe's training here ({here}; made on {there})"

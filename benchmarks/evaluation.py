@@ -11,7 +11,8 @@ that `python -m benchmarks.render` writes into README.md and docs/evaluation.md.
 With --scenario, eval.py runs those scenarios alone and their entries replace (or join, in eval.py's order) the
 ones in eval_<name>.json; the file's `added` list says which entries were measured when, by which command.
 
-Each file records the eval.py command, the machine and versions, the MJCF's sha256, the commit, and for a
+eval.py runs with XLA's CPU instruction set pinned as the recipes pin it (`hopper_mjx.recipes.ISA_FLAG`). Each file
+records the eval.py command, the machine and versions, the MJCF's sha256, the commit, and for a
 policy the sha256 of the policy file; with --from, also when eval.py wrote the results it was made from.
 """
 
@@ -20,6 +21,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import os
 import subprocess
 import sys
 import time
@@ -27,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.harness import REPO, RESULTS_DIR, machine_info, write_results
+from hopper_mjx.recipes import RecipeError, stage_env
 
 SEEDS, QUICK_SEEDS = 100, 8
 # file name -> (column name in the table, eval.py flags)
@@ -106,6 +109,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help=f"{QUICK_SEEDS} seeds each (a smoke run, not for quoting)")
     parser.add_argument("--scenario", help="comma-separated scenarios to measure and merge into the kept files")
     args = parser.parse_args(argv)
+    try:  # eval.py under the recipes' pinned instruction set, so a column equals its recipe's test stage
+        os.environ.update(stage_env())
+    except RecipeError as error:
+        parser.error(str(error))
     if args.scenario:
         for name in args.only or list(RUNS):
             out_dirs = []

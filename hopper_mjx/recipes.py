@@ -30,9 +30,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 MODEL = "models/hopper.xml"
 # XLA compiles for the host's CPU, so its instruction set changes how floats round and, over a training run, the
-# weights: on one host, capping it at AVX (below this machine's AVX2) changed 131 of 164 leaves of the robust
-# recipe's learner after 25 iterations. The recipes pin it to AVX2 (what x86 CPUs of the last decade have), so a
-# host with AVX-512 compiles the same instructions as one without (not measured on such a host here).
+# weights: here (AVX2), capping it at AVX changed 80 of the robust recipe's 84 learner arrays after 25 iterations.
+# The recipes pin it to AVX2 (x86 CPUs of the last decade have it), so that a host with AVX-512 compiles for the
+# same instructions (whether that is enough there is not measured: docs/results.md).
 ISA_FLAG = "--xla_cpu_max_isa=AVX2"
 
 

@@ -7,6 +7,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from benchmarks import harness, render
@@ -212,3 +213,32 @@ def test_scenarios_measured_later_join_the_kept_results_in_evals_order(tmp_path,
         added["scenarios"] == ["push_any36", "flat"] and "machine" in added and merged["machine"] == {"date_utc": "old"}
     )
     assert added["commands"][0] == "python eval.py --policy policies/paper.npz --scenario push_any36 --seeds 100"
+
+
+def test_the_limit_search_adds_each_knot_for_its_50_ms_from_the_delay_on_and_refits_on_the_best() -> None:
+    from benchmarks import limit
+
+    # the push begins LEAD_STEPS = 10 control steps after the copy; with one step of delay the first knot acts at
+    # step 11-15, the second at 16-20; 3 knots end after step 25
+    k, on = limit.knot_at(np.arange(28), delay=1, knots=3)
+    assert on.tolist() == [False] * 11 + [True] * 15 + [False] * 2
+    assert k[11:26].tolist() == [0] * 5 + [1] * 5 + [2] * 5
+    samples = np.array([[0.0], [1.0], [2.0], [3.0], [10.0]])
+    mean, spread = limit.refit(samples, score=np.array([0.0, 5.0, 4.0, 1.0, -1.0]), elite=0.4, floor=0.05)
+    assert mean.tolist() == [1.5] and spread.tolist() == [0.5]  # the two best: 1 and 2
+    _, floored = limit.refit(samples[:2] * 0 + 1.0, np.array([1.0, 2.0]), elite=0.1, floor=0.05)
+    assert floored.tolist() == [0.05]
+
+
+def test_the_limit_search_refuses_a_scenario_without_one_push_and_a_missing_policy(capsys) -> None:
+    from benchmarks import limit
+
+    for argv, message in (
+        (["--scenario", "drop3"], "has no push"),
+        (["--scenario", "push_sweep"], "one push per seed"),
+        (["--policy", "nope.npz"], "no policy file nope.npz"),
+        (["--samples", "1"], "--samples must be >= 2"),
+    ):
+        with pytest.raises(SystemExit):
+            limit.main(argv)
+        assert message in capsys.readouterr().err

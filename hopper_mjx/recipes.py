@@ -144,13 +144,19 @@ def stage_env(environ: dict[str, str] | None = None) -> dict[str, str]:
 
 
 def machine() -> dict[str, str]:
-    """The host a policy was made on: bit-for-bit regeneration holds for the same instruction set (ISA_FLAG)."""
-    cpu = ""
+    """The host a policy was made on: bit-for-bit regeneration holds on the same kind (docs/results.md)."""
+    info = {}
     cpuinfo = Path("/proc/cpuinfo")
     if cpuinfo.is_file():
-        cpu = next((line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines()
-                    if line.startswith("model name")), "")  # fmt: skip
-    return {"arch": platform.machine(), "cpu": cpu, "xla_flags": stage_env().get("XLA_FLAGS", "")}
+        for line in cpuinfo.read_text().splitlines():
+            key, _, value = line.partition(":")
+            info.setdefault(key.strip(), value.strip())
+    flags = set(info.get("flags", "").split())
+    isa = next((name for flag, name in (("avx512f", "AVX-512"), ("avx2", "AVX2"), ("avx", "AVX")) if flag in flags), "")
+    cpu = info.get("model name", "")
+    if "cpu family" in info:
+        cpu += f" (family {info['cpu family']}, model {info.get('model', '?')})"
+    return {"arch": platform.machine(), "cpu": cpu, "isa": isa, "xla_flags": stage_env().get("XLA_FLAGS", "")}
 
 
 def sha256(path: Path) -> str:

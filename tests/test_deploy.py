@@ -56,9 +56,11 @@ def _to_float32(data: mujoco.MjData) -> None:
     data.time = float(np.float32(data.time))
 
 
-def test_torques_equal_the_envs_on_mujoco_c_over_2s(paper):
+@pytest.mark.parametrize("name", ["paper.npz", "beyond.npz"])
+def test_torques_equal_the_envs_on_mujoco_c_over_2s(name):
     """Every control step starts from the env's state (float32, as the mujoco-c backend carries it), so the
-    comparison sees the controller, not the divergence of two float roundings over a chaotic 2 s."""
+    comparison sees the controller, not the divergence of two float roundings over a chaotic 2 s. beyond.npz
+    brings what paper.npz does not: a mirrored actor and a third output added to the jump PD's thrust."""
     import jax
     import jax.numpy as jnp
 
@@ -66,7 +68,9 @@ def test_torques_equal_the_envs_on_mujoco_c_over_2s(paper):
     from hopper_mjx.env import HopperEnv
     from hopper_mjx.evaluation.setup import eval_config
 
-    policy, cfg = paper
+    policy = NumpyPolicy.load(REPO / "policies" / name)
+    cfg = controller_config(policy)
+    assert (policy.mirrors is not None, cfg.env.thrust_correction > 0) == ((name == "beyond.npz"),) * 2
     assert cfg.robot.physics == "mujoco-c" and cfg.env.obs_frame == "heading" and cfg.env.toe_height == "ground"
     env = HopperEnv(eval_config("policy", 40.0, cfg))
     state = env.reset(jax.random.PRNGKey(SEED), 1, fixed_schedule(1))

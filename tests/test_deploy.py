@@ -70,7 +70,8 @@ def test_torques_equal_the_envs_on_mujoco_c_over_2s(name):
 
     policy = NumpyPolicy.load(REPO / "policies" / name)
     cfg = controller_config(policy)
-    assert (policy.mirrors is not None, cfg.env.thrust_correction > 0) == ((name == "beyond.npz"),) * 2
+    beyond = name == "beyond.npz"  # the case that brings the mirrored actor and the thrust output
+    assert (policy.mirrors is not None) == beyond and (cfg.env.thrust_correction > 0) == beyond
     assert cfg.robot.physics == "mujoco-c" and cfg.env.obs_frame == "heading" and cfg.env.toe_height == "ground"
     env = HopperEnv(eval_config("policy", 40.0, cfg))
     state = env.reset(jax.random.PRNGKey(SEED), 1, fixed_schedule(1))

@@ -107,7 +107,7 @@ class RobotConfig:
     and damping, like every force or torque gain of ControllerConfig; geometry and time constants are not
     scaled. The motion is the same (the same hop, apex and period) with 12x the forces, except where a fixed
     force or torque meets it: a push in N, and the paper's 1 N*m arm torques. The factor comes from the
-    paper's push results (README, "The robot": the scales tried and what the classical baseline held).
+    paper's push results (docs/robot.md: the scales tried and what the classical baseline held).
     models/hopper.xml holds the x12 values of what this config does not override (shank mass, armatures).
     """
 
@@ -136,7 +136,7 @@ class RobotConfig:
     timestep: float = 0.002
     """Physics timestep, s."""
     solver_iterations: int = 8
-    """CG solver iterations (MuJoCo default 100; see README 'physics options')."""
+    """CG solver iterations (MuJoCo default 100; docs/performance.md, "Solver options")."""
     ls_iterations: int = 6
     """CG line-search iterations (MuJoCo default 50)."""
     mjx_ls_iterations: int = 3

@@ -499,7 +499,7 @@ class DDPGConfig:
     mirror_actor: bool = False
     """The actor as the mean of itself over the robot's mirror images (x -> -x, y -> -y in the torso's frame:
     sim.signals.MIRROR_FLIPS), so it prefers no direction and the drift of a learned foot-placement bias cannot
-    arise (docs/learning.md, 19); the normalizer sees every observation's mirror images too. False = the plain MLP."""
+    arise (docs/learning.md, 15); the normalizer sees every observation's mirror images too. False = the plain MLP."""
 
     def __post_init__(self) -> None:
         bounds = {
@@ -661,7 +661,7 @@ def replace(cfg: Config, **sections: dict) -> Config:
 # with the toe's height above its ground, training starts at any heading with the arms up to 30 deg off, tilted
 # up to 3 deg, moving up to 0.3 m/s, from 15-30 cm, 20 s episodes, TD3's twin critics, target
 # smoothing and delayed actor, a slowly averaged actor as the deployed one, and validation-based selection; and,
-# to hop in place, the charge on each flight's horizontal speed (env.hop_speed_weight: docs/learning.md, 16).
+# to hop in place, the charge on each flight's horizontal speed (env.hop_speed_weight: docs/learning.md, 12).
 PURE_ENV = EnvConfig(
     reward="steady",
     obs_frame="heading",
@@ -723,8 +723,8 @@ ROBUST = Config(
 PRESETS: dict[str, Config] = {
     # The README's first command: the paper's setting on MJX; leaves checkpoints, metrics and the best-validated
     # policy. 5-step returns held validation from iteration ~200-300 (one-step: ~400-500), and the mirrored actor
-    # (ddpg.mirror_actor) from ~100, drifting 0.1-0.3 m where the plain one drifted 0.4-5 m (docs/learning.md, 8, 16
-    # and 19); a failed validation ends early and costs seconds, so it validates every 50 and stops at the first
+    # (ddpg.mirror_actor) from ~100, drifting 0.1-0.3 m where the plain one drifted 0.4-5 m (docs/learning.md, 8, 12
+    # and 15); a failed validation ends early and costs seconds, so it validates every 50 and stops at the first
     # that every seed survives while drifting <= 0.5 m.
     "quick": Config(
         env=PURE_ENV,
@@ -736,7 +736,7 @@ PRESETS: dict[str, Config] = {
     # policies/paper.npz: the paper's setting (no disturbances while training) on MuJoCo's C engine (the fastest
     # backend on a CPU; --robot.physics mjx works too) with quick's learner: 5-step returns and one exploration scale
     # (per-lane scales, --ddpg.noise-sigma-max 0.3, and 1,200 iterations drifted 0.57 m at best, one-step returns
-    # 0.89 m: docs/learning.md, 16). Its checkpoint is then chosen on push_random's validation seeds
+    # 0.89 m: docs/learning.md, 12). Its checkpoint is then chosen on push_random's validation seeds
     # (hopper_mjx.training.selection) among the last 8 (350-700, every 50), those that drift <= 0.5 m on flat
     # ground: a checkpoint's drift swings between 0.4 and 2.5 m from one to the next. 8.3 min of training here.
     "paper": Config(
@@ -753,7 +753,7 @@ PRESETS: dict[str, Config] = {
     "robust": ROBUST,
     # policies/beyond.npz: the robust preset with a third output, up to 36 N*m added to the jump PD's thrust T1 in
     # every phase (env.thrust_correction), learned from scratch by the same DDPG with the mirrored actor; the recipe
-    # chooses it on pushes at any moment of the hop (issue 45, item 3; docs/learning.md, 17 and 19).
+    # chooses it on pushes at any moment of the hop (issue 45, item 3; docs/learning.md, 13 and 15).
     "beyond": dataclasses.replace(
         ROBUST,
         env=dataclasses.replace(PURE_ENV, thrust_correction=36.0),
@@ -779,7 +779,7 @@ REMOVED_AFTER: dict[str, dict[str, dict[str, object]]] = {
     },
     "e3bbb13": {
         "controller": {"takeoff_alpha_offset": 0.0, "flight_return_kp": 0.0, "flight_return_kd": 0.0},  # never on
-        "env": {"policy_in_all_phases": False, "stance_correction": 0.0},  # the actor in stance (learning.md, 18)
+        "env": {"policy_in_all_phases": False, "stance_correction": 0.0},  # the actor in stance (learning.md, 14)
         "ddpg": {"action_l2": 0.0, "actor_start": 0, "freeze_normalizer": False},  # warm starts and their guards
         "train": {"init_from": "", "init_policy": ""},  # a learner or an actor from another run or a policy file
         "disturbances": {  # training pushes timed from a touchdown (late flight), repeated, turned to the arm axes

@@ -49,7 +49,7 @@ def reward_terms(
     horizontal speed, the arms' travel toward their stops and the yaw rate, and the leg's tilt in degrees
     rather than as a fraction of the fall limit. With `hop_speed_weight` it charges each flight's horizontal
     speed too, linearly up to HOP_SPEED_SCALE: in the air that speed is constant and is the hop's drift, which
-    the instantaneous charge, dominated by each stance's swing, barely sees (docs/learning.md, finding 16).
+    the instantaneous charge, dominated by each stance's swing, barely sees (docs/learning.md, finding 12).
     """
     zero = jnp.float32(0.0)
     if variant == "steady":

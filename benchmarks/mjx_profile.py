@@ -9,13 +9,15 @@ changes. The solver is also split into its setup (one cost evaluation), one line
 gradient update; `step` is the whole `mjx.step` in one jit, for the sum's fusion loss.
 
 Levers: `make_physics_step` (5 substeps in a scan, the physics benchmark's step) on one model option changed at a
-time, each against the default and MuJoCo C's `mujoco.batch` (2 threads, the same states), alternating calls in one
-process. Newton runs in its own child per lane count and device split: the batched-Cholesky deadlock of
-shared/design/platform.md is caught by the harness's stall guard and recorded as "hang": true.
+time from MJX's default (`RobotConfig`: Newton, line search 3), each against the default and MuJoCo C's
+`mujoco.batch` (2 threads, the same states), alternating calls in one process. The `newton` part times CG against
+Newton in a child per lane count and device split: a deadlock (LAPACK's batched Cholesky hung here before
+hopper_mjx.sim.cholesky; shared/design/platform.md) is caught by the harness's stall guard and recorded as
+"hang": true.
 
     python -m benchmarks.mjx_profile --quick --json /tmp/m.json   # smoke run at 256 lanes, a few minutes
-    python -m benchmarks.mjx_profile                              # 1024 lanes: stages, levers, Newton at 1024 / 2048
-    python -m benchmarks.mjx_profile --parts levers --levers default ls6 tol1e-4
+    python -m benchmarks.mjx_profile                              # 1024 lanes: stages, levers, CG vs Newton at 1024 / 2048
+    python -m benchmarks.mjx_profile --parts levers --levers default cg ls6@2
 
 Accuracy is not measured here: a lever adopted must pass tests/test_model.py and tests/test_backends.py, and
 `python -m benchmarks.solver` (10 s simulated, no lane non-finite).
@@ -34,9 +36,16 @@ from typing import Any
 import numpy as np
 
 from benchmarks.harness import Benchmark, Case, Plan, enable_compilation_cache, main, progress
-from benchmarks.physics import N_SUBSTEPS, _finite_lanes, contact_lanes, initial_states, random_torques
+from benchmarks.physics import (
+    DEVICE_FLAG,
+    N_SUBSTEPS,
+    _finite_lanes,
+    contact_lanes,
+    initial_states,
+    random_torques,
+    split_over_devices,
+)
 
-DEVICE_FLAG = "--xla_force_host_platform_device_count=2"
 LANES, QUICK_LANES = 1024, 256
 NEWTON_LANES, QUICK_NEWTON_LANES = (1024, 2048), (256,)
 WARMUP_STEPS = 200  # physics steps before measuring: the lanes land after ~105-170, stance lasts ~90 (at 300 all fly)
@@ -46,23 +55,24 @@ STAGE_BURST = 5  # calls per sample, blocked once at the end (keeps dispatch out
 LEVER_ROUNDS, QUICK_LEVER_ROUNDS = 12, 3  # alternating rounds, one control period (5 substeps) per variant each
 NEWTON_STALL_S = 150.0  # no progress for this long: the deadlock
 
-# name -> one change of the model's options (applied to the compiled MjModel before mjx.put_model)
+# name -> one change of MJX's default options (RobotConfig: Newton, 3 iterations, line search 3), applied to the
+# compiled MjModel before mjx.put_model
 LEVERS: dict[str, dict[str, Any]] = {
     "default": {},
-    "ls6": {"ls_iterations": 6},  # the MJCF's, and MJX's before hopper_mjx.config.RobotConfig.mjx_ls_iterations
-    "ls4": {"ls_iterations": 4},
+    "cg": {"solver": "CG", "iterations": 8},  # the MJCF's solver, and MJX's before RobotConfig.mjx_solver
+    "it2": {"iterations": 2},
+    "it4": {"iterations": 4},
+    "it8": {"iterations": 8},  # the MJCF's
+    "ls6": {"ls_iterations": 6},  # the MJCF's, and MJX's before RobotConfig.mjx_ls_iterations
     "ls2": {"ls_iterations": 2},
-    "tol1e-6": {"tolerance": 1e-6},
     "tol1e-4": {"tolerance": 1e-4},
-    "it12_tol1e-4": {"iterations": 12, "tolerance": 1e-4},
     "no_warmstart": {"disable": ["WARMSTART"]},
     "no_eulerdamp": {"disable": ["EULERDAMP"]},
     "unused_flags": {"disable": ["FILTERPARENT", "FRICTIONLOSS", "MIDPHASE", "ISLAND", "REFSAFE"]},
     "condim1": {"condim": 1},  # a frictionless toe: other physics, measured for what the friction rows cost
-    "newton": {"solver": "NEWTON"},
 }
-DEFAULT_LEVERS = [n for n in LEVERS if n != "newton"] + ["default@2", "ls6@2"]
-QUICK_LEVERS = ["default", "ls6", "default@2"]
+DEFAULT_LEVERS = list(LEVERS) + ["default@2", "cg@2", "ls6@2"]
+QUICK_LEVERS = ["default", "cg", "default@2", "cg@2"]
 
 
 # ----- shared by both children -----
@@ -99,7 +109,9 @@ def lever_robot(lever: dict[str, Any]) -> Any:
 
     cfg = RobotConfig()
     model = apply_lever(build_mj_model(cfg), lever)
-    mjx_model = put_mjx_model(model, "jax", lever.get("ls_iterations", cfg.mjx_ls_iterations))
+    solver = lever["solver"].lower() if "solver" in lever else cfg.mjx_solver
+    ls_iterations = lever.get("ls_iterations", cfg.mjx_ls_iterations)
+    mjx_model = put_mjx_model(model, "jax", ls_iterations, solver, lever.get("iterations", cfg.mjx_solver_iterations))
     return Robot(cfg=cfg, mj_model=model, mjx_model=mjx_model, ids=lookup_ids(model))
 
 
@@ -133,17 +145,6 @@ def _ground_inputs(lanes: int) -> tuple[Any, Any, Any]:
 
     quat = jnp.tile(jnp.array([1.0, 0.0, 0.0, 0.0]), (lanes, 1))
     return jnp.zeros((lanes, 3)), jnp.zeros((lanes, 3)), quat
-
-
-def _split(tree: Any) -> Any:
-    """`tree` with its leading (lane) axis split over the process's first two devices."""
-    import jax
-    from jax.sharding import NamedSharding, PartitionSpec
-
-    from hopper_mjx.training.parallel import LANES as AXIS
-    from hopper_mjx.training.parallel import lane_mesh
-
-    return jax.device_put(tree, NamedSharding(lane_mesh(2), PartitionSpec(AXIS)))
 
 
 def _one_device(tree: Any) -> Any:
@@ -186,7 +187,7 @@ def stages(m: Any) -> list[tuple[str, Callable[[Any], Any]]]:
 
 def solver_parts(m: Any) -> list[tuple[str, Callable[[Any], Any]]]:
     """The solver's pieces, each on the solver's input: its setup (one cost and gradient evaluation, `Context`),
-    the setup and one line search, and those and one constraint and gradient update (one CG iteration)."""
+    the setup and one line search, and those and one constraint and gradient update (one solver iteration)."""
     from mujoco.mjx._src import solver
 
     def setup(d: Any) -> Any:
@@ -256,7 +257,7 @@ def case_stages(case: dict[str, Any]) -> dict[str, Any]:
     noop = jax.jit(lambda x: x + 1.0)
     rows.append({"stage": "(a jitted no-op call)", "fn": noop, "input": data.time})
     for row in rows:
-        row["inputs"] = {1: _one_device(row["input"]), 2: _split(row["input"])}
+        row["inputs"] = {1: _one_device(row["input"]), 2: split_over_devices(row["input"])}
         for devices in (1, 2):  # compile
             jax.block_until_ready(row["fn"](row["inputs"][devices]))
         row["s"] = {1: [], 2: []}
@@ -339,7 +340,7 @@ def case_levers(case: dict[str, Any]) -> dict[str, Any]:
     for label in case["levers"]:
         name, _, devices = label.partition("@")
         devices = int(devices or 1)
-        place = _split if devices == 2 else _one_device
+        place = split_over_devices if devices == 2 else _one_device
         var_robot = robot if name == "default" else lever_robot(LEVERS[name])
         step = make_physics_step(var_robot, n_substeps=N_SUBSTEPS)
         state, args = place(data), place(inputs)
@@ -384,8 +385,10 @@ def case_levers(case: dict[str, Any]) -> dict[str, Any]:
             }
         )
     c_bad = ~_finite_lanes(np.asarray(batch.bind("qpos")), np.asarray(batch.bind("qvel")))
+    baseline = next((x for x in rows if x["lever"] == "default"), None) or next(
+        (x for x in rows if x["lever"] == "default@2"), None
+    )  # the newton part's split children have only the split default
     for row in rows:
-        baseline = next((x for x in rows if x["lever"] == "default"), None)
         if baseline:
             row["ratio_to_default"] = round(row["steps_per_s"] / baseline["steps_per_s"], 3)
     return {
@@ -446,7 +449,7 @@ def plan(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Plan:
         for n in args.newton_lanes or (QUICK_NEWTON_LANES if args.quick else NEWTON_LANES):
             for devices in (1, 2):
                 suffix = "@2" if devices == 2 else ""
-                spec = {"kind": "levers", "levers": [f"default{suffix}", f"newton{suffix}"], "rounds": rounds,
+                spec = {"kind": "levers", "levers": [f"default{suffix}", f"cg{suffix}"], "rounds": rounds,
                         "lanes": n, "warmup_steps": args.warmup_steps}  # fmt: skip
                 label = {"part": "newton", "lanes": n, "devices": devices}
                 # a deadlock stops all progress: the stall guard kills the child

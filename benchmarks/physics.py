@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -123,6 +124,19 @@ def _rates(result: dict[str, Any], lanes: int, calls: int, seconds: float, dt: f
 
 # ----- child cases -----
 
+DEVICE_FLAG = "--xla_force_host_platform_device_count=2"  # a "devices": 2 case's CPU devices
+SOLVER_NAMES = {0: "pgs", 1: "cg", 2: "newton"}  # mjtSolver
+
+
+def split_over_devices(tree: Any) -> Any:
+    """`tree` with its leading (lane) axis split over the process's first two devices (as training splits it)."""
+    import jax
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    from hopper_mjx.training.parallel import LANES, lane_mesh
+
+    return jax.device_put(tree, NamedSharding(lane_mesh(2), PartitionSpec(LANES)))
+
 
 def _mjx_stepper(case: dict[str, Any]) -> tuple[Any, Callable[[Any, int], Any], Any]:
     """(robot, call, data): `make_physics_step` on the case's backend over its lanes; call(data, i) is call i."""
@@ -136,9 +150,13 @@ def _mjx_stepper(case: dict[str, Any]) -> tuple[Any, Callable[[Any, int], Any], 
     from hopper_mjx.sim.robot import load_robot
 
     lanes, calls, impl, warmup = case["lanes"], case["calls"], case["impl"], case.get("warmup", 0)
-    overrides = {k: case[k] for k in ("solver_iterations", "ls_iterations", "physics", "c_bridge") if k in case}
+    overrides = {
+        k: case[k] for k in ("solver_iterations", "ls_iterations", "mjx_solver", "physics", "c_bridge") if k in case
+    }
     if "ls_iterations" in overrides:  # a solver setting: MJX's line search too
         overrides["mjx_ls_iterations"] = overrides["ls_iterations"]
+    if "solver_iterations" in overrides:  # and MJX's iterations
+        overrides["mjx_solver_iterations"] = overrides["solver_iterations"]
     robot = load_robot(RobotConfig(impl=impl, **overrides))
     model = robot.mj_model
     step = make_physics_step(robot, n_substeps=N_SUBSTEPS)
@@ -156,10 +174,11 @@ def _mjx_stepper(case: dict[str, Any]) -> tuple[Any, Callable[[Any, int], Any], 
         jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32)
     )
     # Commit every input to the device: vmap's output mixes committed and uncommitted leaves, and the step's
-    # own (committed) output would then lower differently and compile a second time on the second call.
-    device = jax.devices()[0]
-    data, push, ground_pos, ground_quat = jax.device_put((data, push, ground_pos, ground_quat), device)
-    ctrl = jax.device_put(ctrl, device)
+    # own (committed) output would then lower differently and compile a second time on the second call. With
+    # "devices": 2 the lanes are split over two CPU devices, as `python train.py` runs MJX (cli.split_over_cpu_cores).
+    place = split_over_devices if case.get("devices", 1) == 2 else jax.devices()[0]
+    data, push, ground_pos, ground_quat = jax.device_put((data, push, ground_pos, ground_quat), place)
+    ctrl = jax.device_put(ctrl, place)
     data = jax.block_until_ready(data)
 
     def call(d: Any, i: int) -> Any:
@@ -175,6 +194,7 @@ def case_mjx(case: dict[str, Any]) -> dict[str, Any]:
     lanes, calls, warmup = case["lanes"], case["calls"], case.get("warmup", 0)
     robot, call, data = _mjx_stepper(case)
     model = robot.mj_model
+    stepped_model = model if robot.cfg.physics == "mujoco-c" else robot.mjx_model  # its solver options
     data, timing = time_calls(call, data, calls, budget_s=case.get("budget_s"), warmup=warmup)
     done = len(timing.call_s)
     finite = np.asarray(lane_is_finite(data))
@@ -184,8 +204,9 @@ def case_mjx(case: dict[str, Any]) -> dict[str, Any]:
         "nonfinite_lanes": int(lanes - finite.sum()),
         **_quality(robot, np.asarray(data.sensordata)),
         "warmup_calls": warmup,
-        "solver_iterations": int(model.opt.iterations),
-        "ls_iterations": int((model if robot.cfg.physics == "mujoco-c" else robot.mjx_model).opt.ls_iterations),
+        "solver": SOLVER_NAMES[int(stepped_model.opt.solver)],
+        "solver_iterations": int(stepped_model.opt.iterations),
+        "ls_iterations": int(stepped_model.opt.ls_iterations),
         "sim_s": round((warmup + done + 1) * N_SUBSTEPS * model.opt.timestep, 3),  # incl. the compile call
         "completed": done == calls,
         "fallen_lanes": int(np.sum(torso_z < 0.05)),  # torso near or under the ground (only the toe collides)
@@ -398,7 +419,11 @@ CASES = {"mjx": case_mjx, "c_batch": case_c_batch, "c_single": case_c_single, "p
 
 
 def measure(case: dict[str, Any]) -> dict[str, Any]:
-    """The child's side: one case, by its kind."""
+    """The child's side: one case, by its kind; "devices": 2 gives the child two CPU devices (before JAX starts)."""
+    if case.get("devices", 1) == 2:
+        if "jax" in sys.modules:
+            raise RuntimeError("a two-device case must set XLA's device count before JAX is imported")
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {DEVICE_FLAG}".strip()
     return CASES[case["kind"]](case)
 
 
@@ -451,6 +476,8 @@ def plan(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Plan:
         cases.append(c_batch_case(lanes, calls, args.warmup_calls))
         spec = {"kind": "paired", "impl": "jax", "nthread": 2, **base}  # MJX and C in turn, in one process
         cases.append(physics_case(spec, {"backend": "mjx-jax|mujoco-c", "lanes": lanes}))
+        spec |= {"devices": 2}  # MJX's lanes over both cores, as train.py runs it; C's 2 threads
+        cases.append(physics_case(spec, {"backend": "mjx-jax@2|mujoco-c", "lanes": lanes}))
     single = SINGLE_CALLS_QUICK if args.quick else SINGLE_CALLS_FULL
     cases.append(
         physics_case({"kind": "c_single", "calls": single, "seed": 0}, {"backend": "mujoco-c-single", "lanes": 1})

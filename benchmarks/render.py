@@ -83,7 +83,9 @@ def physics(p: dict[str, Any]) -> str:
     callback = any(r["backend"] == "jax+mujoco-c-callback" for r in p["results"])
     jitted = ['`physics="mujoco-c"` (jitted, FFI)'] + (["(jitted, callback)"] if callback else [])
     paired = any(r["backend"] == "mjx-jax|mujoco-c" for r in p["results"])
+    split = any(r["backend"] == "mjx-jax@2|mujoco-c" for r in p["results"])
     header += [*jitted, "MuJoCo C `mujoco.batch`, 2 threads", "MJX / C"] + (["MJX / C, paired"] if paired else [])
+    header += ["MJX on 2 devices / C, paired"] if split else []
     header += (["MJX-Warp / C"] if warp else []) + ["jitted C / C"] + (["callback / C"] if callback else [])
     rows = []
     for n in lanes:
@@ -94,8 +96,9 @@ def physics(p: dict[str, Any]) -> str:
         rate += [number(jc.get("steps_per_s"))] + ([number(cb.get("steps_per_s"))] if callback else [])
         rate += [number(c.get("steps_per_s"))]
         ratios = [_ratio(mjx.get("steps_per_s"), c.get("steps_per_s"))]
-        both = _one(p, backend="mjx-jax|mujoco-c", lanes=n).get("ratio_paired")
-        ratios += [f"{both:.2f}" if both else "-"] if paired else []
+        for shown, backend in ((paired, "mjx-jax|mujoco-c"), (split, "mjx-jax@2|mujoco-c")):
+            both = _one(p, backend=backend, lanes=n).get("ratio_paired")
+            ratios += [f"{both:.2f}" if both else "-"] if shown else []
         ratios += [_ratio(wrp.get("steps_per_s"), c.get("steps_per_s"))] if warp else []
         ratios += [_ratio(jc.get("steps_per_s"), c.get("steps_per_s"))]
         ratios += [_ratio(cb.get("steps_per_s"), c.get("steps_per_s"))] if callback else []
@@ -308,10 +311,14 @@ def headline(train_payload: dict[str, Any], physics_payload: dict[str, Any]) -> 
     at_1024 = {r["backend"]: r.get("steps_per_s") for r in physics_payload["results"] if r["lanes"] in (1, 1024)}
     through = at_1024.get("jax+mujoco-c-callback")
     callback = f" (through the FFI handler; {number(through)} through the callback)" if through else ""
+    paired = {r["backend"]: r.get("ratio_paired") for r in physics_payload["results"] if r["lanes"] == 1024}
+    split = paired.get("mjx-jax@2|mujoco-c")
+    both = f"; MJX / C timed in turn in one process {paired.get('mjx-jax|mujoco-c') or 0:.2f}" if paired else ""
+    both += f", MJX's lanes over both cores {split:.2f}" if split else ""
     line = (
         f"Physics alone at 1024 lanes, steps/s: MJX {number(at_1024.get('mjx-jax'))}, MuJoCo C inside the jitted "
         f"step {number(at_1024.get('jax+mujoco-c'))}{callback}, MuJoCo's C batch {number(at_1024.get('mujoco-c'))}; "
-        f"one `MjData` in a Python loop {number(at_1024.get('mujoco-c-single'))}."
+        f"one `MjData` in a Python loop {number(at_1024.get('mujoco-c-single'))}{both}."
     )
     shares = [
         f"`{r['physics']}` at {r['lanes']} lanes: physics {r['share_physics']:.0%}, env and actor beyond it "
@@ -358,7 +365,7 @@ def _lever_text(name: str, defined: dict[str, dict[str, Any]]) -> str:
     change = defined.get(base, {})
     said = [f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in change.items() if k != "disable"]
     said += [f"disable {'|'.join(change['disable'])}"] if "disable" in change else []
-    text = f"`{', '.join(said)}`" if said else "the model's default"
+    text = f"`{', '.join(said)}`" if said else "MJX's default (Newton, line search 3)"
     return text + (", lanes split over 2 devices" if devices == "2" else "")
 
 
@@ -391,12 +398,10 @@ def mjx_levers(p: dict[str, Any]) -> str:
         if r.get("hang") or "levers" not in r:
             what = f"hang ({r.get('hang_reason')})" if r.get("hang") else f"error: {r.get('error')}"
             dev = ", lanes split over 2 devices" if r.get("devices") == 2 else ""
-            rows.append([f"`solver=NEWTON`{dev}", str(r["lanes"]), what, "-", "-", "-", "-"])
+            rows.append([f"Newton and CG, own child{dev}", str(r["lanes"]), what, "-", "-", "-", "-"])
             continue
         c = r["c_batch_steps_per_s"]
         for v in r["levers"]:
-            if r["part"] == "newton" and v["lever"].startswith("default"):
-                continue
             rows.append([_lever_text(v["lever"], defined), str(r["lanes"]), number(v["steps_per_s"]),
                          f"{v.get('ratio_to_default', 0):.2f}", number(c), f"{v['ratio_to_c_batch']:.3f}",
                          number(v["nonfinite_lanes"])])  # fmt: skip

@@ -82,6 +82,7 @@ def validate_numbers(obj: object, section: str, bounds: dict[str, Bounds]) -> No
 
 PHYSICS_BACKENDS = ("mjx", "mujoco-c")
 C_BRIDGES = ("auto", "ffi", "callback")
+MJX_SOLVERS = ("newton", "cg")
 REWARDS = ("paper", "paper_fixed", "balance", "steady")
 # No time factor, every term but alive <= 0; the others are Eq. 6's 60 t [terms] Ts.
 STATIONARY_REWARDS = ("balance", "steady")
@@ -143,6 +144,14 @@ class RobotConfig:
     """Line-search iterations of MJX's solver (physics='mjx'; MuJoCo C keeps ls_iterations). Under vmap MJX runs
     every one of them in every CG iteration (its line search is a scan whose early exit becomes a select): 3
     instead of 6 is 1.25x MJX's step and the same trajectories (docs/performance.md, "Where MJX's step goes")."""
+    mjx_solver: str = "newton"
+    """MJX's constraint solver (physics='mjx'; MuJoCo C keeps the MJCF's CG): 'newton' or 'cg'. Its Hessian is
+    factored by hopper_mjx.sim.cholesky, since LAPACK's batched path deadlocks on this CPU (docs/performance.md,
+    "Where MJX's step goes")."""
+    mjx_solver_iterations: int = 3
+    """MJX's solver iterations (physics='mjx'; MuJoCo C keeps solver_iterations). Under vmap the solver loop runs
+    until every lane meets the MJCF's 1e-8 tolerance or the cap, so the cap sets the cost: with the MJCF's 8,
+    Newton ran `python train.py`'s iteration no faster than CG; with 3, 1.2x (docs/performance.md)."""
     physics: str = "mjx"
     """Physics backend: 'mjx' (MJX under jit/vmap; any device) or 'mujoco-c' (MuJoCo's C engine for all lanes
     per step, called from the jitted step through robot.c_bridge; CPU, one JAX device; fastest on a CPU)."""
@@ -164,10 +173,14 @@ class RobotConfig:
             "solver_iterations": AT_LEAST_ONE,
             "ls_iterations": AT_LEAST_ONE,
             "mjx_ls_iterations": AT_LEAST_ONE,
+            "mjx_solver_iterations": AT_LEAST_ONE,
             "c_threads": Bounds(0, 1024),
         }
         validate_numbers(self, "robot", bounds)
         _check(self.impl in ("jax", "warp"), f"robot.impl must be 'jax' or 'warp', got {self.impl!r}")
+        _check(
+            self.mjx_solver in MJX_SOLVERS, f"robot.mjx_solver must be one of {MJX_SOLVERS}, got {self.mjx_solver!r}"
+        )
         _check(
             self.physics in PHYSICS_BACKENDS, f"robot.physics must be one of {PHYSICS_BACKENDS}, got {self.physics!r}"
         )
@@ -804,6 +817,14 @@ class RemovedFeatureError(ConfigError):
     """A stored config uses a feature this version no longer has; the message names it and the commit that has it."""
 
 
+def _with_added(section: str, given: dict) -> dict:
+    """`given` (one stored section) with the fields added since it was stored set to what that version did: MJX
+    ran the MJCF's CG with robot.solver_iterations before robot.mjx_solver and mjx_solver_iterations existed."""
+    if section != "robot" or not given or "mjx_solver" in given:
+        return given
+    return {"mjx_solver": "cg", "mjx_solver_iterations": given.get("solver_iterations", 8)} | given
+
+
 def _without_removed(section: str, given: dict, refuse: bool) -> dict:
     """`given` (one stored section) less the removed fields; RemovedFeatureError if one of them was on and `refuse`
     (or it changes how a policy acts)."""
@@ -824,7 +845,8 @@ def _without_removed(section: str, given: dict, refuse: bool) -> dict:
 def config_from_dict(values: dict, removed: str = "refuse") -> Config:
     """Rebuild a Config from `config_to_dict` output; unknown keys are an error (a sign of a foreign file).
 
-    Fields in REMOVED_AFTER are dropped. One that was on (not its neutral value) is refused with `removed`
+    Fields added since the config was stored keep the behaviour it was stored with (`_with_added`). Fields in
+    REMOVED_AFTER are dropped. One that was on (not its neutral value) is refused with `removed`
     'refuse' (a run to resume or start from: this version cannot train it) and dropped too with 'drop' (the
     config a policy was trained with, read to evaluate or deploy it: those fields only shaped how its weights
     were made), unless it is one of REMOVED_ACTING, which change how the policy acts."""
@@ -832,7 +854,7 @@ def config_from_dict(values: dict, removed: str = "refuse") -> Config:
     sections = {}
     for f in dataclasses.fields(Config):
         section_type = type(getattr(Config(), f.name))
-        given = _without_removed(f.name, dict(values.get(f.name, {})), refuse=removed == "refuse")
+        given = _with_added(f.name, _without_removed(f.name, dict(values.get(f.name, {})), refuse=removed == "refuse"))
         known = {g.name: g for g in dataclasses.fields(section_type)}
         unknown = set(given) - set(known)
         if unknown:

@@ -94,6 +94,7 @@ def test_out_of_range_values_are_refused_by_name(section, name, value):
     ("section", "name"),
     [
         ("robot", "physics"),
+        ("robot", "mjx_solver"),
         ("env", "reward"),
         ("env", "obs_frame"),
         ("env", "toe_height"),
@@ -110,6 +111,16 @@ def test_defaults_and_presets_are_valid():
         assert cf.replace(preset) == preset  # rebuilt through every __post_init__
     with pytest.raises(cf.ConfigError, match="multiple of robot.timestep"):
         cf.replace(cf.Config(), env={"control_dt": 0.005}, robot={"timestep": 0.003})
+
+
+def test_a_config_stored_before_mjxs_solver_fields_keeps_the_cg_it_ran():
+    """robot.mjx_solver and mjx_solver_iterations came after runs and policies were stored with MJX on the MJCF's
+    CG and robot.solver_iterations: such a config loads as that, not as today's Newton."""
+    stored = cf.config_to_dict(cf.replace(cf.PRESETS["quick"], robot={"solver_iterations": 6}))
+    before = stored | {"robot": {k: v for k, v in stored["robot"].items() if not k.startswith("mjx_solver")}}
+    robot = cf.config_from_dict(before).robot
+    assert (robot.mjx_solver, robot.mjx_solver_iterations, robot.solver_iterations) == ("cg", 6, 6)
+    assert cf.config_from_dict(stored).robot.mjx_solver == "newton"
 
 
 def test_a_stored_config_with_removed_fields_loads_and_refuses_to_train_one_that_used_them():

@@ -167,10 +167,11 @@ def _jax_rollout(step):
     return jax.vmap(rollout)
 
 
-@pytest.mark.parametrize("physics", PHYSICS_BACKENDS)
+@pytest.mark.parametrize("physics", [*PHYSICS_BACKENDS, "mjx-cg"])
 def test_backends_agree_with_mujoco_c(robot, physics):
-    """Same states, same torques: each backend (MJX: float32, CG; MuJoCo C through the jitted step: float32
-    state between steps) and mj_step (float64) over 0.5 s.
+    """Same states, same torques: each backend (MJX: float32, its default Newton with 3 iterations, and "mjx-cg",
+    CG with the MJCF's 8; MuJoCo C through the jitted step: float32 state between steps) and mj_step (float64,
+    CG) over 0.5 s.
 
     Before the first contact only gravity, springs and the loop equalities act: the two must agree to
     float32 round-off accumulated over 0.2 s (< 0.1 mm). Impacts are sensitive to the state at touchdown,
@@ -207,7 +208,8 @@ def test_backends_agree_with_mujoco_c(robot, physics):
             trajectory.append(copy.qpos.copy())
         c_qpos.append(np.asarray(trajectory))
     batch = jax.tree.map(lambda *x: jnp.stack(x), *[mjx.put_data(model, d) for d in starts])
-    backend = robot if physics == "mjx" else load_robot(RobotConfig(physics=physics))
+    variants = {"mjx": {}, "mjx-cg": {"mjx_solver": "cg", "mjx_solver_iterations": 8}}
+    backend = robot if physics == "mjx" else load_robot(RobotConfig(**variants.get(physics, {"physics": physics})))
     mjx_qpos, _ = _jax_rollout(lane_step(backend))(batch, jnp.asarray(np.stack(controls), jnp.float32))
     mjx_qpos = np.asarray(mjx_qpos)
     for lane in range(4):

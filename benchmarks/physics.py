@@ -128,14 +128,20 @@ DEVICE_FLAG = "--xla_force_host_platform_device_count=2"  # a "devices": 2 case'
 SOLVER_NAMES = {0: "pgs", 1: "cg", 2: "newton"}  # mjtSolver
 
 
-def split_over_devices(tree: Any) -> Any:
-    """`tree` with its leading (lane) axis split over the process's first two devices (as training splits it)."""
-    import jax
+def lane_split() -> Any:
+    """The sharding of a leading (lane) axis over the process's first two devices (as training splits it)."""
     from jax.sharding import NamedSharding, PartitionSpec
 
     from hopper_mjx.training.parallel import LANES, lane_mesh
 
-    return jax.device_put(tree, NamedSharding(lane_mesh(2), PartitionSpec(LANES)))
+    return NamedSharding(lane_mesh(2), PartitionSpec(LANES))
+
+
+def split_over_devices(tree: Any) -> Any:
+    """`tree` with its leading (lane) axis split over the process's first two devices."""
+    import jax
+
+    return jax.device_put(tree, lane_split())
 
 
 def _mjx_stepper(case: dict[str, Any]) -> tuple[Any, Callable[[Any, int], Any], Any]:
@@ -176,7 +182,7 @@ def _mjx_stepper(case: dict[str, Any]) -> tuple[Any, Callable[[Any, int], Any], 
     # Commit every input to the device: vmap's output mixes committed and uncommitted leaves, and the step's
     # own (committed) output would then lower differently and compile a second time on the second call. With
     # "devices": 2 the lanes are split over two CPU devices, as `python train.py` runs MJX (cli.split_over_cpu_cores).
-    place = split_over_devices if case.get("devices", 1) == 2 else jax.devices()[0]
+    place = lane_split() if case.get("devices", 1) == 2 else jax.devices()[0]
     data, push, ground_pos, ground_quat = jax.device_put((data, push, ground_pos, ground_quat), place)
     ctrl = jax.device_put(ctrl, place)
     data = jax.block_until_ready(data)
@@ -476,7 +482,7 @@ def plan(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Plan:
         cases.append(c_batch_case(lanes, calls, args.warmup_calls))
         spec = {"kind": "paired", "impl": "jax", "nthread": 2, **base}  # MJX and C in turn, in one process
         cases.append(physics_case(spec, {"backend": "mjx-jax|mujoco-c", "lanes": lanes}))
-        spec |= {"devices": 2}  # MJX's lanes over both cores, as train.py runs it; C's 2 threads
+        spec = spec | {"devices": 2}  # MJX's lanes over both cores, as train.py runs it; C's 2 threads
         cases.append(physics_case(spec, {"backend": "mjx-jax@2|mujoco-c", "lanes": lanes}))
     single = SINGLE_CALLS_QUICK if args.quick else SINGLE_CALLS_FULL
     cases.append(

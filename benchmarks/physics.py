@@ -125,7 +125,6 @@ def _rates(result: dict[str, Any], lanes: int, calls: int, seconds: float, dt: f
 # ----- child cases -----
 
 DEVICE_FLAG = "--xla_force_host_platform_device_count=2"  # a "devices": 2 case's CPU devices
-SOLVER_NAMES = {0: "pgs", 1: "cg", 2: "newton"}  # mjtSolver
 
 
 def lane_split() -> Any:
@@ -195,6 +194,8 @@ def _mjx_stepper(case: dict[str, Any]) -> tuple[Any, Callable[[Any, int], Any], 
 
 def case_mjx(case: dict[str, Any]) -> dict[str, Any]:
     """`make_physics_step` over N lanes, `calls` consecutive calls after compiling."""
+    import mujoco
+
     from hopper_mjx.sim.physics import lane_is_finite
 
     lanes, calls, warmup = case["lanes"], case["calls"], case.get("warmup", 0)
@@ -210,7 +211,7 @@ def case_mjx(case: dict[str, Any]) -> dict[str, Any]:
         "nonfinite_lanes": int(lanes - finite.sum()),
         **_quality(robot, np.asarray(data.sensordata)),
         "warmup_calls": warmup,
-        "solver": SOLVER_NAMES[int(stepped_model.opt.solver)],
+        "solver": mujoco.mjtSolver(int(stepped_model.opt.solver)).name.removeprefix("mjSOL_").lower(),
         "solver_iterations": int(stepped_model.opt.iterations),
         "ls_iterations": int(stepped_model.opt.ls_iterations),
         "sim_s": round((warmup + done + 1) * N_SUBSTEPS * model.opt.timestep, 3),  # incl. the compile call

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.harness import Benchmark, Case, Plan, enable_compilation_cache, main, progress, time_calls
+from hopper_mjx.cli import DEVICE_COUNT_FLAG
 
 N_SUBSTEPS = 5
 LIFT = 0.2  # m above the rest pose
@@ -124,7 +125,7 @@ def _rates(result: dict[str, Any], lanes: int, calls: int, seconds: float, dt: f
 
 # ----- child cases -----
 
-DEVICE_FLAG = "--xla_force_host_platform_device_count=2"  # a "devices": 2 case's CPU devices
+DEVICE_FLAG = f"{DEVICE_COUNT_FLAG}=2"  # a "devices": 2 case's CPU devices
 
 
 def lane_split() -> Any:

@@ -24,8 +24,8 @@ import time
 from typing import Any
 
 from benchmarks.harness import Benchmark, Case, Plan, enable_compilation_cache, main, progress
+from benchmarks.physics import DEVICE_FLAG
 
-DEVICE_FLAG = "--xla_force_host_platform_device_count=2"
 DEFAULT_LANES = (256,)
 REPS, QUICK_REPS = 8, 4
 

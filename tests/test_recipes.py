@@ -161,8 +161,13 @@ def test_a_recipes_first_stage_runs_from_an_empty_directory_and_resumes(tmp_path
 def test_the_recipes_training_retraces_the_committed_policy_bit_for_bit(path, tmp_path):
     """The committed file is its recipe's output: the training stage as committed, run to the checkpoint the
     selection chose (validation off: it reads the learner, never changes it), exports the same arrays to the
-    last bit. Code that only moves float rounding fails this, as does another instruction set (recipes.ISA_FLAG)."""
+    last bit. Code that only moves float rounding fails this, as does another instruction set (recipes.ISA_FLAG).
+    Skipped on another kind of CPU than the one that made the file: there no pin found so far keeps the floats
+    (docs/results.md, caveats)."""
     meta = NumpyPolicy.load(path).metadata
+    here, there = recipes.machine(), meta["recipe"]["machine"]
+    if any(here[k] != there.get(k) for k in ("arch", "cpu", "isa")):
+        pytest.skip(f"{path.name} was made on {there}, this host is {here}: bit for bit only on the same kind of CPU")
     train = recipes.RECIPES[path.stem].stages[0]
     step = meta["selection"]["iteration"]
     args = [*train.argv(tmp_path, False), "--train.iterations", str(step), "--train.eval-every", "0", "--no-progress"]
@@ -171,5 +176,4 @@ def test_the_recipes_training_retraces_the_committed_policy_bit_for_bit(path, tm
     made, committed = np.load(tmp_path / "train" / "policy.npz"), np.load(path)
     assert set(made.files) == set(committed.files)
     differ = [k for k in committed.files if k != "metadata" and not np.array_equal(made[k], committed[k])]
-    here, there = recipes.machine(), meta["recipe"].get("machine")
     assert not differ, f"{path.name}: {differ} differ from its recipe's training here ({here}; made on {there})"

@@ -81,3 +81,11 @@ def test_mjxs_newton_step_calls_no_lapack(robot) -> None:
     lanes = jax.vmap(lambda _: mjx.make_data(robot.mjx_model))(jnp.arange(4))
     compiled = jax.jit(jax.vmap(lambda d: mjx.step(robot.mjx_model, d))).lower(lanes).compile().as_text()
     assert not re.findall(r'custom_call_target="lapack_', compiled)
+
+
+def test_an_unknown_mjx_solver_is_a_clear_error(robot) -> None:
+    from hopper_mjx.config import ConfigError
+    from hopper_mjx.sim.robot import put_mjx_model
+
+    with pytest.raises(ConfigError, match="MJX's solver must be one of .*'pgs'"):
+        put_mjx_model(robot.mj_model, "jax", solver="pgs")

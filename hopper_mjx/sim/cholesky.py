@@ -16,6 +16,8 @@ definite factors to NaN, as LAPACK's path gives, and the env's non-finite check 
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jax.extend.mlir import ir
@@ -23,7 +25,6 @@ from jax.extend.mlir.dialects import chlo, stablehlo
 from jax.interpreters import mlir
 
 UNROLLED_MAX = 24  # n; the unrolled factorization grows as n^3 / 6 (14: ~460 multiply-adds, 24: ~2,300)
-_INSTALLED: list[bool] = []
 
 
 def unrolled_cholesky(a: jax.Array) -> jax.Array:
@@ -86,10 +87,8 @@ def _triangular_solve_lowering(ctx: mlir.LoweringRuleContext, a: ir.Value, b: ir
     return [stablehlo.triangular_solve(a, b, *flags, stablehlo.TransposeAttr.get(transpose))]  # XLA's expander
 
 
+@functools.cache  # registers once per process
 def use_unrolled_cholesky() -> None:
-    """Make every Cholesky factor and triangular solve the process compiles for the CPU from now on plain JAX
-    (idempotent)."""
-    if not _INSTALLED:
-        mlir.register_lowering(jax.lax.linalg.cholesky_p, _cholesky_lowering, platform="cpu")
-        mlir.register_lowering(jax.lax.linalg.triangular_solve_p, _triangular_solve_lowering, platform="cpu")
-        _INSTALLED.append(True)
+    """Make every Cholesky factor and triangular solve the process compiles for the CPU from now on plain JAX."""
+    mlir.register_lowering(jax.lax.linalg.cholesky_p, _cholesky_lowering, platform="cpu")
+    mlir.register_lowering(jax.lax.linalg.triangular_solve_p, _triangular_solve_lowering, platform="cpu")

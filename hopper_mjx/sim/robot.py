@@ -59,6 +59,8 @@ def put_mjx_model(
             import warp  # noqa: F401
         except ImportError:
             raise ConfigError("robot.impl='warp' needs the warp extra: pip install -e '.[warp]'") from None
+    if solver is not None and solver not in SOLVERS:
+        raise ConfigError(f"MJX's solver must be one of {tuple(SOLVERS)}, got {solver!r}")
     options = {"ls_iterations": ls_iterations, "solver": solver and SOLVERS[solver], "iterations": iterations}
     changed = {k: v for k, v in options.items() if v is not None and v != getattr(model.opt, k)}
     if changed:

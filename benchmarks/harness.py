@@ -26,6 +26,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hopper_mjx.recipes import host_cpu
+
 REPO = Path(__file__).resolve().parent.parent
 RESULTS_DIR = REPO / "benchmarks" / "results"
 CACHE_DIR = REPO / ".jax_cache"
@@ -91,11 +93,14 @@ def _commit() -> str | None:
 
 def machine_info() -> dict[str, Any]:
     """What the numbers depend on: cores (and how many this process may use), load, versions, model, commit."""
+    host = host_cpu()
     info: dict[str, Any] = {
         "cpu_count": os.cpu_count(),
         "python": platform.python_version(),
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
+        "cpu": host["cpu"],  # the CPU's kind: float32 results and timings both move with it (docs/results.md)
+        "isa": host["isa"],
         "jax": _version("jax"),
         "jaxlib": _version("jaxlib"),
         "mujoco": _version("mujoco"),

@@ -57,8 +57,9 @@ def _measured(payload: dict[str, Any]) -> str:
     when = f"{m['date_utc'][:10]}, commit {m.get('commit') or 'unknown'}"
     if "results_written_utc" in payload:  # eval.py's results kept afterwards (benchmarks.evaluation --from)
         when = f"eval.py results of {payload['results_written_utc'][:10]}, kept at commit {m.get('commit')}"
+    cpu = f" of an {m['cpu']}" if m.get("cpu") else ""  # recorded from 2026-12-25
     return (
-        f"{when}; {m.get('usable_cpus', m['cpu_count'])} cores, mujoco {m['mujoco']} / mujoco-mjx "
+        f"{when}; {m.get('usable_cpus', m['cpu_count'])} cores{cpu}, mujoco {m['mujoco']} / mujoco-mjx "
         f"{m['mujoco_mjx']}, jax {m['jax']}, MJCF sha256 {sha}..."
     )
 
@@ -155,11 +156,11 @@ def env(p: dict[str, Any]) -> str:
 
 def substep(p: dict[str, Any]) -> str:
     """Per physics substep of mujoco-c, ms: MuJoCo's step inside the env, the host copies, the rest."""
-    ffi = all("env_ffi_total_ms" in r for r in p["results"] if r.get("env_total_ms") is not None)
+    measured = [r for r in p["results"] if r.get("env_total_ms") is not None]
+    ffi = all("env_ffi_total_ms" in r for r in measured)
+    no_reset = all("env_ffi_no_reset_to_c_alone" in r for r in measured)  # recorded from 2026-12-25
     rows = []
-    for r in p["results"]:
-        if r.get("env_total_ms") is None:
-            continue
+    for r in measured:
         rows.append(
             [
                 str(r["lanes"]),
@@ -172,11 +173,17 @@ def substep(p: dict[str, Any]) -> str:
                 f"{r['physics_outside_ms']:.3f}",
                 f"{r['env_to_c_alone']:.2f}",
                 *([f"{r['env_ffi_total_ms']:.3f}", f"{r['env_ffi_to_c_alone']:.2f}"] if ffi else []),
+                *(
+                    [f"{r['env_ffi_no_reset_to_c_alone']:.2f}", f"{r['ended_per_control_step']:.1f}"]
+                    if no_reset
+                    else []
+                ),
             ]
         )
     header = ["lanes", "C batch alone", "env step (callback)", "its C step", "host copies", "outside the callback",
               "bare physics", "its outside", "env speed / C"]  # fmt: skip
-    return table(header + (["env step (FFI)", "FFI env speed / C"] if ffi else []), rows)
+    header += ["env step (FFI)", "FFI env speed / C"] if ffi else []
+    return table(header + (["FFI, no resets / C", "lanes ended per control step"] if no_reset else []), rows)
 
 
 def train(p: dict[str, Any]) -> str:

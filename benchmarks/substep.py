@@ -9,7 +9,9 @@ observation, actor-free here) plus JAX's callback machinery (turning buffers int
 own batch stepping of the same lanes and the same number of steps, timed in the same rounds, is c_alone:
 c_step - c_alone is what MuJoCo loses by being called from inside XLA (threads woken per call, caches).
 The callback bridge is the one split here (robot.c_bridge='callback'); the same env through the FFI handler
-(c_bridge='ffi', the default) is timed in the same rounds as one number per substep (env_ffi_total_ms).
+(c_bridge='ffi', the default) is timed in the same rounds as one number per substep (env_ffi_total_ms), and so
+is that env without its auto-reset (env_ffi_no_reset_*: every lane stepped on past its end), which bounds what
+faster resets could give (issue 47, item 3).
 
     python -m benchmarks.substep --quick --json /tmp/s.json   # 128 lanes, a smoke run
     python -m benchmarks.substep                              # 128 and 1024 lanes
@@ -46,15 +48,17 @@ def case(lanes: int, reps: int, seed: int) -> dict[str, Any]:
     stepper, n_sub = env._physics_step, env.n_substeps
     substeps = CONTROL_STEPS * n_sub
 
-    def env_scan_of(subject: Any) -> Any:
-        """K control steps of `subject` under random actions drawn from `key` (the same actions for every env)."""
+    def env_scan_of(step: Any) -> Any:
+        """K control steps of `step` under random actions drawn from `key` (the same actions for every env)."""
 
         def env_scan(state: Any, key: jax.Array) -> Any:
-            def body(s: Any, k: jax.Array) -> tuple[Any, None]:
-                action = jax.random.uniform(k, (lanes, subject.action_dim), minval=-1.0, maxval=1.0)
-                return subject.step(s, action), None
+            def body(s: Any, k: jax.Array) -> tuple[Any, jax.Array]:
+                action = jax.random.uniform(k, (lanes, env.action_dim), minval=-1.0, maxval=1.0)
+                s = step(s, action)
+                return s, jnp.sum(s.lanes.terminated | s.lanes.truncated)
 
-            return jax.lax.scan(body, state, jax.random.split(key, CONTROL_STEPS))[0]
+            state, ended = jax.lax.scan(body, state, jax.random.split(key, CONTROL_STEPS))
+            return state, jnp.sum(ended)  # lanes that ended in the K steps
 
         return jax.jit(env_scan)
 
@@ -65,16 +69,23 @@ def case(lanes: int, reps: int, seed: int) -> dict[str, Any]:
         body = lambda d, _: (physics_step(d, ctrl, zeros, ground_pos, ground_quat), None)  # noqa: E731
         return jax.lax.scan(body, data, None, length=CONTROL_STEPS)[0]
 
-    env_run, physics_run = env_scan_of(env), jax.jit(physics_scan)
+    env_run, physics_run = env_scan_of(env.step), jax.jit(physics_scan)
     # The same env through the FFI handler (robot.c_bridge='ffi', the default where it builds): one number per
-    # substep, since no Python runs inside it to split the time.
-    ffi_run = env_scan_of(HopperEnv(replace(env.cfg, robot={"c_bridge": "ffi"})))
+    # substep, since no Python runs inside it to split the time. And the same without the auto-reset (the step's
+    # lanes, each stepped on past its end): what resetting the lanes that ended costs.
+    ffi_env = HopperEnv(replace(env.cfg, robot={"c_bridge": "ffi"}))
+
+    def without_resets(state: Any, action: jax.Array) -> Any:
+        return state.replace(lanes=jax.vmap(ffi_env.step_lane)(state.lanes, action)[0])
+
+    ffi_run, ffi_no_reset_run = env_scan_of(ffi_env.step), env_scan_of(without_resets)
     state = env.reset(jax.random.PRNGKey(seed), lanes)
     for i in range(3):  # compile, then lanes spread over flight and stance
-        state = jax.block_until_ready(env_run(state, jax.random.PRNGKey(i)))
+        state = jax.block_until_ready(env_run(state, jax.random.PRNGKey(i)))[0]
     physics_args = (state.lanes.data, state.lanes.ground_pos, state.lanes.ground_quat)
     jax.block_until_ready(physics_run(*physics_args))
     jax.block_until_ready(ffi_run(state, jax.random.PRNGKey(0)))
+    jax.block_until_ready(ffi_no_reset_run(state, jax.random.PRNGKey(0)))
     progress(0, reps)
 
     batch = Batch(env.robot.mj_model, nsim=lanes, nthread=stepper.threads)
@@ -90,15 +101,17 @@ def case(lanes: int, reps: int, seed: int) -> dict[str, Any]:
         return seconds, parts
 
     rounds: dict[str, list[dict[str, float]]] = {"env": [], "physics": []}
-    c_alone, ffi_s = [], []
+    c_alone, ffi_s, ffi_no_reset_s, ended = [], [], [], []
     for i in range(reps):
         seconds, parts = timed(env_run, state, jax.random.PRNGKey(100 + i))
         rounds["env"].append({"total": seconds, **parts})
         seconds, parts = timed(physics_run, *physics_args)
         rounds["physics"].append({"total": seconds, **parts})
-        begin = time.perf_counter()
-        jax.block_until_ready(ffi_run(state, jax.random.PRNGKey(100 + i)))
-        ffi_s.append(time.perf_counter() - begin)
+        for run, times in ((ffi_run, ffi_s), (ffi_no_reset_run, ffi_no_reset_s)):
+            begin = time.perf_counter()
+            _, count = jax.block_until_ready(run(state, jax.random.PRNGKey(100 + i)))
+            times.append(time.perf_counter() - begin)
+            ended += [int(count)] if run is ffi_run else []
         for name, value in start_state.items():
             fields[name][...] = value
         begin = time.perf_counter()
@@ -121,8 +134,10 @@ def case(lanes: int, reps: int, seed: int) -> dict[str, Any]:
         result[f"{loop}_to_c_alone"] = round(
             statistics.median(c / r["total"] for c, r in zip(c_alone, rows, strict=True)), 3
         )
-    result["env_ffi_total_ms"] = per_substep_ms(ffi_s)
-    result["env_ffi_to_c_alone"] = round(statistics.median(c / f for c, f in zip(c_alone, ffi_s, strict=True)), 3)
+    for name, times in (("env_ffi", ffi_s), ("env_ffi_no_reset", ffi_no_reset_s)):
+        result[f"{name}_total_ms"] = per_substep_ms(times)
+        result[f"{name}_to_c_alone"] = round(statistics.median(c / f for c, f in zip(c_alone, times, strict=True)), 3)
+    result["ended_per_control_step"] = round(statistics.mean(ended) / CONTROL_STEPS, 2)  # in the FFI env's rounds
     return result
 
 
@@ -167,6 +182,8 @@ BENCHMARK = Benchmark(
         ("env_to_c_alone", "env speed / C alone"),
         ("env_ffi_total_ms", "env ms, FFI"),
         ("env_ffi_to_c_alone", "FFI env speed / C alone"),
+        ("env_ffi_no_reset_to_c_alone", "FFI, no resets / C alone"),
+        ("ended_per_control_step", "lanes ended per control step"),
         ("hang", "hang"),
     ),
 )

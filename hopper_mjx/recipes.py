@@ -145,6 +145,12 @@ def stage_env(environ: dict[str, str] | None = None) -> dict[str, str]:
 
 def machine() -> dict[str, str]:
     """The host a policy was made on: bit-for-bit regeneration holds on the same kind (docs/results.md)."""
+    return host_cpu() | {"xla_flags": stage_env().get("XLA_FLAGS", "")}
+
+
+def host_cpu() -> dict[str, str]:
+    """This machine's architecture, CPU model and widest vector instruction set (from /proc/cpuinfo where there is
+    one): what a float32 result and a timing both depend on."""
     info = {}
     cpuinfo = Path("/proc/cpuinfo")
     if cpuinfo.is_file():
@@ -156,7 +162,7 @@ def machine() -> dict[str, str]:
     cpu = info.get("model name", "")
     if "cpu family" in info:
         cpu += f" (family {info['cpu family']}, model {info.get('model', '?')})"
-    return {"arch": platform.machine(), "cpu": cpu, "isa": isa, "xla_flags": stage_env().get("XLA_FLAGS", "")}
+    return {"arch": platform.machine(), "cpu": cpu, "isa": isa}
 
 
 def sha256(path: Path) -> str:

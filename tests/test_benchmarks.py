@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from benchmarks import harness, render
+from hopper_mjx import recipes
 from hopper_mjx.config import MODEL_PATH
 from hopper_mjx.sim.robot import model_sha256
 
@@ -37,6 +38,17 @@ def test_results_record_the_model_the_versions_and_the_commit() -> None:
     assert info["mjcf_sha256"] == model_sha256(MODEL_PATH)
     assert info["mujoco"] and info["mujoco_mjx"] and info["jax"]
     assert info["commit"] is None or len(info["commit"].split("+")[0]) >= 7
+
+
+def test_results_name_the_cpu_they_ran_on_under_each_table() -> None:
+    """Results moved with the CPU's kind between sessions (docs/results.md); files from before it say nothing."""
+    info = harness.machine_info()
+    assert info["cpu"] == recipes.host_cpu()["cpu"] and info["isa"] == recipes.host_cpu()["isa"]
+    machine = {"date_utc": "2026-12-25T00:00:00Z", "commit": "abc1234", "cpu_count": 2, "mujoco": "4.1.0",
+               "mujoco_mjx": "4.1.0", "jax": "0.10.2", "mjcf_sha256": "e875a0b82d43ff"}  # fmt: skip
+    assert "2 cores, mujoco" in render._measured({"machine": machine})
+    said = render._measured({"machine": machine | {"cpu": "AMD EPYC (family 26, model 2)"}})
+    assert "2 cores of an AMD EPYC (family 26, model 2), mujoco 4.1.0" in said
 
 
 def test_json_writes_there_instead_of_the_committed_results(tmp_path, monkeypatch) -> None:

@@ -101,17 +101,19 @@ def case(lanes: int, reps: int, seed: int) -> dict[str, Any]:
         return seconds, parts
 
     rounds: dict[str, list[dict[str, float]]] = {"env": [], "physics": []}
-    c_alone, ffi_s, ffi_no_reset_s, ended = [], [], [], []
+    c_alone, ended = [], []
+    ffi_s: dict[str, list[float]] = {"env_ffi": [], "env_ffi_no_reset": []}
     for i in range(reps):
         seconds, parts = timed(env_run, state, jax.random.PRNGKey(100 + i))
         rounds["env"].append({"total": seconds, **parts})
         seconds, parts = timed(physics_run, *physics_args)
         rounds["physics"].append({"total": seconds, **parts})
-        for run, times in ((ffi_run, ffi_s), (ffi_no_reset_run, ffi_no_reset_s)):
+        counts = {}
+        for name, run in (("env_ffi", ffi_run), ("env_ffi_no_reset", ffi_no_reset_run)):
             begin = time.perf_counter()
-            _, count = jax.block_until_ready(run(state, jax.random.PRNGKey(100 + i)))
-            times.append(time.perf_counter() - begin)
-            ended += [int(count)] if run is ffi_run else []
+            _, counts[name] = jax.block_until_ready(run(state, jax.random.PRNGKey(100 + i)))
+            ffi_s[name].append(time.perf_counter() - begin)
+        ended.append(int(counts["env_ffi"]))  # without resets, an ended lane would count again each step
         for name, value in start_state.items():
             fields[name][...] = value
         begin = time.perf_counter()
@@ -134,7 +136,7 @@ def case(lanes: int, reps: int, seed: int) -> dict[str, Any]:
         result[f"{loop}_to_c_alone"] = round(
             statistics.median(c / r["total"] for c, r in zip(c_alone, rows, strict=True)), 3
         )
-    for name, times in (("env_ffi", ffi_s), ("env_ffi_no_reset", ffi_no_reset_s)):
+    for name, times in ffi_s.items():
         result[f"{name}_total_ms"] = per_substep_ms(times)
         result[f"{name}_to_c_alone"] = round(statistics.median(c / f for c, f in zip(c_alone, times, strict=True)), 3)
     result["ended_per_control_step"] = round(statistics.mean(ended) / CONTROL_STEPS, 2)  # in the FFI env's rounds

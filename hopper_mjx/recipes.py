@@ -118,7 +118,7 @@ RECIPES: dict[str, Recipe] = {
         Recipe(
             "beyond",
             "our extension: the robust recipe with a third output added to the jump PD's thrust, learned by the same "
-            "DDPG; the checkpoint held most push_any36, push_random and push32_dirs validation seeds among those "
+            "DDPG with twice the updates per iteration; the checkpoint held most push_any36, push_random and push32_dirs validation seeds among those "
             "that hop in place",
             (
                 _train("beyond"),

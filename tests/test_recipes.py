@@ -156,7 +156,7 @@ def test_a_recipes_first_stage_runs_from_an_empty_directory_and_resumes(tmp_path
     assert "(resuming)" in lines[-2] and (run_dir / "train" / "policy.npz").is_file()
 
 
-@pytest.mark.slow  # trains each recipe to its chosen checkpoint: ~4 (paper), ~9 (robust), ~5 (beyond) min on 2 cores
+@pytest.mark.slow  # trains each recipe to its chosen checkpoint: ~4 (paper), ~9 (robust), ~8 (beyond) min on 2 cores
 @pytest.mark.parametrize("path", COMMITTED, ids=lambda p: p.name)
 def test_the_recipes_training_retraces_the_committed_policy_bit_for_bit(path, tmp_path):
     """The committed file is its recipe's output: the training stage as committed, run to the checkpoint the

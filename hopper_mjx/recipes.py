@@ -118,8 +118,8 @@ RECIPES: dict[str, Recipe] = {
         Recipe(
             "beyond",
             "our extension: the robust recipe with a third output added to the jump PD's thrust, learned by the same "
-            "DDPG with twice the updates per iteration; the checkpoint held most push_any36, push_random and push32_dirs validation seeds among those "
-            "that hop in place",
+            "DDPG with twice the updates per iteration; the checkpoint held most push_any36, push_random and "
+            "push32_dirs validation seeds among those that hop in place",
             (
                 _train("beyond"),
                 _select("push_any36,push_random,push32_dirs", "--steps", "100,125,150,175,200,225,250,275,300"),

@@ -395,7 +395,8 @@ class EnvConfig:
     reset_chunk: int = 32
     """When at most this many lanes end in a step, only they are reset; more, and every lane is reset in one pass
     and kept where it ended (0: always every lane). A reset costs MJX kinematics per lane it touches: one pass
-    over all 1,024 lanes for the one or two that ended cost ~14% of a mujoco-c step. Same result either way."""
+    over all 1,024 lanes for the one or two that ended cost ~14% of a mujoco-c step. The same lanes either way, to
+    float32 rounding (XLA rounds a batch of another size differently)."""
 
     def __post_init__(self) -> None:
         bounds = {

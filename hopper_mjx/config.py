@@ -159,8 +159,6 @@ class RobotConfig:
     """MJX implementation when physics='mjx': 'jax' (default) or 'warp' (the `warp` extra; HopperEnv does not run it yet)."""
     c_threads: int = 0
     """Threads of MuJoCo's C engine when physics='mujoco-c'; 0 = one per CPU core."""
-    fresh_sensors: str = "mjx"
-    """physics='mujoco-c', FFI bridge: where a fresh lane's sensors are computed, 'mjx' or 'c' (MuJoCo's C engine)."""
     c_bridge: str = "auto"
     """How the jitted step reaches the C engine when physics='mujoco-c': 'ffi' (an XLA FFI handler in C++, built
     with the system's C++ compiler on first use), 'callback' (jax.pure_callback into mujoco.batch; slower per
@@ -188,9 +186,6 @@ class RobotConfig:
         )
         _check(self.physics == "mjx" or self.impl == "jax", "robot.impl='warp' needs robot.physics='mjx'")
         _check(self.c_bridge in C_BRIDGES, f"robot.c_bridge must be one of {C_BRIDGES}, got {self.c_bridge!r}")
-        _check(
-            self.fresh_sensors in ("mjx", "c"), f"robot.fresh_sensors must be 'mjx' or 'c', got {self.fresh_sensors!r}"
-        )
 
 
 @dataclass(frozen=True)

@@ -193,15 +193,6 @@ class HopperEnv:
     def _fresh_data(self, qpos: jax.Array, qvel: jax.Array, ground_pos: jax.Array, ground_quat: jax.Array) -> LaneData:
         """A lane's data at (qpos, qvel) with positions, velocities and sensors computed by MJX; no forces (the robot
         starts in the air). On `mujoco-c`, only the fields the C engine steps (CData)."""
-        if self.robot.cfg.physics == "mujoco-c" and self.robot.cfg.fresh_sensors == "c":
-            t, ids = self._template, self.robot.ids
-            mocap_pos = t.mocap_pos.at[ids.ground_mocap].set(ground_pos)
-            mocap_quat = t.mocap_quat.at[ids.ground_mocap].set(ground_quat)
-            fields = {f: getattr(t, f) for f in ("time", "act", "qacc_warmstart", "ctrl", "xfrc_applied")}
-            sensordata = self._physics_step.sensors(qpos, qvel, mocap_pos, mocap_quat)
-            return CData(
-                qpos=qpos, qvel=qvel, mocap_pos=mocap_pos, mocap_quat=mocap_quat, sensordata=sensordata, **fields
-            )
         data = self._fresh_mjx_data(qpos, qvel, ground_pos, ground_quat)
         return CData.of(data) if self.robot.cfg.physics == "mujoco-c" else data
 

@@ -147,31 +147,6 @@ def test_env_backends_agree(baseline_env, baseline_step, c_robot):
     assert not bool(jnp.any(b.lanes.steps < 300)), "no lane may fall or reset on the C engine either"
 
 
-def test_a_fresh_lanes_sensors_computed_in_c_equal_mjxs(c_robot):
-    """robot.fresh_sensors='c': the reset's sensors come from MuJoCo's C engine through the FFI handler. The lanes
-    are those of MJX's reset, the sensors and observation to float32 rounding, the touch sensor 0 (no forces yet);
-    the ended lanes of a step are reset through it too, and the callback bridge refuses it."""
-    cfg = replace(HopperEnv().cfg, robot={"physics": "mujoco-c", "c_bridge": "ffi"})
-    in_c = replace(cfg, robot={"fresh_sensors": "c"})
-    by_mjx, by_c = HopperEnv(cfg), HopperEnv(in_c)
-    key = jax.random.PRNGKey(5)
-    a, b = by_mjx.reset(key, ENV_LANES), by_c.reset(key, ENV_LANES)
-    for name in ("qpos", "qvel", "mocap_pos", "mocap_quat", "ctrl", "xfrc_applied", "time"):
-        assert np.array_equal(getattr(a.lanes.data, name), getattr(b.lanes.data, name)), name
-    np.testing.assert_allclose(b.lanes.data.sensordata, a.lanes.data.sensordata, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(b.obs, a.obs, rtol=1e-5, atol=1e-6)
-    touch = c_robot.mj_model.sensor_adr[mujoco.mj_name2id(c_robot.mj_model, mujoco.mjtObj.mjOBJ_SENSOR, "toe_touch")]
-    assert np.all(b.lanes.data.sensordata[:, touch] == 0.0)
-    poisoned = b.replace(lanes=b.lanes.replace(data=b.lanes.data.replace(qvel=b.lanes.data.qvel.at[1].set(jnp.nan))))
-    action = jnp.zeros((ENV_LANES, 2))
-    after, expected = jax.jit(by_c.step)(poisoned, action), jax.jit(by_mjx.step)(poisoned, action)
-    assert bool(after.lanes.nonfinite[1]) and int(after.lanes.steps[1]) == 0, "the ended lane is reset"
-    np.testing.assert_array_equal(after.lanes.data.qpos[1], expected.lanes.data.qpos[1])
-    np.testing.assert_allclose(after.lanes.data.sensordata[1], expected.lanes.data.sensordata[1], rtol=1e-5, atol=1e-6)
-    with pytest.raises(ConfigError, match="only through robot.c_bridge='ffi'"):
-        HopperEnv(replace(in_c, robot={"c_bridge": "callback"})).reset(key, 2)
-
-
 def test_c_physics_step_is_n_substeps_of_mj_step(c_robot):
     """make_physics_step (the benchmarked bare physics) on the C backend: 5 substeps of 3 falling lanes with
     held torques equal 5 mj_steps of each lane in C (float32 state between substeps)."""

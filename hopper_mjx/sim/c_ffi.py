@@ -27,7 +27,6 @@ from hopper_mjx.sim.engine import mujoco
 
 SOURCE = Path(__file__).with_name("c_step.cc")
 TARGET = "hopper_c_step"  # the name XLA knows the handler by
-SENSORS_TARGET = "hopper_c_sensors"  # a fresh lane's sensors (c_step.cc)
 
 
 class FFIUnavailable(ConfigError):
@@ -118,7 +117,6 @@ def _load() -> ctypes.CDLL:
     lib.hopper_widths.restype = None
     lib.hopper_widths.argtypes = [ctypes.c_int64, ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_int)]
     jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(lib.HopperCStep), platform="cpu")
-    jax.ffi.register_ffi_target(SENSORS_TARGET, jax.ffi.pycapsule(lib.HopperCSensors), platform="cpu")
     _LIBRARY = lib
     return lib
 

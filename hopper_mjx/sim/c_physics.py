@@ -135,16 +135,6 @@ class CStep:
             **{f: jnp.reshape(x, lead + shape) for f, x, shape in zip(OUTPUT_FIELDS, parts, shapes, strict=True)}
         )
 
-    def sensors(self, qpos: jax.Array, qvel: jax.Array, mocap_pos: jax.Array, mocap_quat: jax.Array) -> jax.Array:
-        """A fresh lane's sensordata at (qpos, qvel) and the mocap poses, by MuJoCo's C engine (FFI bridge only)."""
-        if self.bridge != "ffi":
-            raise ConfigError("a fresh lane's sensors are computed in C only through robot.c_bridge='ffi'")
-        lead = qpos.shape[:-1]
-        out = jax.ShapeDtypeStruct(lead + (self.model.nsensordata,), jnp.float32)
-        call = jax.ffi.ffi_call(c_ffi.SENSORS_TARGET, out, vmap_method="broadcast_all")
-        fields = (qpos, qvel, mocap_pos, mocap_quat)
-        return call(*(x.astype(jnp.float32) for x in fields), key=np.int64(self._ffi_key))
-
     def _batch(self, n: int) -> tuple[Batch, dict[str, np.ndarray]]:
         if n not in self._batches:
             batch = Batch(self.model, nsim=n, nthread=self.threads)

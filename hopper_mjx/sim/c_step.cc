@@ -175,18 +175,17 @@ void StepLane(const mjModel* m, mjData* d, const Lanes& lanes, int64_t i) {
 using In = ffi::Buffer<ffi::F32>;
 using Out = ffi::ResultBuffer<ffi::F32>;
 
-Stepper* Find(int64_t key) {
-  std::lock_guard<std::mutex> guard(registry_lock);
-  auto found = registry->find(key);
-  return found == registry->end() ? nullptr : found->second.get();
-}
-
 // Fields come and go as separate buffers (no packing in XLA: it cost ~6% of a step at 4096 lanes here).
 ffi::Error Step(In time, In qpos, In qvel, In act, In warmstart, In ctrl, In xfrc, In mocap_pos, In mocap_quat,
                 Out time_out, Out qpos_out, Out qvel_out, Out act_out, Out warmstart_out, Out sensordata_out,
                 int64_t key) {
-  Stepper* s = Find(key);
-  if (s == nullptr) return ffi::Error::InvalidArgument("hopper_c_step: unknown model key");
+  Stepper* s;
+  {
+    std::lock_guard<std::mutex> guard(registry_lock);
+    auto found = registry->find(key);
+    if (found == registry->end()) return ffi::Error::InvalidArgument("hopper_c_step: unknown model key");
+    s = found->second.get();
+  }
   const mjModel* m = s->model;
   const int64_t n = time.element_count();
   const std::array<const In*, kIn> ins = {&time, &qpos, &qvel, &act, &warmstart, &ctrl, &xfrc, &mocap_pos, &mocap_quat};
@@ -215,54 +214,7 @@ ffi::Error Step(In time, In qpos, In qvel, In act, In warmstart, In ctrl, In xfr
   return ffi::Error::Success();
 }
 
-// A fresh lane's sensordata at its qpos, qvel and ground pose, computed as MJX's kinematics, com_pos, sensor_pos,
-// com_vel and sensor_vel compute it (the env's reset): no forces yet, so acceleration-stage sensors read 0. On the
-// caller's thread: a reset computes a few lanes, for which waking the pool would cost more than the work.
-ffi::Error Sensors(In qpos, In qvel, In mocap_pos, In mocap_quat, Out sensordata_out, int64_t key) {
-  Stepper* s = Find(key);
-  if (s == nullptr) return ffi::Error::InvalidArgument("hopper_c_sensors: unknown model key");
-  const mjModel* m = s->model;
-  const int64_t n = m->nq ? qpos.element_count() / m->nq : 0;
-  const std::array<const In*, 4> ins = {&qpos, &qvel, &mocap_pos, &mocap_quat};
-  const std::array<int, 4> widths = {m->nq, m->nv, 3 * m->nmocap, 4 * m->nmocap};
-  for (int f = 0; f < 4; ++f) {
-    if (ins[f]->element_count() != static_cast<size_t>(n * widths[f])) {
-      return ffi::Error::InvalidArgument("hopper_c_sensors: an input's size does not match the model");
-    }
-  }
-  if (sensordata_out->element_count() != static_cast<size_t>(n * m->nsensordata)) {
-    return ffi::Error::InvalidArgument("hopper_c_sensors: the output's size does not match the model");
-  }
-  std::lock_guard<std::mutex> guard(s->lock);
-  mjData* d = s->workers[0];
-  const std::array<mjtNum*, 4> to = {d->qpos, d->qvel, d->mocap_pos, d->mocap_quat};
-  float* out = sensordata_out->typed_data();
-  for (int64_t i = 0; i < n; ++i) {
-    for (int f = 0; f < 4; ++f) {
-      const float* from = ins[f]->typed_data() + i * widths[f];
-      for (int k = 0; k < widths[f]; ++k) to[f][k] = from[k];
-    }
-    mju_zero(d->sensordata, m->nsensordata);
-    mj_kinematics(m, d);
-    mj_comPos(m, d);
-    mj_sensorPos(m, d);
-    mj_comVel(m, d);
-    mj_sensorVel(m, d);
-    for (int k = 0; k < m->nsensordata; ++k) out[i * m->nsensordata + k] = static_cast<float>(d->sensordata[k]);
-  }
-  return ffi::Error::Success();
-}
-
 }  // namespace
-
-XLA_FFI_DEFINE_HANDLER_SYMBOL(HopperCSensors, Sensors,
-                              ffi::Ffi::Bind()
-                                  .Arg<In>()  // qpos
-                                  .Arg<In>()  // qvel
-                                  .Arg<In>()  // mocap_pos
-                                  .Arg<In>()  // mocap_quat
-                                  .Ret<In>()  // sensordata
-                                  .Attr<int64_t>("key"));
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(HopperCStep, Step,
                               ffi::Ffi::Bind()

@@ -39,7 +39,6 @@ from hopper_mjx.config import Config
 from hopper_mjx.control import disturbances as dist
 from hopper_mjx.env import HopperEnv
 from hopper_mjx.sim.robot import Robot
-from hopper_mjx.sim.signals import OBS_DIM
 
 
 def _device_put_replicated(x: Any, devices: Sequence[jax.Device]) -> Any:
@@ -95,7 +94,7 @@ class BraxHopperEnv(Env):
 
     @property
     def observation_size(self) -> int:
-        return OBS_DIM
+        return self.env.obs_dim
 
     @property
     def action_size(self) -> int:

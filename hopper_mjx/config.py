@@ -355,11 +355,6 @@ class EnvConfig:
     """Table 1's toe height P_t_z measured from 'world' z = 0 (as printed) or from this lane's 'ground' under the
     toe: with 'world' a policy trained on flat ground reads a 3 cm lower ground as a toe 3 cm lower than it has
     ever seen (docs/learning.md)."""
-    obs_acceleration: bool = False
-    """Our extension: three more observations after Table 1's 24, the torso's mean acceleration over the last
-    control step (its velocity's change over control_dt, m/s^2, in obs_frame's axes). In flight the velocity
-    changes by ~1e-4 m/s a step and a 36 N push by ~1e-2 in its first: without this the actor cannot tell a push
-    under way from a hop's own speed (docs/learning.md, 18). False = the paper's 24."""
     alive_bonus: float = 0.0
     """Ruling: added to every living step (inside Eq. 6's bracket, or to balance's alive term; 0 = as defined)."""
     thrust_correction: float = 0.0

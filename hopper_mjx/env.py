@@ -27,14 +27,14 @@ from hopper_mjx.sim.engine import mjx, mujoco
 from hopper_mjx.sim.physics import apply_inputs, check_lanes, lane_is_finite, lane_step
 from hopper_mjx.sim.robot import Robot, load_robot
 from hopper_mjx.sim.signals import (
+    OBS_DIM,
+    OBS_NAMES,
     Signals,
     has_fallen,
     in_obs_frame,
     mirror_signs,
-    observation_names,
     policy_observation,
     read_signals,
-    with_acceleration,
 )
 
 ACTION_DIM = 2  # (T2, T3), each in [-1, 1], times env.action_scale N*m; env.thrust_correction adds a third (T1)
@@ -46,8 +46,8 @@ class LaneState:
     """Everything one lane carries from step to step."""
 
     data: LaneData  # mjx.Data on MJX; on MuJoCo's C engine only the fields it steps (c_physics.CData)
-    obs: jax.Array  # (obs_dim,) observation after this step (of the new episode if the lane was reset)
-    final_obs: jax.Array  # (obs_dim,) observation that ended this step, before any reset: bootstrap from it
+    obs: jax.Array  # (24,) Table 1 observation after this step (of the new episode if the lane was reset)
+    final_obs: jax.Array  # (24,) observation that ended this step, before any reset: bootstrap from it
     reward: jax.Array  # reward of this step, Eq. 6
     terminated: jax.Array  # bool: fell (or went non-finite) during this step
     truncated: jax.Array  # bool: reached the time limit during this step
@@ -105,11 +105,11 @@ def action_names(cfg: Config) -> tuple[str, ...]:
 
 
 def actor_mirrors(cfg: Config) -> tuple[np.ndarray, np.ndarray] | None:
-    """With ddpg.mirror_actor, the (observation, action) signs of the robot's mirror images, (4, obs_dim) and
+    """With ddpg.mirror_actor, the (observation, action) signs of the robot's mirror images, (4, 24) and
     (4, action_dim), that the actor averages over (signals.MIRROR_FLIPS); else None."""
     if not cfg.ddpg.mirror_actor:
         return None
-    return mirror_signs(observation_names(cfg.env.obs_acceleration)), mirror_signs(action_names(cfg))
+    return mirror_signs(OBS_NAMES), mirror_signs(action_names(cfg))
 
 
 class HopperEnv:
@@ -125,8 +125,7 @@ class HopperEnv:
         self.robot = robot or load_robot(self.cfg.robot)
         self.n_substeps = self.cfg.n_substeps
         self.episode_steps = self.cfg.episode_steps
-        self.obs_names = observation_names(self.cfg.env.obs_acceleration)
-        self.obs_dim = len(self.obs_names)
+        self.obs_dim = OBS_DIM
         self.action_dim = self.cfg.env.action_dim
         model = self.robot.mj_model
         self._check_torque_limits()
@@ -280,21 +279,9 @@ class HopperEnv:
         """The signals in env.obs_frame's axes: world axes (Table 1 as printed) or the torso's heading frame."""
         return in_obs_frame(s, self.cfg.env.obs_frame)
 
-    def _observe(
-        self,
-        s: Signals,
-        torques: jax.Array,
-        ground_pos: jax.Array,
-        ground_quat: jax.Array,
-        previous: jax.Array | None = None,
-    ) -> jax.Array:
-        """The policy's observation (signals.policy_observation, shared with deploy): Table 1's 24, and with
-        env.obs_acceleration the body's acceleration since `previous` (the last step's; None: a fresh start)."""
-        ecfg = self.cfg.env
-        obs = policy_observation(s, torques, ground_pos, ground_quat, ecfg.obs_frame, ecfg.toe_height)
-        if not ecfg.obs_acceleration:
-            return obs
-        return with_acceleration(obs, obs if previous is None else previous, ecfg.control_dt)
+    def _observe(self, s: Signals, torques: jax.Array, ground_pos: jax.Array, ground_quat: jax.Array) -> jax.Array:
+        """Table 1's 24 observations as the policy sees them (signals.policy_observation, shared with deploy)."""
+        return policy_observation(s, torques, ground_pos, ground_quat, self.cfg.env.obs_frame, self.cfg.env.toe_height)
 
     @property
     def _learned(self) -> bool:
@@ -382,7 +369,7 @@ class HopperEnv:
         reward, terms = self.step_reward(s, torques, phase, toe_force_sum / self.n_substeps, steps)
         fell = self.has_fallen(s, ground_pos, ground_quat)
         # A non-finite lane ends as terminated with a zeroed observation and reward: never learned from.
-        obs = self._observe(s, torques, ground_pos, ground_quat, lane.obs)
+        obs = self._observe(s, torques, ground_pos, ground_quat)
         obs = jnp.where(finite & jnp.all(jnp.isfinite(obs)), obs, 0.0)
         reward = jnp.where(finite & jnp.isfinite(reward), reward, 0.0)
         terminated = fell | ~finite

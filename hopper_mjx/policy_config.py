@@ -18,7 +18,6 @@ ENV_FIELDS_FROM_POLICY = (
     "reward",
     "obs_frame",
     "toe_height",
-    "obs_acceleration",
     "thrust_correction",
     "max_leg_tilt",
     "min_torso_height",

@@ -15,15 +15,7 @@ from hopper_mjx.control import FLIGHT
 from hopper_mjx.control import disturbances as dist
 from hopper_mjx.env import HopperEnv
 from hopper_mjx.sim.robot import load_robot
-from hopper_mjx.sim.signals import (
-    OBS_DIM,
-    OBS_NAMES,
-    mirror_signs,
-    observation,
-    observation_names,
-    read_signals,
-    with_acceleration,
-)
+from hopper_mjx.sim.signals import OBS_DIM, OBS_NAMES, observation, read_signals
 
 ZERO_ACTION = jnp.zeros((ENV_LANES, 2))
 
@@ -188,47 +180,6 @@ def test_push_changes_momentum_by_force_times_duration(baseline_env, baseline_st
     for lane in range(ENV_LANES):
         change = momentum(state, lane) - before[lane]
         assert np.linalg.norm(change - expected) < 0.02 * np.linalg.norm(expected), change
-
-
-def test_the_acceleration_law_by_hand_and_its_mirror_signs():
-    """signals.with_acceleration on hand-made numbers (NumPy, as deploy runs it); it flips as V_b does."""
-    now, before = np.zeros(24, np.float32), np.zeros(24, np.float32)
-    now[:3], before[:3] = [0.30, -0.10, 1.00], [0.29, -0.12, 1.0981]  # m/s, one 10 ms control step apart
-    got = with_acceleration(now, before, 0.01)
-    np.testing.assert_array_equal(got[:24], now)
-    np.testing.assert_allclose(got[24:], [1.0, 2.0, -9.81], rtol=1e-4)  # m/s^2
-    signs = mirror_signs(observation_names(acceleration=True))
-    np.testing.assert_array_equal(signs[:, 24:], signs[:, :3])
-
-
-def test_obs_acceleration_reads_the_body_velocitys_change_and_a_push_as_force_over_mass(baseline_env):
-    """env.obs_acceleration: Table 1's 24 unchanged, then (V_b now - V_b a control step ago) / control_dt. In
-    flight that is gravity alone, and under a 20 N push F / M along the push (the robot moves as one body)."""
-    env = HopperEnv(replace(baseline_env.cfg, env={"obs_acceleration": True}), baseline_env.robot)
-    assert env.obs_names[:24] == OBS_NAMES and env.obs_names[24:] == ("Acc_b_x", "Acc_b_y", "Acc_b_z")
-    schedule = dist.fixed_schedule(
-        ENV_LANES, push_force=20.0, push_direction_deg=60.0, push_start=0.05, push_duration=0.1
-    )
-    key = jax.random.PRNGKey(7)
-    state = env.reset(key, ENV_LANES, schedule=schedule)
-    plain = baseline_env.reset(key, ENV_LANES, schedule=schedule)
-    np.testing.assert_array_equal(np.asarray(state.obs[:, :24]), np.asarray(plain.obs))
-    assert state.obs.shape == (ENV_LANES, 27) and np.all(np.asarray(state.obs[:, 24:]) == 0.0)  # no step yet
-    step, accelerations = jax.jit(env.step), []
-    previous = np.asarray(state.obs)
-    for _ in range(14):  # 0.14 s, all in the air; the push acts from 0.05 to 0.15 s
-        state = step(state, ZERO_ACTION)
-        obs = np.asarray(state.obs)
-        np.testing.assert_allclose(obs[:, 24:], (obs[:, :3] - previous[:, :3]) / 0.01, atol=1e-5)
-        accelerations.append(obs[:, 24:])
-        previous = obs
-    assert np.all(np.asarray(state.lanes.hops) == 0)
-    # Sensors are of the forward pass before each substep's integration: step k spans (10k - 12, 10k - 2] ms.
-    np.testing.assert_allclose(
-        np.stack(accelerations[1:5]), np.broadcast_to([0.0, 0.0, -9.81], (4, ENV_LANES, 3)), atol=0.02
-    )
-    pushed = 20.0 / env.robot.total_mass * np.array([np.cos(np.pi / 3), np.sin(np.pi / 3), 0.0]) + [0.0, 0.0, -9.81]
-    np.testing.assert_allclose(np.stack(accelerations[6:14]), np.broadcast_to(pushed, (8, ENV_LANES, 3)), atol=0.02)
 
 
 def test_toe_height_is_read_above_the_lanes_own_ground(baseline_env, fresh_data):

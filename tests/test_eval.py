@@ -18,9 +18,7 @@ from hopper_mjx import control as ctl
 from hopper_mjx import evaluation as ev
 from hopper_mjx.evaluation import scenarios as sc
 from hopper_mjx.evaluation.figures import FIG_PX, FIGURES
-from hopper_mjx.sim.signals import OBS_DIM, OBS_NAMES, observation_names
-
-ACC_NAMES = observation_names(acceleration=True)  # Table 1's 24, then env.obs_acceleration's 3
+from hopper_mjx.sim.signals import OBS_DIM, OBS_NAMES
 
 REPO = Path(__file__).resolve().parents[1]
 ev.enable_compilation_cache(REPO / ".jax_cache")
@@ -66,7 +64,7 @@ def write_policy(path: Path, obs_dim: int = OBS_DIM, hidden: int = 8, seed: int 
         obs_var=np.ones(obs_dim, np.float32),
         obs_clip=np.float32(5.0),
         action_scale=np.ones(2, np.float32),
-        obs_names=np.asarray(ACC_NAMES[:obs_dim] if obs_dim <= len(ACC_NAMES) else [f"o{i}" for i in range(obs_dim)]),
+        obs_names=np.asarray(OBS_NAMES[:obs_dim] if obs_dim <= OBS_DIM else [f"o{i}" for i in range(obs_dim)]),
         metadata=np.asarray(json.dumps({"note": "test"})),
     )
     return path
@@ -191,7 +189,6 @@ def test_short_run_writes_table_figures_and_json(tmp_path, capsys, baseline):
     [
         (["--policy", "{tmp}/policy.npz"], "is not a policy file"),
         (["--policy", "{tmp}/small.npz"], "maps 10 observations"),
-        (["--policy", "{tmp}/acc.npz"], "reads 27 observations, but its config (env.obs_acceleration False) gives 24"),
         (["--policy", "{tmp}/missing.npz"], "no policy file"),
         (["--checkpoint", "{tmp}/no_such_run"], "no checkpoint directory"),
         (["--checkpoint", "{tmp}"], "cannot load a policy from checkpoint"),
@@ -219,7 +216,6 @@ def test_short_run_writes_table_figures_and_json(tmp_path, capsys, baseline):
 def test_bad_input_exits_with_one_clear_line(tmp_path, capsys, argv, message):
     (tmp_path / "policy.npz").write_text("not a policy")
     write_policy(tmp_path / "small.npz", obs_dim=10)
-    write_policy(tmp_path / "acc.npz", obs_dim=len(ACC_NAMES))  # Table 1 and the acceleration; no config says so
     argv = [a.format(tmp=tmp_path) for a in argv] + ["--out", str(tmp_path / "out")]
     code, _, err = run_cli(argv, capsys)
     assert code == 2

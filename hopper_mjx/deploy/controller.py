@@ -30,14 +30,7 @@ from hopper_mjx.control.torques import action_torques, hybrid_torques
 from hopper_mjx.numpy_policy import NumpyPolicy
 from hopper_mjx.policy_config import LEARNED, trained_config
 from hopper_mjx.sim.model import RobotIds, lookup_ids, model_sha256
-from hopper_mjx.sim.signals import (
-    OBS_FRAMES,
-    Signals,
-    observation_names,
-    policy_observation,
-    read_signals,
-    with_acceleration,
-)
+from hopper_mjx.sim.signals import OBS_FRAMES, OBS_NAMES, Signals, policy_observation, read_signals
 
 CONTROLLERS = ("policy", "baseline", "none")  # the flight controllers deploy runs
 
@@ -63,6 +56,8 @@ def controller_config(
         cfg = Config()
         flight = {"flight_controller": controller, "actuators_off": controller == "none"}
     else:
+        if tuple(policy.obs_names) != OBS_NAMES:
+            raise DeployError("the policy's observation names differ from Table 1's order in hopper_mjx.sim.signals")
         trained_sha, here_sha = policy.metadata.get("model_sha256"), model_sha256(xml_path)
         if trained_sha is not None and trained_sha != here_sha:
             raise DeployError(
@@ -73,11 +68,6 @@ def controller_config(
             cfg = trained_config(policy, log=lambda _: None)
         except ConfigError as error:  # it acts through a feature this version no longer has
             raise DeployError(str(error)) from None
-        if tuple(policy.obs_names) != observation_names(cfg.env.obs_acceleration):
-            raise DeployError(
-                "the policy's observation names differ from its config's order in hopper_mjx.sim.signals "
-                "(Table 1's 24, then the body's acceleration with env.obs_acceleration)"
-            )
         trained_frame = cfg.env.obs_frame
         if obs_frame is not None and obs_frame != trained_frame:
             raise DeployError(
@@ -140,7 +130,7 @@ class HybridController:
         self.hops = 0  # touchdowns so far
         self.steps = 0  # physics steps so far
         self.torques = np.zeros(3)  # N*m, applied in the last physics step
-        self.obs = np.zeros(len(observation_names(self.cfg.env.obs_acceleration)), np.float32)
+        self.obs = np.zeros(len(OBS_NAMES), np.float32)
         self.action, self.thrust = (0.0, 0.0), 0.0  # N*m, held over the control step
         self.touchdown = self.liftoff = False  # in the last physics step
         self._torques: tuple = (0.0, 0.0, 0.0)  # self.torques as floats
@@ -163,10 +153,7 @@ class HybridController:
         readings = qpos, qvel, sensordata = data.qpos.tolist(), data.qvel.tolist(), data.sensordata.tolist()
         if self.steps % self.n_substeps == 0:  # a control step starts: observe and act (100 Hz)
             pos, quat = (a.tolist() for a in self.ground_pose(data))
-            obs = np.array(self._observe(*readings, self._torques, pos, quat), np.float32)
-            if self.cfg.env.obs_acceleration:  # the env's law, from the last control step's observation
-                obs = with_acceleration(obs, obs if self.steps == 0 else self.obs, self.cfg.env.control_dt)
-            self.obs = obs
+            self.obs = np.array(self._observe(*readings, self._torques, pos, quat), np.float32)
             if self.policy is not None:  # the actor and its clipping in NumPy float32, as before; held as floats
                 action, thrust = action_torques(self.cfg, self.policy(self.obs))
                 self.action, self.thrust = tuple(action.tolist()), float(thrust)

@@ -24,7 +24,7 @@ from hopper_mjx.evaluation.scenarios import Disturbance
 from hopper_mjx.evaluation.setup import EvalError
 from hopper_mjx.memory import HEADROOM, available_bytes, check_fits, tree_bytes
 from hopper_mjx.numpy_policy import mlp_forward
-from hopper_mjx.sim.signals import OBS_NAMES
+from hopper_mjx.sim.signals import OBS_DIM, OBS_NAMES
 
 RECORD_LANES = 4  # lanes whose trajectories are kept for figures and video
 CHUNK_STEPS = 50  # control steps per while-loop chunk (0.5 s): the rollout can stop after any chunk
@@ -168,7 +168,7 @@ def get_rollout(cfg: Config, lanes: int, record: int = RECORD_LANES) -> Rollout:
 
     def run(params: tuple | None, seeds: jax.Array, schedule: dist.Schedule, record: jax.Array) -> tuple:
         state, acc = reset(seeds, schedule)
-        width = env.robot.mj_model.nq + env.robot.mj_model.nv + env.obs_dim + 3 + 4 + 4
+        width = env.robot.mj_model.nq + env.robot.mj_model.nv + OBS_DIM + 3 + 4 + 4
         rows = jnp.zeros((chunks * chunk, record.shape[0], width), jnp.float32)
 
         def body(carry: tuple) -> tuple:
@@ -196,7 +196,7 @@ def rollout_bytes(cfg: Config, lanes: int, record: int) -> int:
     env = HopperEnv(cfg)
     lane = tree_bytes(jax.eval_shape(lambda: env.reset(jax.random.PRNGKey(0), 1).lanes))
     steps = -(-cfg.episode_steps // min(CHUNK_STEPS, cfg.episode_steps)) * min(CHUNK_STEPS, cfg.episode_steps)
-    width = env.robot.mj_model.nq + env.robot.mj_model.nv + env.obs_dim + 3 + 4 + 4
+    width = env.robot.mj_model.nq + env.robot.mj_model.nv + OBS_DIM + 3 + 4 + 4
     return 4 * lane * lanes + steps * record * width * 4
 
 

@@ -28,6 +28,7 @@ from hopper_mjx.evaluation.setup import FIRST_EVAL_SEED, LEARNED, EvalError, che
 from hopper_mjx.evaluation.traces import Trace
 from hopper_mjx.memory import check_fits
 from hopper_mjx.numpy_policy import NumpyPolicy
+from hopper_mjx.sim.signals import OBS_DIM
 
 
 @contextlib.contextmanager
@@ -132,7 +133,7 @@ class Evaluator:
         rows = np.swapaxes(rows, 0, 1)  # (R, T, width)
         alive = rows[..., -1] > 0.5
         rows = np.where(alive[..., None], rows, np.nan)
-        cut = np.cumsum([model.nq, model.nv, self.rollout.env.obs_dim, 3, 4])
+        cut = np.cumsum([model.nq, model.nv, OBS_DIM, 3, 4])
         qpos, qvel, obs, gpos, gquat, rest = np.split(rows, cut, axis=-1)
         ccfg = self.cfg.controller
         return Trace(

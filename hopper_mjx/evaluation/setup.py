@@ -16,7 +16,7 @@ from hopper_mjx.config import FIRST_EVAL_SEED, MODEL_PATH, Config, ConfigError, 
 from hopper_mjx.env import ACTION_DIM, action_scale
 from hopper_mjx.numpy_policy import NumpyPolicy, PolicyFileError
 from hopper_mjx.policy_config import ENV_FIELDS_FROM_POLICY, LEARNED, trained_config  # noqa: F401 (re-exported)
-from hopper_mjx.sim.signals import OBS_DIM, observation_names
+from hopper_mjx.sim.signals import OBS_DIM, OBS_NAMES
 
 CONTROLLERS = ("none", "baseline")  # without a policy
 
@@ -76,17 +76,14 @@ def check_seeds(first_seed: int, seeds: int) -> None:
 
 
 def check_policy(policy: NumpyPolicy, source: str) -> NumpyPolicy:
-    """The actor must read this env's observations in their order (Table 1's 24, and with env.obs_acceleration
-    the body's acceleration; config_from_policy checks its config says which) and output (T2, T3), or (T2, T3)
-    and the addition to T1 (env.thrust_correction)."""
-    orders = {len(names): names for names in map(observation_names, (False, True))}
-    if policy.obs_dim not in orders or policy.action_dim not in (ACTION_DIM, ACTION_DIM + 1):
+    """The actor must read this env's 24 observations in Table 1's order and output (T2, T3), or (T2, T3) and
+    the addition to T1 (env.thrust_correction; config_from_policy checks its config says so)."""
+    if policy.obs_dim != OBS_DIM or policy.action_dim not in (ACTION_DIM, ACTION_DIM + 1):
         raise EvalError(
             f"{source}: the policy maps {policy.obs_dim} observations to {policy.action_dim} actions; "
-            f"this env needs {OBS_DIM} (or {OBS_DIM + 3} with env.obs_acceleration) -> {ACTION_DIM} "
-            f"(or {ACTION_DIM + 1} with env.thrust_correction)"
+            f"this env needs {OBS_DIM} -> {ACTION_DIM} (or {ACTION_DIM + 1} with env.thrust_correction)"
         )
-    if tuple(policy.obs_names) != orders[policy.obs_dim]:
+    if tuple(policy.obs_names) != OBS_NAMES:
         raise EvalError(
             f"{source}: the policy's observation names differ from Table 1's order in hopper_mjx.sim.signals"
         )
@@ -109,12 +106,6 @@ def config_from_policy(policy: NumpyPolicy, log: Callable[[str], None] = print) 
     """
     cfg = trained_config(policy, log)
     check_action_width(policy, cfg)
-    if tuple(policy.obs_names) != observation_names(cfg.env.obs_acceleration):
-        raise EvalError(
-            f"the policy reads {policy.obs_dim} observations, but its config (env.obs_acceleration "
-            f"{cfg.env.obs_acceleration}) gives {len(observation_names(cfg.env.obs_acceleration))}: the inputs and "
-            "the config in its metadata must agree"
-        )
     scale = np.asarray(policy.action_scale, np.float64)
     if not np.allclose(scale, action_scale(cfg)):
         log(f"note: policy action_scale {scale.tolist()} N*m differs from its config's {list(action_scale(cfg))}")

@@ -39,6 +39,7 @@ from hopper_mjx.config import Config
 from hopper_mjx.control import disturbances as dist
 from hopper_mjx.env import HopperEnv
 from hopper_mjx.sim.robot import Robot
+from hopper_mjx.sim.signals import OBS_DIM
 
 
 def _device_put_replicated(x: Any, devices: Sequence[jax.Device]) -> Any:
@@ -94,7 +95,7 @@ class BraxHopperEnv(Env):
 
     @property
     def observation_size(self) -> int:
-        return self.env.obs_dim
+        return OBS_DIM
 
     @property
     def action_size(self) -> int:

@@ -51,18 +51,6 @@ OBSERVATIONS: tuple[tuple[str, str, str], ...] = (
 OBS_NAMES: tuple[str, ...] = tuple(name for name, _, _ in OBSERVATIONS)
 OBS_UNITS: tuple[str, ...] = tuple(unit for _, unit, _ in OBSERVATIONS)
 OBS_DIM = len(OBSERVATIONS)
-# env.obs_acceleration's three, after Table 1's 24: the change of (V_b_x, V_b_y, V_b_z) over the last control step.
-ACCELERATIONS: tuple[tuple[str, str, str], ...] = (
-    ("Acc_b_x", "m/s^2", "body acceleration over the last control step, x"),
-    ("Acc_b_y", "m/s^2", "body acceleration over the last control step, y"),
-    ("Acc_b_z", "m/s^2", "body acceleration over the last control step, z"),
-)
-
-
-def observation_names(acceleration: bool) -> tuple[str, ...]:
-    """The policy's inputs in order: Table 1's 24, then with env.obs_acceleration the body's acceleration."""
-    return OBS_NAMES + (tuple(name for name, _, _ in ACCELERATIONS) if acceleration else ())
-
 
 # What changes sign when the robot is mirrored through the torso's y-z plane (x -> -x) or its x-z plane (y -> -y):
 # velocities along the mirrored axis, and angles and rates about the other horizontal axis and about z (rotations
@@ -70,8 +58,8 @@ def observation_names(acceleration: bool) -> tuple[str, ...]:
 # MJCF is exactly symmetric under the y mirror; under the x mirror only nearly, since the rhombus closes by joint
 # equalities with the shank hanging from link 3's side (tests/test_model.py measures both).
 MIRROR_FLIPS: dict[str, tuple[str, ...]] = {
-    "x": ("V_b_x", "V_t_x", "W_b_z", "A_l_y", "W_l_y", "A_a1_y", "T_2", "A_a1", "Acc_b_x"),
-    "y": ("V_b_y", "V_t_y", "W_b_z", "A_l_x", "W_l_x", "A_a2_x", "T_3", "A_a2", "Acc_b_y"),
+    "x": ("V_b_x", "V_t_x", "W_b_z", "A_l_y", "W_l_y", "A_a1_y", "T_2", "A_a1"),
+    "y": ("V_b_y", "V_t_y", "W_b_z", "A_l_x", "W_l_x", "A_a2_x", "T_3", "A_a2"),
 }
 
 
@@ -228,14 +216,6 @@ def policy_observation(
         height = height_above_ground(s.toe_position, ground_pos, ground_quat)
         seen = seen.replace(toe_position=xp.stack([seen.toe_position[0], seen.toe_position[1], height]))
     return observation(seen, torques)
-
-
-def with_acceleration(obs: Array, previous: Array, control_dt: float) -> Array:
-    """`obs` with env.obs_acceleration's three appended: the change of its body velocity (its first three
-    entries) since `previous`, the observation one control step before, over control_dt s, m/s^2. A fresh
-    start passes itself as `previous` (no step yet: zero)."""
-    xp = namespace(obs, previous)
-    return xp.concatenate([obs, (obs[:3] - previous[:3]) / control_dt])
 
 
 def has_fallen(

@@ -20,7 +20,7 @@ from hopper_mjx.ddpg.normalizer import OBS_CLIP, NormalizerState
 from hopper_mjx.env import action_scale, actor_mirrors
 from hopper_mjx.numpy_policy import NumpyPolicy
 from hopper_mjx.sim.robot import model_sha256
-from hopper_mjx.sim.signals import observation_names
+from hopper_mjx.sim.signals import OBS_NAMES
 from hopper_mjx.training import parallel
 from hopper_mjx.versions import installed_versions
 
@@ -180,7 +180,7 @@ def export_policy(
         obs_var=np.asarray(normalizer.var, np.float32),
         obs_clip=np.float32(OBS_CLIP),
         action_scale=np.asarray(action_scale(cfg), np.float32),
-        obs_names=np.asarray(observation_names(cfg.env.obs_acceleration)),
+        obs_names=np.asarray(OBS_NAMES),
         metadata=np.asarray(json.dumps(metadata)),
     )
     mirrors = actor_mirrors(cfg)

@@ -366,13 +366,18 @@ def headings(*payloads: dict[str, Any]) -> str:
     return table(["scenario", *(p["column"] for p in runs)], rows)
 
 
-def _lever_text(name: str, defined: dict[str, dict[str, Any]]) -> str:
-    """A lever as its option change, e.g. `ls_iterations=3`, `disable WARMSTART`."""
+def _lever_text(name: str, defined: dict[str, dict[str, Any]], options: dict[str, Any] | None = None) -> str:
+    """A lever as its option change, e.g. `ls_iterations=3`, `disable WARMSTART`; the default as the options it
+    ran (older files, which do not record them, ran Newton with line search 3)."""
     base, _, devices = name.partition("@")
     change = defined.get(base, {})
     said = [f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in change.items() if k != "disable"]
     said += [f"disable {'|'.join(change['disable'])}"] if "disable" in change else []
-    text = f"`{', '.join(said)}`" if said else "MJX's default (Newton, line search 3)"
+    ran = "Newton, line search 3"
+    if options:
+        solver = {0: "PGS", 1: "CG", 2: "Newton"}.get(options["solver"], options["solver"])
+        ran = f"{solver} {options['iterations']}, line search {options['ls_iterations']}, tol {options['tolerance']:g}"
+    text = f"`{', '.join(said)}`" if said else f"MJX's default ({ran})"
     return text + (", lanes split over 2 devices" if devices == "2" else "")
 
 
@@ -409,7 +414,7 @@ def mjx_levers(p: dict[str, Any]) -> str:
             continue
         c = r["c_batch_steps_per_s"]
         for v in r["levers"]:
-            rows.append([_lever_text(v["lever"], defined), str(r["lanes"]), number(v["steps_per_s"]),
+            rows.append([_lever_text(v["lever"], defined, v.get("options")), str(r["lanes"]), number(v["steps_per_s"]),
                          f"{v.get('ratio_to_default', 0):.2f}", number(c), f"{v['ratio_to_c_batch']:.3f}",
                          number(v["nonfinite_lanes"])])  # fmt: skip
     header = ["lever (alone)", "lanes", "MJX steps/s", "/ default", "MuJoCo C batch steps/s", "MJX / C",

@@ -51,6 +51,16 @@ def test_results_name_the_cpu_they_ran_on_under_each_table() -> None:
     assert "2 cores of an AMD EPYC (family 26, model 2), mujoco 4.1.0" in said
 
 
+def test_a_lever_row_names_the_change_and_the_default_the_options_it_ran() -> None:
+    """The default's label comes from the options its row recorded, so a rerun after the defaults change says so."""
+    defined = {"default": {}, "ls6": {"ls_iterations": 6}, "tol": {"tolerance": 1e-4}}
+    ran = {"solver": 2, "iterations": 3, "ls_iterations": 2, "tolerance": 1e-4, "disableflags": 0}
+    assert render._lever_text("default", defined, ran) == "MJX's default (Newton 3, line search 2, tol 0.0001)"
+    assert render._lever_text("default@2", defined).endswith("line search 3), lanes split over 2 devices")
+    assert render._lever_text("tol", defined, ran) == "`tolerance=0.0001`"
+    assert render._lever_text("ls6", defined, ran) == "`ls_iterations=6`"
+
+
 def test_json_writes_there_instead_of_the_committed_results(tmp_path, monkeypatch) -> None:
     """--json PATH (a probe, a few cases) leaves benchmarks/results/<name>.json, and the tables it renders, alone."""
     monkeypatch.setattr(harness, "RESULTS_DIR", tmp_path / "results")

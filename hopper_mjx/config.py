@@ -515,11 +515,6 @@ class DDPGConfig:
     sim.signals.MIRROR_FLIPS), so it prefers no direction and the drift of a learned foot-placement bias cannot
     arise (docs/learning.md, 15); the normalizer sees every observation's mirror images too. False = the plain MLP."""
 
-    critic_sees_push: bool = False
-    """An asymmetric critic: besides the observation it reads the push on the torso over the coming control step
-    (HopperEnv.push_features), which the actor only sees through its effect. Training alone uses it: the actor and
-    its export are unchanged. False = the critic reads the observation only."""
-
     def __post_init__(self) -> None:
         bounds = {
             "actor_hidden": AT_LEAST_ONE,

@@ -39,8 +39,6 @@ from hopper_mjx.sim.signals import (
 
 ACTION_DIM = 2  # (T2, T3), each in [-1, 1], times env.action_scale N*m; env.thrust_correction adds a third (T1)
 IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
-PUSH_FEATURE_N = 40.0  # N: the push force as HopperEnv.push_features scales it, about the largest training push
-PUSH_FEATURES = 3  # what push_features gives per lane
 
 
 @struct.dataclass
@@ -395,28 +393,6 @@ class HopperEnv:
         info = {f"reward/{k}": v for k, v in terms.items()}
         info.update(fell=fell & finite)
         return stepped, info
-
-    def push_features(self, lanes: LaneState) -> jax.Array:
-        """(lanes, 3): the push over each lane's coming control step, as ddpg.critic_sees_push hands it to the
-        critic: its mean force in the torso's heading frame (x, y) / PUSH_FEATURE_N, and the push left after the
-        step / its duration (0 once over or before it starts)."""
-
-        def one(lane: LaneState) -> jax.Array:
-            start = lane.steps * self.cfg.env.control_dt  # s
-            times = start + jnp.arange(self.n_substeps) * self.robot.cfg.timestep
-            force = jnp.mean(jax.vmap(lambda t: dist.push_at(lane.schedule, t))(times), axis=0)  # (3,) N, world
-            yaw = read_signals(self.robot.ids, lane.data).yaw
-            c, s = jnp.cos(yaw), jnp.sin(yaw)
-            heading = jnp.stack([c * force[0] + s * force[1], -s * force[0] + c * force[1]])  # as in_heading_frame
-            end = lane.schedule.push_start + lane.schedule.push_duration
-            step_end = start + self.cfg.env.control_dt
-            pushed = jnp.linalg.norm(lane.schedule.push_force) > 0
-            on = pushed & (step_end > lane.schedule.push_start) & (step_end < end)  # a push yet to come: not seen
-            duration = jnp.maximum(lane.schedule.push_duration, 1e-6)  # s
-            left = jnp.where(on, jnp.clip(end - step_end, 0.0, duration) / duration, 0.0)
-            return jnp.concatenate([heading / PUSH_FEATURE_N, left[None]])
-
-        return jax.vmap(one)(lanes)
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         """Advance every lane one control step with `action` (lanes, action_dim) in [-1, 1]; reset the lanes that end."""

@@ -36,8 +36,6 @@ class Transition:
     next_obs: jax.Array  # [..., obs_dim] raw observation after the step (the real one, also on truncation)
     terminated: jax.Array  # [...] float 0/1: 1 only for a true terminal state, 0 on truncation
     steps: jax.Array  # [...] float: control steps whose rewards `reward` sums (1; up to ddpg.n_step, ddpg.returns)
-    critic_extra: jax.Array | None = None  # [..., extra] what only the critic sees at obs (ddpg.critic_sees_push)
-    next_critic_extra: jax.Array | None = None  # [..., extra] the same at next_obs
 
 
 @struct.dataclass
@@ -125,26 +123,19 @@ def copy_tree(tree: Params) -> Params:
 
 
 def ddpg_init(
-    key: jax.Array,
-    obs_dim: int,
-    action_dim: int,
-    cfg: DDPGConfig,
-    mirrors: tuple | None = None,
-    critic_extra_dim: int = 0,
+    key: jax.Array, obs_dim: int, action_dim: int, cfg: DDPGConfig, mirrors: tuple | None = None
 ) -> DDPGState:
-    """Fresh networks, targets equal to (copies of) them, zeroed optimizer state, empty normalizer; the critic
-    reads critic_extra_dim inputs beyond the observation (Transition.critic_extra)."""
+    """Fresh networks, targets equal to (copies of) them, zeroed optimizer state, empty normalizer."""
     actor = Actor(hidden=tuple(cfg.actor_hidden), action_dim=action_dim, mirrors=static_mirrors(mirrors))
     critic = Critic(hidden=tuple(cfg.critic_hidden), atoms=max(cfg.critic_atoms, 1))
     actor_key, critic_key = jax.random.split(key)
     dummy_obs = jnp.zeros((1, obs_dim), jnp.float32)
     dummy_action = jnp.zeros((1, action_dim), jnp.float32)
-    dummy_critic_obs = jnp.zeros((1, obs_dim + critic_extra_dim), jnp.float32)
     actor_params = actor.init(actor_key, dummy_obs)
     if cfg.twin_critics:  # a pair of independently initialized critics (TD3)
-        critic_params = tuple(critic.init(k, dummy_critic_obs, dummy_action) for k in jax.random.split(critic_key))
+        critic_params = tuple(critic.init(k, dummy_obs, dummy_action) for k in jax.random.split(critic_key))
     else:
-        critic_params = critic.init(critic_key, dummy_critic_obs, dummy_action)
+        critic_params = critic.init(critic_key, dummy_obs, dummy_action)
     actor_opt, critic_opt = _optimizers(cfg)
     return DDPGState(
         actor_params=actor_params,
@@ -159,12 +150,9 @@ def ddpg_init(
     )
 
 
-def make_ddpg(
-    obs_dim: int, action_dim: int, cfg: DDPGConfig, mirrors: tuple | None = None, critic_extra_dim: int = 0
-) -> DDPG:
+def make_ddpg(obs_dim: int, action_dim: int, cfg: DDPGConfig, mirrors: tuple | None = None) -> DDPG:
     """Build init / act / update for these dimensions and hyper-parameters (all pure and jit-able); `mirrors`,
-    the (observation, action) sign tables of a mirrored actor (networks.Actor.mirrors), or None;
-    critic_extra_dim, the inputs only the critic reads (Transition.critic_extra: then every batch carries them)."""
+    the (observation, action) sign tables of a mirrored actor (networks.Actor.mirrors), or None."""
     actor = Actor(hidden=tuple(cfg.actor_hidden), action_dim=action_dim, mirrors=static_mirrors(mirrors))
     critic = Critic(hidden=tuple(cfg.critic_hidden), atoms=max(cfg.critic_atoms, 1))
     actor_opt, critic_opt = _optimizers(cfg)
@@ -172,7 +160,7 @@ def make_ddpg(
     support = jnp.linspace(cfg.critic_v_min, cfg.critic_v_max, max(cfg.critic_atoms, 2))  # [atoms] returns
 
     def init(key: jax.Array) -> DDPGState:
-        return ddpg_init(key, obs_dim, action_dim, cfg, mirrors, critic_extra_dim)
+        return ddpg_init(key, obs_dim, action_dim, cfg, mirrors)
 
     def act(state: DDPGState, obs: jax.Array) -> jax.Array:
         """Deterministic action mu(normalize(obs)); obs [obs_dim] or [B, obs_dim] -> [action_dim] or [B, action_dim]."""
@@ -194,9 +182,6 @@ def make_ddpg(
         target action."""
         obs = normalize(state.normalizer, batch.obs)  # [B, obs_dim]
         next_obs = normalize(state.normalizer, batch.next_obs)  # [B, obs_dim]
-        seen = lambda o, extra: o if extra is None else jnp.concatenate([o, extra], axis=-1)  # noqa: E731
-        critic_obs = seen(obs, batch.critic_extra)  # [B, obs_dim + critic_extra_dim]: what the critic reads
-        next_critic_obs = seen(next_obs, batch.next_critic_extra)
 
         next_action = actor.apply(state.target_actor_params, next_obs)  # [B, action_dim]
         if cfg.target_noise > 0:
@@ -207,7 +192,7 @@ def make_ddpg(
                 cfg.target_noise_clip,
             )
             next_action = jnp.clip(next_action + eps, -1.0, 1.0)
-        next_outputs = critic_outputs(state.target_critic_params, next_critic_obs, next_action)
+        next_outputs = critic_outputs(state.target_critic_params, next_obs, next_action)
         if distributional:  # static: the target distribution of the critic whose mean is smaller (clipped double Q)
             next_probs = jax.nn.softmax(next_outputs)  # [n_critics, B, atoms]
             smaller = jnp.argmin(next_probs @ support, axis=0)  # [B]
@@ -223,7 +208,7 @@ def make_ddpg(
             y = jax.lax.stop_gradient(y)  # [B]
 
         def critic_loss_fn(params: Params) -> tuple[jax.Array, jax.Array]:
-            outputs = critic_outputs(params, critic_obs, batch.action)
+            outputs = critic_outputs(params, obs, batch.action)
             if distributional:  # cross-entropy to the projected target, summed over the critics
                 loss = -jnp.sum(target * jax.nn.log_softmax(outputs), axis=-1)  # [n_critics, B]
             else:
@@ -237,7 +222,7 @@ def make_ddpg(
         def actor_loss_fn(params: Params) -> jax.Array:
             action = actor.apply(params, obs)
             first_critic = critic_params[0] if cfg.twin_critics else critic_params  # TD3: the actor follows Q1 only
-            return -jnp.mean(mean_q(critic.apply(first_critic, critic_obs, action)))
+            return -jnp.mean(mean_q(critic.apply(first_critic, obs, action)))
 
         # The actor's gradient is computed only on the updates that apply it: with ddpg.policy_delay 2 that is half
         # of them, and the actor loss's pass through the critic is about a quarter of an update's time on a CPU.

@@ -36,7 +36,7 @@ def n_step_transitions(
 
     reward = jnp.zeros_like(chunk.reward)
     steps = jnp.zeros_like(chunk.reward)
-    next_obs, terminated, next_extra = chunk.next_obs, chunk.terminated, chunk.next_critic_extra
+    next_obs, terminated = chunk.next_obs, chunk.terminated
     all_valid = jnp.ones_like(valid)
     is_open = jnp.ones_like(done)  # the window still sums rewards
     in_chunk = jnp.arange(k)[:, None]  # [K, 1] the window's first step
@@ -45,12 +45,7 @@ def n_step_transitions(
         reward = reward + jnp.where(here, gamma**i * ahead(chunk.reward, i), 0.0)
         steps = steps + here
         next_obs = jnp.where(here[..., None], ahead(chunk.next_obs, i), next_obs)
-        if next_extra is not None:  # static: what the critic alone sees travels with next_obs
-            next_extra = jnp.where(here[..., None], ahead(chunk.next_critic_extra, i), next_extra)
         terminated = jnp.where(here, ahead(chunk.terminated, i), terminated)
         all_valid = all_valid & (~here | ahead(valid, i))
         is_open = here & ~ahead(done, i)
-    windows = chunk.replace(
-        reward=reward, next_obs=next_obs, terminated=terminated, steps=steps, next_critic_extra=next_extra
-    )
-    return windows, all_valid
+    return chunk.replace(reward=reward, next_obs=next_obs, terminated=terminated, steps=steps), all_valid

@@ -38,7 +38,7 @@ from hopper_mjx.ddpg import (
     replay_insert,
     replay_sample,
 )
-from hopper_mjx.env import PUSH_FEATURES, EnvState, HopperEnv, actor_mirrors
+from hopper_mjx.env import EnvState, HopperEnv, actor_mirrors
 from hopper_mjx.memory import check_fits, tree_bytes
 from hopper_mjx.training import parallel
 
@@ -83,8 +83,7 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
         )
     env = env or HopperEnv(cfg)
     mirrors = actor_mirrors(cfg)
-    sees_push = cfg.ddpg.critic_sees_push
-    ddpg = make_ddpg(env.obs_dim, env.action_dim, cfg.ddpg, mirrors, PUSH_FEATURES if sees_push else 0)
+    ddpg = make_ddpg(env.obs_dim, env.action_dim, cfg.ddpg, mirrors)
     tcfg, dcfg = cfg.train, cfg.ddpg
     lanes = tcfg.lanes
     capacity = max(dcfg.buffer_size, lanes * tcfg.env_steps_per_iter)
@@ -103,8 +102,6 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
             next_obs=jnp.zeros(env.obs_dim),
             terminated=jnp.zeros(()),
             steps=jnp.zeros(()),
-            critic_extra=jnp.zeros(PUSH_FEATURES) if sees_push else None,
-            next_critic_extra=jnp.zeros(PUSH_FEATURES) if sees_push else None,
         )
         return TrainState(
             ddpg=ddpg.init(k_ddpg),
@@ -130,12 +127,6 @@ def make_train(cfg: Config, env: HopperEnv | None = None, mesh: Mesh | None = No
             terminated=next_state.terminated.astype(jnp.float32),
             steps=jnp.ones(lanes),
         )
-        if sees_push:  # static; a lane that ended was reset: its push is over (a fall does not bootstrap anyway)
-            ended = next_state.done[:, None]
-            transition = transition.replace(
-                critic_extra=env.push_features(env_state.lanes),
-                next_critic_extra=jnp.where(ended, 0.0, env.push_features(next_state.lanes)),
-            )
         valid = ~next_state.lanes.nonfinite  # transitions of lanes that blew up are never learned from
         noise = noise_reset(noise, next_state.done)
         return (next_state, noise, key, learner), (transition, valid, next_state.done, next_state.metrics)

@@ -767,14 +767,12 @@ PRESETS: dict[str, Config] = {
     "robust": ROBUST,
     # policies/beyond.npz: the robust preset with a third output, up to 36 N*m added to the jump PD's thrust T1 in
     # every phase (env.thrust_correction), learned from scratch by the same DDPG with the mirrored actor and twice
-    # the updates per iteration (8 sampled transitions per collected one, not 4) and twice the value of a living step
-    # (env.alive_bonus 1: a step is worth 1.2-2, so the charges weigh half as much against surviving; the critic's
-    # support up to 220 holds its largest return, 2 / (1 - gamma)); the recipe chooses it on pushes at any moment of
-    # the hop (issue 45, item 3; docs/learning.md, 13, 15, 17 and 18).
+    # the updates per iteration (8 sampled transitions per collected one, not 4); the recipe chooses it on pushes at
+    # any moment of the hop (issue 45, item 3; docs/learning.md, 13, 15 and 17).
     "beyond": dataclasses.replace(
         ROBUST,
-        env=dataclasses.replace(PURE_ENV, thrust_correction=36.0, alive_bonus=1.0),
-        ddpg=dataclasses.replace(ROBUST.ddpg, mirror_actor=True, critic_v_max=220.0),
+        env=dataclasses.replace(PURE_ENV, thrust_correction=36.0),
+        ddpg=dataclasses.replace(ROBUST.ddpg, mirror_actor=True),
         train=dataclasses.replace(ROBUST.train, updates_per_iter=80),
     ),
 }
